@@ -481,3 +481,99 @@ def test_feasible_straight_line_is_returned_without_a_solve_and_is_optimal():
     assert bent.solver_success
     assert bent.objective == pytest.approx(plan.objective, rel=1e-6)
     assert bent.objective > 0
+
+
+# --- the assembled NLP derivatives and solver state -----------------------------------------------
+
+def _reference_derivatives(built, n_path: int):
+    """g, dg/dX and the Hessian of lam_f f + lam^T g by CasADi AD of the whole N-point graph."""
+    import casadi as ca
+
+    st, N = built.structure, built.structure.collocation
+    n_sep = planner.n_separators(st)
+    X = ca.MX.sym("X", built.n_x)
+    Pm = ca.MX.sym("P", built.params.size)
+    G = ca.vec(built.nlp_fn.map(N)(ca.DM(built.grid).T, X[:n_path],
+                                   ca.reshape(X[n_path:], 4, n_sep * N), Pm))
+    f = built.nlp["f"]
+    f = ca.substitute([f], [built.nlp["x"], built.nlp["p"]], [X, Pm])[0]
+    lam_f, lam = ca.MX.sym("lf"), ca.MX.sym("lam", G.numel())
+    L = lam_f * f + ca.dot(lam, G)
+    return ca.Function("ref", [X, Pm, lam_f, lam],
+                       [f, ca.gradient(f, X), G, ca.jacobian(G, X), ca.hessian(L, X)[0]])
+
+
+@pytest.mark.parametrize("solver", ["ipopt", "sqpmethod"])
+def test_assembled_jacobian_and_hessian_match_ad_of_the_whole_graph(solver, record_error):
+    """The per-point blocks put together by planner.build equal AD of the full NLP (boxes,
+    a ball and visibility planes, so every separator block is exercised), and the gradient
+    is dense as IPOPT reads it."""
+    sc = yaml_scene("obstacle_course")
+    problem = planner.problem_from_scenario(sc, sc.initial, sc.desired)
+    st = replace(planner._structure(problem), collocation=4, solver=solver)
+    built = planner.build(st)
+    assert planner.n_separators(st) > 0
+    values = planner._param_values(problem, st)
+    pvec = built.params.pack(values)
+    n_path = st.shape.size
+    ref = _reference_derivatives(built, n_path)
+    solver_fn = built.solver()
+    names = ("nlp_grad_f", "nlp_jac_g") if solver == "ipopt" else ("nlp_jac_fg",)
+    rng = np.random.default_rng(5)
+    worst = 0.0
+    for _ in range(3):
+        x = 0.3 * rng.normal(size=built.n_x)
+        lam = rng.normal(size=built.n_g)
+        f0, gf0, g0, J0, H0 = (np.array(v) for v in ref(x, pvec, 0.7, lam))
+        if solver == "ipopt":
+            f1, gf1 = solver_fn.get_function(names[0])(x, pvec)
+            g1, J1 = solver_fn.get_function(names[1])(x, pvec)
+        else:
+            f1, gf1, g1, J1 = solver_fn.get_function(names[0])(x, pvec)
+        assert solver_fn.get_function(names[0]).sparsity_out(1).is_dense()
+        H1 = np.array(solver_fn.get_function("nlp_hess_l")(x, pvec, 0.7, lam))
+        H0 = np.triu(H0) if solver == "ipopt" else H0
+        scale = max(1.0, np.abs(H0).max())
+        for a, b in ((f0, f1), (gf0, gf1), (g0, g1), (J0, J1)):
+            worst = max(worst, float(np.abs(np.array(a) - np.array(b)).max()))
+        worst = max(worst, float(np.abs(H0 - H1).max()) / scale)
+    record_error(f"assembled NLP derivatives vs whole-graph AD ({solver})", worst)
+    assert worst < 1e-10
+
+
+@pytest.mark.parametrize("solver", ["ipopt", "sqpmethod"])
+def test_a_plan_does_not_depend_on_what_was_solved_before(solver):
+    """Solvers keep state between calls (qpOASES hot-starts): the same problem must give the
+    same numbers whether or not another problem was solved first."""
+    a, b = random_scenes(2, seed=11)
+    pa = planner.problem_from_scenario(a, a.initial, a.desired)
+    pb = planner.problem_from_scenario(b, b.initial, b.desired)
+    first = planner.plan_path(pb, solver=solver)
+    planner.plan_path(pa, solver=solver)
+    again = planner.plan_path(pb, solver=solver)
+    assert first.status == again.status
+    assert np.array_equal(first.x, again.x)
+
+
+def test_sqpmethod_falls_back_to_an_ipopt_warm_start(monkeypatch, three):
+    """When sqpmethod fails from the guess itself, the attempt is re-made from IPOPT's
+    coarse solution, and its time counts every solve made."""
+    problem = three.problem
+    st = replace(planner._structure(problem), solver="sqpmethod")
+    built = planner.build(st)
+    values = planner._param_values(problem, st)
+    pvec = built.params.pack(values)
+    real = planner._solve_once
+    calls = []
+
+    def failing_first(b, *args, **kwargs):
+        out = real(b, *args, **kwargs)
+        calls.append(b.structure.solver)
+        if len(calls) == 1:
+            return replace(out, solver_success=False, solver_status="forced failure")
+        return out
+
+    monkeypatch.setattr(planner, "_solve_once", failing_first)
+    a = planner._solve_start(built, pvec, values, np.zeros(st.shape.size))
+    assert calls == ["sqpmethod", "ipopt", "sqpmethod"]
+    assert a.solver_success and a.objective == pytest.approx(three.plan.objective, rel=1e-6)

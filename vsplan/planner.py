@@ -301,7 +301,9 @@ def required_margins(rows, margins) -> np.ndarray:
 class Built:
     structure: Structure
     params: _Params
-    solver: ca.Function
+    plugin: str  # CasADi nlpsol plugin
+    nlp: dict
+    options: dict
     margins_fn: ca.Function  # (w, x, p) -> report margins
     nlp_fn: ca.Function  # (w, x, s, p) -> nlp margins
     n_x: int
@@ -310,47 +312,110 @@ class Built:
     build_time_s: float
     rows: tuple
 
+    def solver(self) -> ca.Function:
+        """A fresh solver instance (~2 ms over the cached derivative functions).
+
+        Fresh for every solve because solvers keep state between calls (qpOASES hot-starts
+        each QP from the previous call's active set), which made results depend on what was
+        solved before; the same problem must give the same numbers."""
+        if self.plugin == "sqpmethod":
+            with _c_stdout_silenced():  # qpOASES prints its licence banner from C
+                return ca.nlpsol("planner", self.plugin, self.nlp, self.options)
+        return ca.nlpsol("planner", self.plugin, self.nlp, self.options)
+
 
 # nWSR bounds each QP's active-set work (qpOASES QPs are dense).
 _QPOASES_OPTIONS = {"printLevel": "none", "error_on_fail": False, "nWSR": 2000}
 
 
+def _point_derivatives(nlp_fn: ca.Function, n_path: int, full: bool) -> tuple[ca.Function, ca.Function]:
+    """Per-collocation-point Jacobian and Lagrangian-Hessian blocks of the NLP margins.
+
+    With z = (path coefficients x, separators s) of one point: (g, dg/dx, dg/ds) and
+    (H_xx, H_xs, H_ss) of lam^T g, each block upper-triangular unless `full`. Derived on the
+    small per-point SX graph, so building costs do not grow with N (DESIGN.md §7)."""
+    w, x, s, p = (ca.SX.sym(nlp_fn.name_in(i), nlp_fn.sparsity_in(i)) for i in range(4))
+    g = nlp_fn(w, x, s, p)
+    lam = ca.SX.sym("lam", g.numel())
+    sv = ca.vec(s)
+    z = ca.vertcat(x, sv)
+    H = ca.hessian(ca.dot(lam, g), z)[0]
+    tri = (lambda A: A) if full else ca.triu
+    jac = ca.Function("point_jac", [w, x, s, p], [g, ca.jacobian(g, x), ca.jacobian(g, sv)])
+    hess = ca.Function("point_hess", [w, x, s, p, lam],
+                       [tri(H[:n_path, :n_path]), H[:n_path, n_path:], tri(H[n_path:, n_path:])])
+    return jac, hess
+
+
 @lru_cache(maxsize=32)
 def build(st: Structure) -> Built:
-    """Build (once per structure) the NLP solver and the margin functions."""
+    """Build (once per structure) the NLP solver and the margin functions.
+
+    The constraint Jacobian and the Lagrangian Hessian are assembled from per-point blocks
+    (dense in the path coefficients, block-diagonal in the separators) instead of letting
+    CasADi expand and differentiate the whole N-point graph: same values, a fraction of the
+    build time and memory."""
     t0 = time.perf_counter()
     params = _Params(st)
     shape = st.shape
-    w, x = ca.SX.sym("w"), ca.SX.sym("x", shape.size)
-    s = ca.SX.sym("s", 4, n_separators(st))
+    n_path, n_sep, N = shape.size, n_separators(st), st.collocation
+    w, x = ca.SX.sym("w"), ca.SX.sym("x", n_path)
+    s = ca.SX.sym("s", 4, n_sep)
     p = ca.SX.sym("p", params.size)
     P = params.unpack(p)
     R, t = pose_at(shape, w, x, P["q_f"], P["t_f"], P["length"])
     g_nlp, g_rep, rows = _margins(st, R, t, P, S=s)
     nlp_fn = ca.Function("nlp_margins", [w, x, s, p], [g_nlp])
     margins_fn = ca.Function("margins", [w, x, p], [g_rep])
+    m = int(g_nlp.numel())
+    full = st.solver == "sqpmethod"  # its QPs take the whole Hessian; IPOPT the upper triangle
+    point_jac, point_hess = _point_derivatives(nlp_fn, n_path, full)
 
-    N = st.collocation
-    grid = np.arange(1, N + 1) / (N + 1)  # interior points; the ends are checked separately
-    n_sep = n_separators(st)
-    X = ca.MX.sym("X", shape.size + 4 * n_sep * N)
-    Pm = ca.MX.sym("P", params.size)
-    Xpath = X[: shape.size]
-    Svars = ca.reshape(X[shape.size:], 4, n_sep * N)  # point j: columns j n_sep .. (j+1) n_sep
-    G = nlp_fn.map(N, "serial")(ca.DM(grid).T, Xpath, Svars, Pm)
     if st.objective == "length":
-        xs, ps = ca.SX.sym("x", shape.size), ca.SX.sym("p", params.size)
-        Ps = params.unpack(ps)
-        J = ca.Function("J", [xs, ps], [length_objective(shape, xs, Ps["q_f"], Ps["t_f"], Ps["length"])])
-        f = J(Xpath, Pm)
+        obj = length_objective(shape, x, P["q_f"], P["t_f"], P["length"])
     elif st.objective == "none":
-        f = 0
+        obj = ca.SX(0)
     else:
         raise ValueError(f"planner.objective: unknown objective {st.objective!r} (length | none)")
+    H_obj = ca.hessian(obj, x)[0]
+    objective = ca.Function("objective", [x, p], [obj, ca.gradient(obj, x),
+                                                  H_obj if full else ca.triu(H_obj)])
+
+    grid = np.arange(1, N + 1) / (N + 1)  # interior points; the ends are checked separately
+    W = ca.DM(grid).T
+    X = ca.MX.sym("x", n_path + 4 * n_sep * N)
+    Pm = ca.MX.sym("p", params.size)
+    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", m * N)
+    Xpath = X[:n_path]
+    Svars = ca.reshape(X[n_path:], 4, n_sep * N)  # point j: columns j n_sep .. (j+1) n_sep
+    f, grad_f, hess_f = objective(Xpath, Pm)
+    G = nlp_fn.map(N, "serial")(W, Xpath, Svars, Pm)
+    # Stack the per-point blocks: rows are point-major, as in vec(G).
+    Gj, Jx, Js = point_jac.map(N, "serial")(W, Xpath, Svars, Pm)
+    Hxx, Hxs, Hss = point_hess.map("point_hess_map", "serial", N, [1, 3], [0])(
+        W, Xpath, Svars, Pm, ca.reshape(lam_g, m, N))
+    H_top = lam_f * hess_f + Hxx
+    jac_g = ca.vertcat(*ca.horzsplit(Jx, n_path))
+    if n_sep:
+        S_blocks = ca.horzsplit(Js, 4 * n_sep)
+        jac_g = ca.horzcat(jac_g, ca.diagcat(*S_blocks))
+        Hss_diag = ca.diagcat(*ca.horzsplit(Hss, 4 * n_sep))
+        lower = Hxs.T if full else ca.MX(Hxs.shape[1], n_path)
+        H = ca.blockcat([[H_top, Hxs], [lower, Hss_diag]])
+        # Dense: IPOPT's interface reads the gradient as a dense vector.
+        grad_f = ca.densify(ca.vertcat(grad_f, ca.MX(4 * n_sep * N, 1)))
+    else:
+        H = H_top
+    derivatives = {
+        "jac_g": ca.Function("nlp_jac_g", [X, Pm], [ca.vec(Gj), jac_g], ["x", "p"], ["g", "jac_g_x"]),
+        "grad_f": ca.Function("nlp_grad_f", [X, Pm], [f, grad_f], ["x", "p"], ["f", "grad_f_x"]),
+        "hess_lag": ca.Function("nlp_hess_l", [X, Pm, lam_f, lam_g], [H],
+                                ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"]),
+    }
     nlp = {"x": X, "p": Pm, "f": f, "g": ca.vec(G)}
     if st.solver == "ipopt":
         opts = {
-            "expand": True, "print_time": False,
+            "expand": False, "print_time": False, **derivatives,
             "ipopt": {"print_level": 0, "sb": "yes", "max_iter": st.max_iter,
                       "max_cpu_time": st.max_cpu_time, "tol": 1e-8,
                       "mu_strategy": "adaptive",
@@ -358,21 +423,22 @@ def build(st: Structure) -> Built:
                       # on §4.1 (and a better local optimum there), same objective on §4.2.
                       "alpha_for_y": "safer-min-dual-infeas"},
         }
-        solver = ca.nlpsol("planner", "ipopt", nlp, opts)
     elif st.solver == "sqpmethod":
+        jac_fg = ca.Function("nlp_jac_fg", [X, Pm], [f, grad_f, ca.vec(Gj), jac_g],
+                             ["x", "p"], ["f", "grad_f_x", "g", "jac_g_x"])
         opts = {
-            "expand": True, "print_time": False, "print_header": False,
+            "expand": False, "print_time": False, "print_header": False,
+            "hess_lag": derivatives["hess_lag"], "jac_fg": jac_fg,
             "print_iteration": False, "print_status": False, "max_iter": min(st.max_iter, 50),
             "qpsol": "qpoases", "qpsol_options": _QPOASES_OPTIONS,
             "error_on_fail": False,
         }
-        with _c_stdout_silenced():  # qpOASES prints its licence banner from C
-            solver = ca.nlpsol("planner", "sqpmethod", nlp, opts)
     else:
         raise ValueError(f"planner.solver: unknown solver {st.solver!r} (ipopt | sqpmethod)")
-    n_g = int(G.numel())
-    return Built(st, params, solver, margins_fn, nlp_fn, X.numel(), n_g, grid,
-                 time.perf_counter() - t0, tuple(rows))
+    built = Built(st, params, st.solver, nlp, opts, margins_fn, nlp_fn, X.numel(), m * N, grid,
+                  0.0, tuple(rows))
+    built.solver()  # fail here, not in the first solve, if CasADi rejects the problem
+    return replace(built, build_time_s=time.perf_counter() - t0)
 
 
 # --- solving ------------------------------------------------------------------------------------
@@ -451,14 +517,15 @@ def _solve_once(built: Built, pvec: np.ndarray, values: dict, xpath0: np.ndarray
                 s0: np.ndarray | None = None) -> Attempt:
     st = built.structure
     x0 = np.concatenate([xpath0, _initial_separators(built, values, xpath0) if s0 is None else s0])
+    solver = built.solver()
     t0 = time.perf_counter()
     if st.solver == "sqpmethod":
         with _c_stdout_silenced():  # qpOASES prints its licence banner from C, ignoring printLevel
-            sol = built.solver(x0=x0, p=pvec, lbg=0.0, ubg=np.inf)
+            sol = solver(x0=x0, p=pvec, lbg=0.0, ubg=np.inf)
     else:
-        sol = built.solver(x0=x0, p=pvec, lbg=0.0, ubg=np.inf)
+        sol = solver(x0=x0, p=pvec, lbg=0.0, ubg=np.inf)
     elapsed = time.perf_counter() - t0
-    stats = built.solver.stats()
+    stats = solver.stats()
     g = np.array(sol["g"]).reshape(-1)
     status = str(stats.get("return_status", "unknown"))
     return Attempt(
@@ -498,15 +565,17 @@ def _c_stdout_silenced():
 
 
 def _solve_start(built: Built, pvec: np.ndarray, values: dict, x0: np.ndarray) -> Attempt:
-    """Solve from one path guess. sqpmethod fails from infeasible starts (DESIGN.md §7), so
-    it is warm-started by IPOPT on a coarse grid; its attempt then counts both solves."""
+    """Solve from one path guess. sqpmethod is tried from the guess itself (5 iterations,
+    ~20 ms on §4.2); when it fails, as it can from infeasible starts (DESIGN.md §7), it is
+    warm-started by IPOPT on a coarse grid. The attempt's time counts every solve made."""
     st = built.structure
-    if st.solver != "sqpmethod":
-        return _solve_once(built, pvec, values, x0)
+    first = _solve_once(built, pvec, values, x0)
+    if st.solver != "sqpmethod" or _converged(first):
+        return first
     coarse = build(replace(st, solver="ipopt", collocation=min(SQP_COARSE_COLLOCATION, st.collocation)))
-    first = _solve_once(coarse, pvec, values, x0)
-    second = _solve_once(built, pvec, values, first.x[: st.shape.size])
-    return replace(second, solve_time_s=first.solve_time_s + second.solve_time_s)
+    warm = _solve_once(coarse, pvec, values, x0)
+    second = _solve_once(built, pvec, values, warm.x[: st.shape.size])
+    return replace(second, solve_time_s=first.solve_time_s + warm.solve_time_s + second.solve_time_s)
 
 
 @dataclass(frozen=True)
