@@ -255,7 +255,7 @@ def scipy_slsqp(problem, spec: dict) -> dict:
     x0, pvec = _x0(built, problem, st)
     # The NLP's own objective and constraints as two numeric functions (x, p) -> f, (x, p) -> g;
     # no derivative is used: SLSQP takes forward differences of both.
-    oracle = built.solver.oracle()
+    oracle = built.solver().oracle().expand()  # SX: the fastest evaluation SciPy can get
     f_fn = oracle.factory("f_only", ["x", "p"], ["f"])
     g_fn = oracle.factory("g_only", ["x", "p"], ["g"])
 
@@ -380,7 +380,7 @@ def case_options(spec: dict) -> dict:
     st = pl._structure(problem, solver="ipopt")
     built = pl.build(st)
     x0, pvec = _x0(built, problem, st)
-    oracle = built.solver.oracle()
+    oracle = built.solver().oracle()  # the MX graph over the mapped per-point function
     base = {"print_level": 0, "sb": "yes", "max_iter": st.max_iter, "max_cpu_time": 30.0,
             "tol": 1e-8, "mu_strategy": "adaptive"}
     out = {"scene": scene.name, "n_x": int(built.n_x), "n_g": int(built.n_g), "rows": []}
@@ -405,7 +405,7 @@ def case_options(spec: dict) -> dict:
         out["rows"].append(row)
         return sol
 
-    ref = run("planner options (expand, tol 1e-8, mu adaptive)")
+    ref = run("whole graph expanded to SX (expand True; the build before per-point blocks)")
     if spec.get("only_baseline"):
         return out
     run("mu_strategy monotone", {"mu_strategy": "monotone"})
@@ -421,15 +421,11 @@ def case_options(spec: dict) -> dict:
     run("mumps_permuting_scaling 0, mumps_scaling 0",
         {"mumps_permuting_scaling": 0, "mumps_scaling": 0})
     run("mumps_pivot_order 0 (AMD)", {"mumps_pivot_order": 0})
-    # The NLP as the planner writes it: an MX graph over the per-point function mapped over N
-    # (built.solver.oracle() is already expanded to SX, so expand has no effect on it).
-    N, n_sep = st.collocation, pl.n_separators(st)
-    X, Pm = ca.MX.sym("X", built.n_x), ca.MX.sym("P", pvec.size)
-    S_vars = ca.reshape(X[st.shape.size:], 4, n_sep * N)
-    G = built.nlp_fn.map(N, "serial")(ca.DM(built.grid).T, X[: st.shape.size], S_vars, Pm)
-    mx_nlp = {"x": X, "p": Pm, "f": oracle.factory("f_only", ["x", "p"], ["f"])(X, Pm), "g": ca.vec(G)}
-    run("MX map graph, expand True (the planner's build)", nlp=mx_nlp)
-    run("MX map graph, expand False", top={"expand": False}, nlp=mx_nlp)
+    # The planner's own build: per-point Jacobian/Hessian blocks assembled (no expansion).
+    derivs = {k: built.options[k] for k in ("jac_g", "grad_f", "hess_lag")}
+    run("per-point derivative blocks (the planner's build)", top={"expand": False, **derivs},
+        nlp=built.nlp)
+    run("MX map graph, expand False (CasADi's MX AD)", top={"expand": False}, nlp=built.nlp)
     run("hessian_approximation limited-memory", {"hessian_approximation": "limited-memory"},
         reps=1)
     # Re-solving (a control loop, a campaign, a refinement): the same NLP with the goal moved
@@ -454,13 +450,14 @@ def case_options(spec: dict) -> dict:
     coarse = pl.build(coarse_st)
     cx0, _ = _x0(coarse, problem, coarse_st)
     with Timer() as tco:
-        csol = coarse.solver(x0=cx0, p=pvec, lbg=0.0, ubg=np.inf)
+        coarse_solver = coarse.solver()
+        csol = coarse_solver(x0=cx0, p=pvec, lbg=0.0, ubg=np.inf)
     xpath = np.asarray(csol["x"]).ravel()[: st.shape.size]
     values = pl._param_values(problem, st)
     warm = np.concatenate([xpath, pl._initial_separators(built, values, xpath)])
     row = run("x0 = coarse (N=10) IPOPT solution", x_start=warm)
     out["rows"][-1]["coarse_solve_s"] = tco.wall
-    out["rows"][-1]["coarse_iterations"] = int(coarse.solver.stats().get("iter_count", -1))
+    out["rows"][-1]["coarse_iterations"] = int(coarse_solver.stats().get("iter_count", -1))
     return out
 
 

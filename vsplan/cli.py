@@ -208,7 +208,7 @@ def _cmd_plot(args) -> int:
 
 
 def _add_figure_options(p, solve: bool) -> None:
-    from .plots import FORMATS
+    from .results import FIGURE_FORMATS as FORMATS
 
     fig = p.add_mutually_exclusive_group() if solve else p
     fig.add_argument("--figures", choices=FORMATS, default="png", metavar="FMT",

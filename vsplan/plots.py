@@ -44,10 +44,10 @@ from .constraints import box_vertices
 from .features import sphere_ellipse
 from .geometry import Pose, camera_from_parent, compose
 from .imaging import ellipse_boundary, pixel_ellipse_from_normalized, pixel_error_matrix
+from .results import FIGURE_FORMATS as FORMATS
 from .scenario import Scenario, ScenarioError, scenario_from_dict
 from .target import features_from_centers
 
-FORMATS = ("png", "pdf", "svg")
 DPI = 110
 FIGURES = {  # name -> size in inches (PNG size = size * DPI pixels)
     "scene": (10.5, 7.0),

@@ -39,6 +39,7 @@ from .scenario import Scenario, scenario_to_dict, write_text_atomic
 STATUSES = ("success", "infeasible", "plan_failed", "estimation_failed", "tracking_failed")
 PLAN_ROWS = 201
 OUTPUT_FILES = ("result.json", "plan.csv", "tracking.csv", "baseline.csv")
+FIGURE_FORMATS = ("png", "pdf", "svg")  # here, not in plots.py: the CLI parser needs no matplotlib
 PLAN_HEADER = ["w", "tx", "ty", "tz", "qx", "qy", "qz",
                "r11", "r12", "r13", "r21", "r22", "r23", "r31", "r32", "r33"]
 TRACK_HEADER = ["t", "w", "tx", "ty", "tz", "r11", "r12", "r13", "r21", "r22", "r23",
