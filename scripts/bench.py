@@ -231,6 +231,24 @@ def case_planner(spec: dict) -> dict:
                 "solver_status": plan.solver_status if solve else first.solver_status,
                 "objective": stats(obj)["median"], "collocation_final": sorted(set(colloc)),
                 "peak_rss_mb": rss_mb(), "base_rss_mb": base_rss})
+    # Re-planning in a loop: the goal moved by 1 %, warm-started from the plan just made
+    # (path, separators, multipliers), with the scene's own number of starts otherwise.
+    from dataclasses import replace
+
+    from vsplan.geometry import Pose
+
+    moved = replace(problem, end=Pose(problem.end.R, problem.end.t * 1.01))
+    if first.success:
+        warm_solve, warm_wall, warm_iters = [], [], []
+        for _ in range(spec["repeats"]):
+            with _Silenced(), Timer() as tw:
+                replan = pl.plan_path(moved, solver=solver, warm_start=first)
+            warm_solve.append(replan.solve_time_s)
+            warm_wall.append(tw.wall)
+            warm_iters.append(replan.iterations)
+        row.update({"replan_solve_s": stats(warm_solve), "replan_wall_s": stats(warm_wall),
+                    "replan_iterations": warm_iters, "replan_status": replan.status,
+                    "replan_warm": replan.starts.get("warm_start")})
     return row
 
 
@@ -303,6 +321,8 @@ def scipy_slsqp(problem, spec: dict) -> dict:
 
 def case_scaling(spec: dict) -> dict:
     """Build and solve one (scene, N, solver) case; time and peak memory of this process."""
+    from dataclasses import replace
+
     from vsplan import planner as pl
 
     base = rss_mb()
@@ -315,9 +335,21 @@ def case_scaling(spec: dict) -> dict:
     after_build = rss_mb()
     solve, wall, iters, status = [], [], [], []
     deadline = time.perf_counter() + spec.get("budget_s", 120.0)
+    values = pl._param_values(problem, st)
+    pvec = built.params.pack(values)
+    detour = pl.initial_guesses(st, values, 2)[-1]  # the planner's first detour guess
+    start = "straight line"
     for _ in range(spec["repeats"]):
         with _Silenced(), Timer() as tr:
             plan = pl.plan_path(problem, solver=solver, n_starts=1)
+        if plan.starts.get("straight_line"):
+            # The straight line is feasible, so plan_path solves nothing: time the solver
+            # from the detour guess instead (it must come back to the straight line).
+            start = "detour guess"
+            with _Silenced(), Timer() as tr:
+                a = pl._solve_start(built, pvec, values, detour)
+            plan = replace(plan, solve_time_s=a.solve_time_s, iterations=a.iterations,
+                           solver_status=a.solver_status)
         solve.append(plan.solve_time_s)
         wall.append(tr.wall)
         iters.append(plan.iterations)
@@ -329,7 +361,7 @@ def case_scaling(spec: dict) -> dict:
             "n_x": int(built.n_x), "n_g": int(built.n_g), "build_s": tb.wall,
             "solve_s": stats(solve), "plan_wall_s": stats(wall), "iterations": iters,
             "status": sorted(set(status)), "solver_status": plan.solver_status,
-            "collocation_final": plan.collocation, "base_rss_mb": base,
+            "collocation_final": plan.collocation, "start": start, "base_rss_mb": base,
             "rss_after_build_mb": after_build, "peak_rss_mb": rss_mb()}
 
 
@@ -578,6 +610,12 @@ def print_planner(rows: list) -> None:
                   f"{ms(s['solve_s']['max'])}] ({s['solve_s']['n']}) | {ms(s['plan_wall_s']['median'])} | "
                   f"{iters[0] if iters else '-'} | {','.join(s['status']) or s.get('first_status')} "
                   f"(N={','.join(map(str, s.get('collocation_final', []))) or s.get('first_collocation')}) | {ratio} |")
+            if "replan_solve_s" in s:
+                rs, it = s["replan_solve_s"], s["replan_iterations"]
+                print(f"| {s['scene']} | {solver}, warm re-plan (goal moved 1 %) | | | | | {ms(rs['median'])} "
+                      f"[{ms(rs['min'])}, {ms(rs['max'])}] ({rs['n']}) | {ms(s['replan_wall_s']['median'])} | "
+                      f"{it[0] if it else '-'} | {s['replan_status']} (warm start "
+                      f"{'kept' if s['replan_warm'] else 'failed: route search'}) | |")
         if "error" in sp:
             print(f"| {r['label']} | SciPy SLSQP (FD) | error: {sp['error'][:150]} |")
         elif sp:
@@ -591,18 +629,18 @@ def print_planner(rows: list) -> None:
 
 def print_scaling(rows: list, fits: dict) -> None:
     print("\n## Scaling (single start; peak RSS of the case's own process)\n")
-    print("| sweep | spheres | N | solver | vars | cons | build s | solve s median | iters | status "
+    print("| sweep | spheres | N | solver | vars | cons | build s | solve s median | from | iters | status "
           "| peak RSS MB | RSS after build - base MB |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         if "error" in r:
             sc = r.get("spec", {}).get("scene", {})
             n = len(sc["data"]["target"]["spheres"]) if "data" in sc else 3
             print(f"| {r.get('sweep')} | {n} | {sc.get('collocation')} | {r.get('spec', {}).get('solver')} "
-                  f"| | | | | | error: {r['error'][:160]} | | |")
+                  f"| | | | | | | error: {r['error'][:160]} | | |")
             continue
         print(f"| {r['sweep']} | {r['spheres']} | {r['collocation']} | {r['solver']} | {r['n_x']} | {r['n_g']} "
-              f"| {r['build_s']:.2f} | {sec(r['solve_s']['median'])} | {r['iterations'][0] if r['iterations'] else '-'} "
+              f"| {r['build_s']:.2f} | {sec(r['solve_s']['median'])} | {r.get('start', '-')} | {r['iterations'][0] if r['iterations'] else '-'} "
               f"| {','.join(r['status'])} | {r['peak_rss_mb']:.0f} | {r['rss_after_build_mb'] - r['base_rss_mb']:.0f} |")
     print("\nFitted exponents k (quantity ~ x^k, least squares in log-log):\n")
     for key, v in fits.items():
@@ -726,7 +764,7 @@ def main(argv=None) -> int:
 
     if "scaling" in sections:
         Ns = [25, 50, 100] if quick else [25, 50, 100, 200, 400]
-        ns = [3, 6, 12] if quick else [3, 6, 12, 24]
+        ns = [3, 6, 12, 24]
         s_reps = 1 if quick else 3
         rows = []
         data = {}
@@ -735,8 +773,7 @@ def main(argv=None) -> int:
             data[n] = sphere_scene_data(n)
         cases = [("N", {"file": PAPER["three_spheres"], "collocation": N}, ("ipopt", "sqpmethod")) for N in Ns]
         cases += [("spheres", {"data": data[n], "collocation": 50}, ("ipopt", "sqpmethod")) for n in ns]
-        if not quick:  # builds for minutes and needs more memory than the cap: one backend
-            cases += [("goal: 24 spheres, N=200", {"data": data[24], "collocation": 200}, ("sqpmethod",))]
+        cases += [("goal: 24 spheres, N=200", {"data": data[24], "collocation": 200}, ("ipopt", "sqpmethod"))]
         for sweep, sc, solvers in cases:
             # One NLP at this N (no dense-check refinement to 2N, 4N, ...), time-bounded.
             sc = {**sc, "max_cpu_time": 60.0 if quick else 120.0, "max_refinements": 0}

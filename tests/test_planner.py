@@ -577,3 +577,19 @@ def test_sqpmethod_falls_back_to_an_ipopt_warm_start(monkeypatch, three):
     a = planner._solve_start(built, pvec, values, np.zeros(st.shape.size))
     assert calls == ["sqpmethod", "ipopt", "sqpmethod"]
     assert a.solver_success and a.objective == pytest.approx(three.plan.objective, rel=1e-6)
+
+
+def test_warm_started_replan_reaches_the_cold_optimum_in_fewer_iterations(three):
+    """A re-plan with the goal moved by 1 %, warm-started from the previous plan (path,
+    multipliers), ends at the optimum an independent cold solve finds, in fewer iterations."""
+    end = three.problem.end
+    moved = replace(three.problem, end=Pose(end.R, end.t * 1.01))
+    cold = planner.plan_path(moved)
+    warm = planner.plan_path(moved, warm_start=three.plan)
+    assert cold.success and warm.success, (cold.message, warm.message)
+    assert warm.starts["warm_start"] is True and warm.dense_check.satisfied
+    assert warm.objective == pytest.approx(cold.objective, rel=1e-6)
+    assert abs(warm.objective - three.plan.objective) > 1e-4  # a different problem indeed
+    assert warm.iterations < cold.iterations
+    for w in np.linspace(0, 1, 11):
+        assert np.allclose(warm.pose(w).t, cold.pose(w).t, atol=1e-3)

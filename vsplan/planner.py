@@ -312,8 +312,9 @@ class Built:
     build_time_s: float
     rows: tuple
 
-    def solver(self) -> ca.Function:
-        """A fresh solver instance (~2 ms over the cached derivative functions).
+    def solver(self, warm: bool = False) -> ca.Function:
+        """A fresh solver instance (~2 ms over the cached derivative functions); `warm`: IPOPT
+        starts from the given primal-dual point instead of pushing it into the interior.
 
         Fresh for every solve because solvers keep state between calls (qpOASES hot-starts
         each QP from the previous call's active set), which made results depend on what was
@@ -321,8 +322,16 @@ class Built:
         if self.plugin == "sqpmethod":
             with _c_stdout_silenced():  # qpOASES prints its licence banner from C
                 return ca.nlpsol("planner", self.plugin, self.nlp, self.options)
-        return ca.nlpsol("planner", self.plugin, self.nlp, self.options)
+        opts = self.options
+        if warm:
+            opts = {**opts, "ipopt": {**opts["ipopt"], **_IPOPT_WARM}}
+        return ca.nlpsol("planner", self.plugin, self.nlp, opts)
 
+
+# Re-solving from a previous primal-dual solution (scripts/bench.py, §4.2 with the goal moved
+# by 1 %: 37 iterations / 307 ms cold, 8 / 59 ms with these).
+_IPOPT_WARM = {"warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
+               "warm_start_mult_bound_push": 1e-9, "mu_init": 1e-6}
 
 # nWSR bounds each QP's active-set work (qpOASES QPs are dense).
 _QPOASES_OPTIONS = {"printLevel": "none", "error_on_fail": False, "nWSR": 2000}
@@ -443,7 +452,7 @@ def build(st: Structure) -> Built:
 
 # --- solving ------------------------------------------------------------------------------------
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # compared by identity (attempts.index): fields hold arrays
 class Attempt:
     """One solver run from one initial guess."""
 
@@ -454,6 +463,7 @@ class Attempt:
     iterations: int
     solve_time_s: float
     min_slack: float  # min over the NLP rows at the collocation points (>= 0 feasible)
+    duals: tuple = ()  # (lam_g, lam_x) at the solution, for warm starts
 
 
 def _initial_separators(built: Built, values: dict, xpath: np.ndarray) -> np.ndarray:
@@ -514,16 +524,21 @@ def initial_guesses(st: Structure, values: dict, n_starts: int) -> list[np.ndarr
 
 
 def _solve_once(built: Built, pvec: np.ndarray, values: dict, xpath0: np.ndarray,
-                s0: np.ndarray | None = None) -> Attempt:
+                s0: np.ndarray | None = None, duals: tuple = ()) -> Attempt:
+    """One solve from a path guess (separators s0 or their initial planes; duals
+    (lam_g, lam_x) of a previous solution of this structure for a warm start)."""
     st = built.structure
     x0 = np.concatenate([xpath0, _initial_separators(built, values, xpath0) if s0 is None else s0])
-    solver = built.solver()
+    solver = built.solver(warm=bool(duals))
+    start = {"x0": x0, "p": pvec, "lbg": 0.0, "ubg": np.inf}
+    if duals:
+        start.update(lam_g0=duals[0], lam_x0=duals[1])
     t0 = time.perf_counter()
     if st.solver == "sqpmethod":
         with _c_stdout_silenced():  # qpOASES prints its licence banner from C, ignoring printLevel
-            sol = solver(x0=x0, p=pvec, lbg=0.0, ubg=np.inf)
+            sol = solver(**start)
     else:
-        sol = solver(x0=x0, p=pvec, lbg=0.0, ubg=np.inf)
+        sol = solver(**start)
     elapsed = time.perf_counter() - t0
     stats = solver.stats()
     g = np.array(sol["g"]).reshape(-1)
@@ -536,6 +551,7 @@ def _solve_once(built: Built, pvec: np.ndarray, values: dict, xpath0: np.ndarray
         iterations=int(stats.get("iter_count", -1)),
         solve_time_s=elapsed,
         min_slack=float(g.min()) if g.size else 0.0,
+        duals=(np.array(sol["lam_g"]).reshape(-1), np.array(sol["lam_x"]).reshape(-1)),
     )
 
 
@@ -652,6 +668,7 @@ class Plan:
     problem: Problem = field(repr=False)
     x: np.ndarray = field(repr=False)
     length: float = 0.0
+    duals: tuple = field(default=(), repr=False)  # (lam_g, lam_x) of x, for warm starts
 
     # -- sampling the solution on any grid ------------------------------------------------------
     def _path(self):
@@ -712,8 +729,12 @@ def _feature_functions(plan: Plan) -> ca.Function:
 
 
 def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None = None,
-              dense_samples: int | None = None, progress=None) -> Plan:
-    """Plan a path for a problem in F°: multi-start solve, dense check, refinement."""
+              dense_samples: int | None = None, progress=None, warm_start: Plan | None = None) -> Plan:
+    """Plan a path for a problem in F°: multi-start solve, dense check, refinement.
+
+    warm_start: a plan of a nearby problem (a re-plan in a loop, a campaign neighbour). Its
+    path, separators and multipliers start one solve; the route search runs only if that
+    solve fails. Its result is still densely checked like any other."""
     cfg = problem.config
     st = _structure(problem, solver=solver)
     if st.solver == "sqpmethod" and n_separators(st) > 0:
@@ -748,6 +769,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             dense_check=dense, violations=viol,
             starts={k: v for k, v in starts.items() if k != "_attempts"},
             problem=problem, x=x, length=float(values["length"]),
+            duals=best.duals if best is not None and len(best.x) == built.n_x else (),
         )
 
     # The ends are fixed: a violation there cannot be repaired by any path (issue #5).
@@ -775,23 +797,32 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     deadline = time.perf_counter() + cfg.max_cpu_time
     guesses = initial_guesses(st, values, n_starts)
     screen = []
-    if len(guesses) > 1:
-        # Route search, coarse to fine: every start is solved on a coarse grid (cheap), and
-        # only the best coarse routes are polished on the full grid (DESIGN.md §7, issue #10).
-        coarse = build(replace(st, collocation=min(SCREEN_COLLOCATION, st.collocation)))
+    warm = None
+    if warm_start is not None and warm_start.success and len(warm_start.x) >= st.shape.size:
+        xw = np.asarray(warm_start.x, float)
+        same = len(xw) == built.n_x  # same structure: separators and multipliers carry over
+        warm = _solve_once(built, pvec, values, xw[: st.shape.size],
+                           xw[st.shape.size:] if same else None, warm_start.duals if same else ())
+    if warm is not None and _converged(warm):
+        attempts, guesses = [warm], [xw[: st.shape.size]]
+    else:
+        if len(guesses) > 1:
+            # Route search, coarse to fine: every start is solved on a coarse grid (cheap), and
+            # only the best coarse routes are polished on the full grid (DESIGN.md §7, issue #10).
+            coarse = build(replace(st, collocation=min(SCREEN_COLLOCATION, st.collocation)))
+            for x0 in guesses:
+                if screen and time.perf_counter() > deadline:
+                    break
+                screen.append(_solve_start(coarse, pvec, values, x0))
+            # Polish from the original guesses of the best routes: re-solving from the coarse
+            # optimum was measured to land in worse local optima (1.85 vs 1.55 on §4.1).
+            ranked = sorted(range(len(screen)), key=lambda i: (not _converged(screen[i]),
+                                                               screen[i].objective))
+            guesses = [guesses[i] for i in ranked[:POLISHED_ROUTES]]
         for x0 in guesses:
-            if screen and time.perf_counter() > deadline:
+            if attempts and time.perf_counter() > deadline:
                 break
-            screen.append(_solve_start(coarse, pvec, values, x0))
-        # Polish from the original guesses of the best routes: re-solving from the coarse
-        # optimum was measured to land in worse local optima (1.85 vs 1.55 on §4.1).
-        ranked = sorted(range(len(screen)), key=lambda i: (not _converged(screen[i]),
-                                                           screen[i].objective))
-        guesses = [guesses[i] for i in ranked[:POLISHED_ROUTES]]
-    for x0 in guesses:
-        if attempts and time.perf_counter() > deadline:
-            break
-        attempts.append(_solve_start(built, pvec, values, x0))
+            attempts.append(_solve_start(built, pvec, values, x0))
     feasible = [a for a in attempts if _converged(a)]
     routes = [a.objective for a in screen if _converged(a)] or [a.objective for a in feasible]
     starts = {"tried": max(len(screen), len(attempts)),
@@ -800,7 +831,8 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
               "objective_min": min(routes) if routes else None,
               "objective_max": max(routes) if routes else None,
               "screen_time_s": sum(a.solve_time_s for a in screen),
-              "_attempts": screen + attempts}
+              "warm_start": None if warm is None else _converged(warm),
+              "_attempts": ([warm] if warm is not None and not _converged(warm) else []) + screen + attempts}
     if not feasible:
         best = max(attempts, key=lambda a: a.min_slack)
         M = evaluate_margins(built, pvec, best.x[: st.shape.size], dense_w)
