@@ -487,7 +487,7 @@ def case_options(spec: dict) -> dict:
     xpath = np.asarray(csol["x"]).ravel()[: st.shape.size]
     values = pl._param_values(problem, st)
     warm = np.concatenate([xpath, pl._initial_separators(built, values, xpath)])
-    row = run("x0 = coarse (N=10) IPOPT solution", x_start=warm)
+    run("x0 = coarse (N=10) IPOPT solution", x_start=warm)
     out["rows"][-1]["coarse_solve_s"] = tco.wall
     out["rows"][-1]["coarse_iterations"] = int(coarse_solver.stats().get("iter_count", -1))
     return out
