@@ -504,15 +504,19 @@ def _reference_derivatives(built, n_path: int):
 
 
 @pytest.mark.parametrize("solver", ["ipopt", "sqpmethod"])
-def test_assembled_jacobian_and_hessian_match_ad_of_the_whole_graph(solver, record_error):
-    """The per-point blocks put together by planner.build equal AD of the full NLP (boxes,
-    a ball and visibility planes, so every separator block is exercised), and the gradient
-    is dense as IPOPT reads it."""
-    sc = yaml_scene("obstacle_course")
+@pytest.mark.parametrize("scene, objective", [("obstacle_course", "length"),
+                                              (THREE, "none")])
+def test_assembled_jacobian_and_hessian_match_ad_of_the_whole_graph(solver, scene, objective,
+                                                                    record_error):
+    """The per-point blocks put together by planner.build equal AD of the full NLP (the
+    obstacle course has boxes, a ball and visibility planes, so every separator block is
+    exercised; three spheres without objective has none), and the gradient is dense as
+    IPOPT reads it."""
+    sc = yaml_scene(scene)
     problem = planner.problem_from_scenario(sc, sc.initial, sc.desired)
-    st = replace(planner._structure(problem), collocation=4, solver=solver)
+    st = replace(planner._structure(problem), collocation=4, solver=solver, objective=objective)
     built = planner.build(st)
-    assert planner.n_separators(st) > 0
+    assert (planner.n_separators(st) > 0) == (scene == "obstacle_course")
     values = planner._param_values(problem, st)
     pvec = built.params.pack(values)
     n_path = st.shape.size
@@ -537,7 +541,7 @@ def test_assembled_jacobian_and_hessian_match_ad_of_the_whole_graph(solver, reco
         for a, b in ((f0, f1), (gf0, gf1), (g0, g1), (J0, J1)):
             worst = max(worst, float(np.abs(np.array(a) - np.array(b)).max()))
         worst = max(worst, float(np.abs(H0 - H1).max()) / scale)
-    record_error(f"assembled NLP derivatives vs whole-graph AD ({solver})", worst)
+    record_error(f"assembled NLP derivatives vs whole-graph AD ({solver}, {scene})", worst)
     assert worst < 1e-10
 
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 import sys
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 import ctypes
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
@@ -411,10 +411,12 @@ def build(st: Structure) -> Built:
         Hss_diag = ca.diagcat(*ca.horzsplit(Hss, 4 * n_sep))
         lower = Hxs.T if full else ca.MX(Hxs.shape[1], n_path)
         H = ca.blockcat([[H_top, Hxs], [lower, Hss_diag]])
-        # Dense: IPOPT's interface reads the gradient as a dense vector.
-        grad_f = ca.densify(ca.vertcat(grad_f, ca.MX(4 * n_sep * N, 1)))
+        grad_f = ca.vertcat(grad_f, ca.MX(4 * n_sep * N, 1))
     else:
         H = H_top
+    # Dense, for any structure: IPOPT's interface reads the gradient as a dense vector
+    # (structural zeros for the separators made it diverge on §4.1: 374 iterations, infeasible).
+    grad_f = ca.densify(grad_f)
     derivatives = {
         "jac_g": ca.Function("nlp_jac_g", [X, Pm], [ca.vec(Gj), jac_g], ["x", "p"], ["g", "jac_g_x"]),
         "grad_f": ca.Function("nlp_grad_f", [X, Pm], [f, grad_f], ["x", "p"], ["f", "grad_f_x"]),
@@ -533,11 +535,10 @@ def _solve_once(built: Built, pvec: np.ndarray, values: dict, xpath0: np.ndarray
     start = {"x0": x0, "p": pvec, "lbg": 0.0, "ubg": np.inf}
     if duals:
         start.update(lam_g0=duals[0], lam_x0=duals[1])
+    # qpOASES prints its licence banner from C, ignoring printLevel.
+    quiet = _c_stdout_silenced() if st.solver == "sqpmethod" else nullcontext()
     t0 = time.perf_counter()
-    if st.solver == "sqpmethod":
-        with _c_stdout_silenced():  # qpOASES prints its licence banner from C, ignoring printLevel
-            sol = solver(**start)
-    else:
+    with quiet:
         sol = solver(**start)
     elapsed = time.perf_counter() - t0
     stats = solver.stats()
