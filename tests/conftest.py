@@ -34,3 +34,23 @@ def pytest_terminal_summary(terminalreporter):
     width = max(len(k) for k in _WORST)
     for name in sorted(_WORST):
         terminalreporter.write_line(f"{name:<{width}}  {_WORST[name]:.3g}")
+
+
+# CI sets VSPLAN_NO_SKIP=1: its set-up installs everything the tests need, so a skip there means
+# a missing install step, and it fails the run (xfails are not skips and are left alone).
+def _fail_skip(report, what: str) -> None:
+    if os.environ.get("VSPLAN_NO_SKIP") and report.skipped and not hasattr(report, "wasxfail"):
+        report.outcome = "failed"
+        report.longrepr = f"{what} skipped under VSPLAN_NO_SKIP=1 (CI runs every test): {report.longrepr}"
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    _fail_skip(outcome.get_result(), "test")
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_make_collect_report(collector):
+    outcome = yield
+    _fail_skip(outcome.get_result(), "module")

@@ -410,19 +410,14 @@ PAPER_SCENES = {
 
 
 def yaml_scene(name: str):
-    """The shipped YAML scene `scenarios/<name>.yaml`, or None if it or the loader is missing."""
-    path = ROOT / "scenarios" / f"{name}.yaml"
-    try:
-        from vsplan.scenario import load_scenario
-    except ImportError:
-        return None
-    return load_scenario(path) if path.exists() else None
+    """The shipped YAML scene `scenarios/<name>.yaml` (it must exist)."""
+    from vsplan.scenario import load_scenario
+    return load_scenario(ROOT / "scenarios" / f"{name}.yaml")
 
 
 def paper_scene(name: str):
-    """(scenario, source): the YAML scene if shipped, else the one built here ('code')."""
-    sc = yaml_scene(name)
-    return (sc, "yaml") if sc is not None else (PAPER_SCENES[name](), "code")
+    """(scenario, source): the shipped YAML scene, loaded by vsplan's own loader."""
+    return yaml_scene(name), "yaml"
 
 
 def random_scene(rng: np.random.Generator, **planner):

@@ -169,7 +169,6 @@ def test_rows_record_the_perturbation_the_run_received(local_run):
 # --- Dask: the same rows -------------------------------------------------------------------------
 
 def test_dask_local_cluster_gives_identical_rows(local_run, tmp_path):
-    pytest.importorskip("distributed")
     os.environ[FAULTS_ENV] = _fault_env()
     try:
         res = cp.run_campaign(cp.load_campaign(local_run["spec"]), tmp_path / "dask",

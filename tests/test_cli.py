@@ -15,6 +15,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jsonschema
 import numpy as np
 import pytest
 import yaml
@@ -23,7 +24,6 @@ from scipy.spatial.transform import Rotation
 from vsplan.cli import build_parser, main
 from vsplan.scenario import ScenarioError, json_schema, load_scenario
 
-jsonschema = pytest.importorskip("jsonschema")
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE_FILE = ROOT / "scenarios" / "paper_sphere_points_obstacle.yaml"

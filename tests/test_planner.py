@@ -98,8 +98,6 @@ def camera_world_pose(sc, pose_f0: Pose):
 @pytest.mark.parametrize("name", [THREE, OBSTACLE])
 def test_shipped_yaml_scene_matches_design_section6(name):
     sc = yaml_scene(name)
-    if sc is None:
-        pytest.skip(f"scenarios/{name}.yaml or vsplan.scenario.load_scenario not available")
     ref = PAPER_SCENES[name]()
     assert np.allclose(sc.camera.K_estimated, ref.camera.K_estimated)
     assert np.allclose(sc.camera.K, ref.camera.K)

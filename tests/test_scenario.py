@@ -15,6 +15,7 @@ import os
 import re
 from pathlib import Path
 
+import jsonschema
 import numpy as np
 import pytest
 import yaml
@@ -28,7 +29,6 @@ from vsplan.scenario import (
     scenario_from_dict, scenario_to_dict, starter_yaml, validate_scenario,
 )
 
-jsonschema = pytest.importorskip("jsonschema")
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = sorted((ROOT / "scenarios").glob("*.yaml"))
