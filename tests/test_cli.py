@@ -19,7 +19,6 @@ import jsonschema
 import numpy as np
 import pytest
 import yaml
-from scipy.spatial.transform import Rotation
 
 from vsplan.cli import build_parser, main
 from vsplan.scenario import ScenarioError, json_schema, load_scenario
@@ -51,10 +50,12 @@ def _set(*keys_value):
     return edit
 
 
-def _pi_turn(d):
-    R_i = Rotation.from_rotvec(d["poses"]["initial"]["rotvec"]).as_matrix()
-    d["poses"]["desired"]["rotvec"] = Rotation.from_matrix(
-        R_i @ Rotation.from_rotvec([0, np.pi, 0]).as_matrix()).as_rotvec().tolist()
+def _strict(edit):
+    """edit, with planner.end_margins: strict (end poses inside a required margin refused)."""
+    def both(d):
+        edit(d)
+        d.setdefault("planner", {})["end_margins"] = "strict"
+    return both
 
 
 CORPUS = [
@@ -120,10 +121,10 @@ CORPUS = [
      r"px outside the \w+ border of the image at the (initial|desired) pose", False),
     ("camera-in-obstacle", lambda d: d["obstacles"].append({"sphere": {"center": [0, 0, 0], "radius": 1}}),
      "poses.desired.t", r"camera centre is inside obstacles\[1\] \(sphere\), 1 from its surface", False),
-    ("clearance-obstacle", lambda d: d["obstacles"].append({"sphere": {"center": [0, 0, -2.5], "radius": 1}}),
+    ("clearance-obstacle", _strict(lambda d: d["obstacles"].append({"sphere": {"center": [0, 0, -2.5], "radius": 1}})),
      "poses.desired.t", r"camera centre is 1\.5 from obstacles\[1\] \(sphere\), less than "
      r"planner\.margins\.clearance = 2", False),
-    ("clearance-target", _set("poses", "desired", "t", [0, 0, 16]), "poses.desired.t",
+    ("clearance-target", _strict(_set("poses", "desired", "t", [0, 0, 16])), "poses.desired.t",
      r"camera centre is 1 from the surface of target.spheres\[0\]", False),
     ("target-in-obstacle", _set("obstacles", 0, "box", {"center": [0, 0, 23.5], "size": [2, 2, 2]}),
      "target.spheres[0]", r"intersects obstacles\[0\] \(box\) \(its centre is 2\.5 from the obstacle, less than its radius 3\)", False),
@@ -133,7 +134,8 @@ CORPUS = [
      "target.spheres[0]", r"hidden by obstacles\[1\] \(sphere\) at the desired pose", False),
     ("occluded-point", lambda d: d["target"]["points"].append([0, 0, 30]), "target.points[2]",
      r"overlaps target.spheres\[0\] in the image", False),
-    ("pi-rotation", _pi_turn, "poses", r"180 deg; the Cayley path needs less than 180 deg", False),
+    ("end-margins", _set("planner", "end_margins", "strct"), "planner.end_margins",
+     r"did you mean 'strict'", True),
     ("objective", _set("planner", "objective", "shortest"), "planner.objective",
      r"must be one of 'length', 'none', got 'shortest'", True),
     ("solver-typo", _set("planner", "solver", "ipot"), "planner.solver", r"did you mean 'ipopt'", True),

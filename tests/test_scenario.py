@@ -329,21 +329,29 @@ def test_image_margin_in_the_message_is_the_oracle_value():
         scenario_from_dict(data)
 
 
-def test_rotation_of_pi_between_poses_is_rejected():
+def test_rotation_of_pi_about_the_optical_axis_between_poses_is_accepted():
+    """The path is parametrized about a pivot rotation (vsplan.path), so 180 deg is valid."""
     data = yaml.safe_load(MINIMAL)
-    data["poses"]["initial"]["rotvec"] = [0.0, np.pi, 0.0]
-    data["target"]["spheres"] = []  # the rotation check comes before the target is looked at
-    data["target"]["points"] = [[0, 0, 20], [1, 0, 20], [0, 1, 20], [1, 1, 21]]
-    with pytest.raises(ScenarioError, match=r"^poses: the rotation from the initial to the desired pose is 180 deg"):
-        scenario_from_dict(data)
+    data["poses"]["initial"] = {"rotvec": [0.0, 0.0, np.pi], "t": [0, 0, 0]}
+    s = scenario_from_dict(data)
+    assert np.allclose(s.initial.R @ s.desired.R.T, np.diag([-1.0, -1.0, 1.0]), atol=1e-12)
 
 
 def test_clearance_distance_is_exact():
-    """Camera 1.5 in front of a box face (by construction) with clearance 2."""
+    """Camera 1.5 in front of a box face (by construction) with clearance 2: refused with
+    end_margins strict; accepted by default (the planner ramps the requirement from the end
+    pose's own margin); a camera inside the box is refused either way (a hard limit)."""
     data = yaml.safe_load(MINIMAL)
     data["obstacles"] = [{"box": {"center": [0, 0, -3.5], "size": [4, 4, 4]}}]  # face at z = -1.5
+    data["planner"] = {"end_margins": "strict"}
     with pytest.raises(ScenarioError, match=r"^poses\.desired\.t: camera centre is 1\.5 from obstacles\[0\] \(box\), "
                        r"less than planner\.margins\.clearance = 2$"):
+        scenario_from_dict(data)
+    data["planner"] = {}
+    assert scenario_from_dict(data).planner.end_margins == "ramp"
+    data["obstacles"] = [{"box": {"center": [0, 0, -1.5], "size": [4, 4, 4]}}]  # face at z = 0.5
+    with pytest.raises(ScenarioError, match=r"^poses\.desired\.t: camera centre is inside obstacles\[0\] \(box\), "
+                       r"0\.5 from its surface$"):
         scenario_from_dict(data)
 
 

@@ -215,7 +215,10 @@ class _PlaneProgram:
         self.params = planner._Params(st)
         names = [name for name, _ in self.params.layout]
         offsets = np.cumsum([0] + [r * c for _, (r, c) in self.params.layout])
-        self.i_sight = int(offsets[names.index("sight")])
+        rows = planner._report_rows(st)
+        # The visibility row's requirement (the last row) is the variable.
+        self.i_sight = int(offsets[names.index("req")]) + len(rows) - 1
+        assert rows[-1].kind == "visibility"
         t, z, p = ca.SX.sym("t", 3), ca.SX.sym("z", 5), ca.SX.sym("p", self.params.size)
         p_s = ca.vertcat(p[:self.i_sight], z[4], p[self.i_sight + 1:])
         S = ca.horzcat(ca.DM.zeros(4, planner.n_separators(st) - 1), z[:4])

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 
 
@@ -96,5 +97,15 @@ def frustum_planes(K, width: float, height: float, margin_px: float = 0.0) -> np
     """
     if not (width > 0 and height > 0):
         raise ValueError(f"image size must be positive, got {width} x {height}")
-    N = border_lines(width, height, margin_px) @ check_intrinsics(K)
-    return N / np.linalg.norm(N, axis=1, keepdims=True)
+    K = check_intrinsics(K)
+    return np.array(frustum_planes_expr(ca.DM(K), width, height, [margin_px] * 4))
+
+
+def frustum_planes_expr(K, width, height, margins):
+    """frustum_planes with each border (left, right, top, bottom) moved in by its own margin
+    (px); CasADi expressions of K (3, 3), the image size and the margins (4,)."""
+    m = [margins[i] for i in range(4)]
+    L = ca.vertcat(ca.horzcat(1, 0, -m[0]), ca.horzcat(-1, 0, width - m[1]),
+                   ca.horzcat(0, 1, -m[2]), ca.horzcat(0, -1, height - m[3]))
+    N = ca.mtimes(L, K)
+    return N / ca.repmat(ca.sqrt(ca.sum2(N * N)), 1, 3)

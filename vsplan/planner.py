@@ -22,15 +22,22 @@ import casadi as ca
 import numpy as np
 
 from . import constraints as cons
-from .camera import frustum_planes
-from .geometry import Pose, cayley_from_matrix, camera_from_parent, relative
-from .path import PathShape, cayley_at, length_objective, pose_at
+from .camera import frustum_planes_expr
+from .geometry import Pose, camera_from_parent, relative, rotation_angle
+from .path import PathShape, Pivot, cayley_at, geodesic_pivot, length_objective, pose_at
 from .scenario import BoxObstacle, PlannerConfig, Scenario, SphereObstacle
 from .target import Point, Sphere, Target, stacked_feature_expr
 
 # The NLP asks for this much more than each required margin so that the dense check can ask
 # for the margin itself: a plan feasible at collocation points dips between them (DESIGN §7).
 NLP_MARGIN_INFLATION = 1.05
+# Near an end pose whose margin is below the requirement (or below the inflated requirement),
+# the requirement ramps linearly from the end's own value to the full value over this much of w.
+END_RAMP = 0.1
+# Turns at least this large also try the other way round (2 pi - theta about -u) as a route.
+BOTH_WAYS_DEG = 150.0
+# Turns at least this large also start from an orbit round the target (``orbit_guess``).
+ORBIT_GUESS_DEG = 90.0
 BORDERS = ("left", "right", "top", "bottom")
 
 
@@ -111,6 +118,16 @@ class Structure:
     max_iter: int
     max_cpu_time: float
 
+    @property
+    def n_rows(self) -> int:
+        """Number of report rows (``_margins``; the order of its loops)."""
+        n = self.n_spheres + self.n_points
+        pairs = n * (n - 1) // 2
+        if self.point_occlusion == "off":
+            pairs -= self.n_spheres * self.n_points
+        return (5 * n + pairs + self.n_spheres + self.balls + self.boxes
+                + (n * (self.boxes + self.balls) if self.visibility else 0))
+
 
 def _structure(problem: Problem, collocation: int | None = None, solver: str | None = None) -> Structure:
     cfg = problem.config
@@ -138,10 +155,12 @@ class _Params:
         self.layout = [
             ("q_f", (3, 1)), ("t_f", (3, 1)), ("length", (1, 1)),
             ("centers", (3, n)), ("radii", (n, 1)),
-            ("normals", (4, 3)), ("K", (3, 3)), ("image", (2, 1)),
-            ("gamma", (1, 1)), ("clearance", (1, 1)), ("depth", (1, 1)), ("sight", (1, 1)),
+            ("K", (3, 3)), ("image", (2, 1)),
             ("balls", (4, st.balls)),
             ("box_vertices", (3, 8 * st.boxes)), ("box_frames", (15, st.boxes)),
+            ("pivot", (3, 3)), ("q_0", (3, 1)),
+            # NLP requirement of each report row in its unit: inside, at w = 0 and at w = 1.
+            ("req", (st.n_rows, 1)), ("req_start", (st.n_rows, 1)), ("req_end", (st.n_rows, 1)),
         ]
         self.size = sum(r * c for _, (r, c) in self.layout)
 
@@ -160,23 +179,26 @@ class _Params:
         )
 
 
-def _param_values(problem: Problem, st: Structure) -> dict:
+def _param_values(problem: Problem, st: Structure, pivot: Pivot | None = None,
+                  ends: np.ndarray | None = None) -> dict:
+    """Numbers of the parameter vector. pivot: of the path (default: halfway along the short
+    turn); ends: report margins (n_rows, 2) at w = 0, 1, which cap the NLP requirement there
+    (``end_requirements``)."""
     cfg = problem.config
-    m = cfg.margins
     end = problem.end
+    pivot = pivot or geodesic_pivot(end.R)
     boxes = [ob for ob in problem.obstacles if ob.kind == "box"]
     balls = [ob for ob in problem.obstacles if ob.kind != "box"]
     length = max(float(np.linalg.norm(end.t)), 1e-9 + float(np.max(np.abs(problem.target.centers))))
+    req = NLP_MARGIN_INFLATION * required_margins(_report_rows(st), cfg.margins)
+    req_start, req_end = (req, req) if ends is None else (np.minimum(req, ends[:, 0]),
+                                                          np.minimum(req, ends[:, 1]))
     return {
-        "q_f": cayley_from_matrix(end.R), "t_f": end.t, "length": length,
+        "q_f": pivot.q_f, "t_f": end.t, "length": length,
         "centers": problem.target.centers.T, "radii": problem.target.radii,
-        "normals": frustum_planes(problem.K, problem.width, problem.height,
-                                  NLP_MARGIN_INFLATION * m.image_px),
         "K": problem.K, "image": [problem.width, problem.height],
-        "gamma": np.radians(NLP_MARGIN_INFLATION * m.occlusion_deg),
-        "clearance": NLP_MARGIN_INFLATION * m.clearance,
-        "depth": NLP_MARGIN_INFLATION * m.depth,
-        "sight": NLP_MARGIN_INFLATION * m.visibility,
+        "pivot": pivot.R, "q_0": pivot.q_0,
+        "req": req, "req_start": req_start, "req_end": req_end,
         "balls": np.array([[*b.center, b.radius] for b in balls]).T.reshape(4, len(balls)),
         "box_vertices": np.hstack([cons.box_vertices(b.center, b.size, b.R).T for b in boxes])
         if boxes else np.zeros((3, 0)),
@@ -197,27 +219,39 @@ def _labels(st: Structure) -> list[str]:
     return [f"sphere[{i}]" for i in range(st.n_spheres)] + [f"point[{j}]" for j in range(st.n_points)]
 
 
-def _margins(st: Structure, R, t, P: dict, S=None):
+def _margins(st: Structure, R, t, P: dict, S=None, req=None):
     """(nlp margins, report margins, rows) of the camera pose (R, t) in F°.
 
     S: separating-plane variables (4, boxes) [normal; offset] of this collocation point.
+    req: the NLP's requirement of each report row (default P["req"]), in the row's unit.
     Report margins are in the units of DESIGN.md §5 and aligned with ``rows``; each NLP
-    margin is >= 0 iff its report margin is >= the (inflated) required margin.
+    margin is >= 0 iff its report margin is >= its requirement in req.
     """
+    req = P["req"] if req is None else req
     labels = _labels(st)
     n = len(labels)
     C = [ca.mtimes(R.T, P["centers"][:, i] - t) for i in range(n)]
     r = [P["radii"][i] for i in range(n)]
     g, rep, rows = [], [], []
 
+    def add(row, report, nlp=None):
+        """One report row and the NLP rows nlp(requirement) that enforce it."""
+        k = len(rows)
+        rows.append(row)
+        rep.append(report)
+        if nlp is not None:
+            g.append(nlp(req[k]))
+
     for i, lab in enumerate(labels):
-        g.append(cons.depth_margin(C[i], r[i]) - P["depth"])
-        rep.append(cons.depth_margin(C[i], r[i]))
-        rows.append(Row("depth", f"depth {lab}", "length"))
+        d = cons.depth_margin(C[i], r[i])
+        add(Row("depth", f"depth {lab}", "length"), d, lambda q, d=d: d - q)
     for i, lab in enumerate(labels):
-        g.append(cons.fov_margins_nlp(C[i], r[i], P["normals"]))
-        rep.append(cons.image_margins_px_expr(P["K"], P["image"][0], P["image"][1], C[i], r[i]))
-        rows += [Row("fov", f"fov {lab} {side}", "px") for side in BORDERS]
+        k = len(rows)
+        normals = frustum_planes_expr(P["K"], P["image"][0], P["image"][1], req[k:k + 4])
+        g.append(cons.fov_margins_nlp(C[i], r[i], normals))
+        px = cons.image_margins_px_expr(P["K"], P["image"][0], P["image"][1], C[i], r[i])
+        for b, side in enumerate(BORDERS):
+            add(Row("fov", f"fov {lab} {side}", "px"), px[b])
     for i in range(n):
         for j in range(i + 1, n):
             mixed = (i < st.n_spheres) != (j < st.n_spheres)
@@ -227,33 +261,27 @@ def _margins(st: Structure, R, t, P: dict, S=None):
             if mixed and st.point_occlusion == "paper":
                 # Eq (19) as printed, in the camera frame; i is the sphere (spheres come first).
                 form = cons.paper_point_occlusion(C[i], C[j]) / ca.dot(C[i], C[i])
-                g.append(form)
-                rep.append(form)
-                rows.append(Row("occlusion_eq19", name + " (eq 19)", "1"))
+                add(Row("occlusion_eq19", name + " (eq 19)", "1"), form, lambda q, f=form: f - q)
                 continue
-            g.append(cons.cone_margin_nlp(C[i], r[i], C[j], r[j], P["gamma"]))
-            rep.append(cons.cone_separation_deg(C[i], r[i], C[j], r[j]))
-            rows.append(Row("occlusion", name, "deg"))
+            add(Row("occlusion", name, "deg"), cons.cone_separation_deg(C[i], r[i], C[j], r[j]),
+                lambda q, i=i, j=j: cons.cone_margin_nlp(C[i], r[i], C[j], r[j], q * ca.pi / 180))
     for i in range(st.n_spheres):
-        g.append(ca.norm_2(C[i]) - r[i] - P["clearance"])  # the camera centre is the origin
-        rep.append(ca.norm_2(C[i]) - r[i])
-        rows.append(Row("collision", f"collision camera/{labels[i]}", "length"))
+        d = ca.norm_2(C[i]) - r[i]  # the camera centre is the origin
+        add(Row("collision", f"collision camera/{labels[i]}", "length"), d, lambda q, d=d: d - q)
     for k in range(st.balls):
         d = cons.ball_distance(t, P["balls"][:3, k], P["balls"][3, k])
-        g.append(d - P["clearance"])
-        rep.append(d)
-        rows.append(Row("collision", f"collision camera/obstacle ball[{k}]", "length"))
+        add(Row("collision", f"collision camera/obstacle ball[{k}]", "length"), d,
+            lambda q, d=d: d - q)
     boxes = [_box(P, k) for k in range(st.boxes)]
     for k, (frame, V, dist) in enumerate(boxes):
-        rep.append(dist(t))
-        rows.append(Row("collision", f"collision camera/obstacle box[{k}]", "length"))
-        if S is not None:
-            # Exact clearance by a separating plane (n, b) with |n| <= 1: the camera centre
-            # lies at least the clearance in front of it and every box vertex behind it.
+        # Exact clearance by a separating plane (n, b) with |n| <= 1: the camera centre
+        # lies at least the clearance in front of it and every box vertex behind it.
+        def plane(q, k=k, V=V):
             nrm, b = S[:3, k], S[3, k]
-            g.append(ca.dot(nrm, t) - b - P["clearance"])
-            g.append((b - ca.mtimes(nrm.T, V)).T)
-            g.append(1 - ca.dot(nrm, nrm))
+            return ca.vertcat(ca.dot(nrm, t) - b - q, (b - ca.mtimes(nrm.T, V)).T,
+                              1 - ca.dot(nrm, nrm))
+        add(Row("collision", f"collision camera/obstacle box[{k}]", "length"), dist(t),
+            plane if S is not None else None)
     if st.visibility:
         # Obstacles must not meet a viewing cone (hull of the camera centre and the entity's
         # ball; a segment for a point). NLP: a separating plane per pair, camera centre and
@@ -268,16 +296,21 @@ def _margins(st: Structure, R, t, P: dict, S=None):
         for i, lab in enumerate(labels):
             ci = P["centers"][:, i]
             for name, dist, V, rb in obstacles:
-                rep.append(cons.sight_clearance(t, ci, r[i], dist))
-                rows.append(Row("visibility", f"visibility {lab}/{name}", "length"))
-                if S is not None:
+                def plane(q, col=col, ci=ci, V=V, rb=rb, ri=r[i]):
                     nrm, b = S[:3, col], S[3, col]
-                    g.append(ca.dot(nrm, t) - b - P["sight"])
-                    g.append(ca.dot(nrm, ci) - b - r[i] - P["sight"])
-                    g.append((b - ca.mtimes(nrm.T, V) - rb).T)
-                    g.append(1 - ca.dot(nrm, nrm))
+                    return ca.vertcat(ca.dot(nrm, t) - b - q, ca.dot(nrm, ci) - b - ri - q,
+                                      (b - ca.mtimes(nrm.T, V) - rb).T, 1 - ca.dot(nrm, nrm))
+                add(Row("visibility", f"visibility {lab}/{name}", "length"),
+                    cons.sight_clearance(t, ci, r[i], dist), plane if S is not None else None)
                 col += 1
+    assert len(rows) == st.n_rows
     return ca.vertcat(*g), ca.vertcat(*rep), rows
+
+
+@lru_cache(maxsize=64)
+def _report_rows(st: Structure) -> tuple:
+    """The report rows of a structure (names, kinds, units), without building a solver."""
+    return _pose_margins_function(_margin_structure(st))[1]
 
 
 def _box(P: dict, k: int):
@@ -285,6 +318,22 @@ def _box(P: dict, k: int):
     frame = P["box_frames"][:, k]
     centre, half, R = frame[:3], frame[3:6], ca.reshape(frame[6:], 3, 3)
     return frame, P["box_vertices"][:, 8 * k:8 * (k + 1)], lambda x: cons.box_distance(x, centre, half, R)
+
+
+def ramped_requirement(full, start, end, w, width: float = END_RAMP):
+    """Requirement of each row at path parameters w: `full` inside, ramping linearly from
+    `start` at w = 0 and from `end` at w = 1 over `width` of w; (n_rows, len(w)).
+
+    CasADi (symbolic scalar w) or numbers (w an array); one formula for the NLP and the
+    dense check."""
+    numeric = not isinstance(w, (ca.SX, ca.MX))
+    w = ca.DM(np.asarray(w, float).reshape(1, -1)) if numeric else w
+    full, start, end = (ca.DM(np.asarray(v, float).reshape(-1, 1)) if numeric else v
+                        for v in (full, start, end))
+    h0 = ca.fmax(0, 1 - w / width)
+    h1 = ca.fmax(0, 1 - (1 - w) / width)
+    out = ca.repmat(full, 1, w.shape[1]) + ca.mtimes(start - full, h0) + ca.mtimes(end - full, h1)
+    return np.array(out) if numeric else out
 
 
 def required_margins(rows, margins) -> np.ndarray:
@@ -372,8 +421,9 @@ def build(st: Structure) -> Built:
     s = ca.SX.sym("s", 4, n_sep)
     p = ca.SX.sym("p", params.size)
     P = params.unpack(p)
-    R, t = pose_at(shape, w, x, P["q_f"], P["t_f"], P["length"])
-    g_nlp, g_rep, rows = _margins(st, R, t, P, S=s)
+    R, t = pose_at(shape, w, x, P["q_f"], P["t_f"], P["length"], P["q_0"], P["pivot"])
+    req = ramped_requirement(P["req"], P["req_start"], P["req_end"], w)
+    g_nlp, g_rep, rows = _margins(st, R, t, P, S=s, req=req)
     nlp_fn = ca.Function("nlp_margins", [w, x, s, p], [g_nlp])
     margins_fn = ca.Function("margins", [w, x, p], [g_rep])
     m = int(g_nlp.numel())
@@ -381,7 +431,7 @@ def build(st: Structure) -> Built:
     point_jac, point_hess = _point_derivatives(nlp_fn, n_path, full)
 
     if st.objective == "length":
-        obj = length_objective(shape, x, P["q_f"], P["t_f"], P["length"])
+        obj = length_objective(shape, x, P["q_f"], P["t_f"], P["length"], P["q_0"])
     elif st.objective == "none":
         obj = ca.SX(0)
     else:
@@ -466,6 +516,7 @@ class Attempt:
     solve_time_s: float
     min_slack: float  # min over the NLP rows at the collocation points (>= 0 feasible)
     duals: tuple = ()  # (lam_g, lam_x) at the solution, for warm starts
+    route: int = 0  # index of the pivot (direction of the turn) it was solved with
 
 
 def _initial_separators(built: Built, values: dict, xpath: np.ndarray) -> np.ndarray:
@@ -500,15 +551,43 @@ def _initial_separators(built: Built, values: dict, xpath: np.ndarray) -> np.nda
     return S.ravel(order="F")
 
 
-def initial_guesses(st: Structure, values: dict, n_starts: int) -> list[np.ndarray]:
-    """Path guesses: the straight line, then detours around it in evenly spread directions.
+def orbit_guess(st: Structure, values: dict, samples: int = 41) -> np.ndarray:
+    """Path coefficients of an orbit round the target: the rotation turns along the straight
+    line of the pivot's chart, and the camera centre follows t(w) = c - R(w) d(w), where c is the
+    target's mean centre and d(w) interpolates its camera-frame position between the ends, so
+    the target stays in view; the translation polynomial is its least-squares fit."""
+    shape = st.shape
+    x = np.zeros(shape.size)
+    if shape.n_trans == 0:
+        return x
+    c = np.asarray(values["centers"], float).reshape(3, -1).mean(axis=1)
+    t_f, L = np.asarray(values["t_f"], float).reshape(3), float(values["length"])
+    q_0, q_f, R_p = (ca.DM(np.asarray(values[k], float)) for k in ("q_0", "q_f", "pivot"))
+    R_f = np.array(pose_at(shape, 1.0, ca.DM(x), q_f, ca.DM(t_f), L, q_0, R_p)[0])
+    d0, d1 = c, R_f.T @ (c - t_f)
+    w = np.linspace(0, 1, samples)[1:-1]
+    rows, rhs = [], []
+    for wk in w:
+        R = np.array(pose_at(shape, wk, ca.DM(x), q_f, ca.DM(t_f), L, q_0, R_p)[0])
+        t = c - R @ ((1 - wk) * d0 + wk * d1)
+        # t(w) = w t_f + w (1 - w) L sum_k b_k w^k (vsplan.path): linear in b.
+        rows.append([wk * (1 - wk) * L * wk**k for k in range(shape.n_trans)])
+        rhs.append(t - wk * t_f)
+    b = np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)[0]  # (n_trans, 3)
+    x[3 * shape.n_rot:] = b.reshape(-1)  # column k = b_k, stacked as in PathShape.split
+    return x
+
+
+def initial_guesses(st: Structure, values: dict, n_starts: int, orbit: bool = False) -> list[np.ndarray]:
+    """Path guesses: the straight line, with `orbit` an orbit round the target
+    (``orbit_guess``), then detours around the straight line in evenly spread directions.
 
     A detour puts b_0 = alpha e with e perpendicular to t_f, so that the path bulges by
     alpha L / 4 at mid-path; distinct directions lead IPOPT to distinct local optima
     (over, under, beside an obstacle: DESIGN.md §7).
     """
     shape = st.shape
-    guesses = [np.zeros(shape.size)]
+    guesses = [np.zeros(shape.size)] + ([orbit_guess(st, values)] if orbit else [])
     if n_starts <= 1 or shape.n_trans == 0:
         return guesses
     tf = np.asarray(values["t_f"], float).reshape(3)
@@ -615,8 +694,13 @@ def evaluate_margins(built: Built, pvec: np.ndarray, xpath: np.ndarray, w: np.nd
     return np.array(built.margins_fn.map(w.shape[1])(w, xpath, pvec))
 
 
+def _slack(M: np.ndarray, required: np.ndarray) -> np.ndarray:
+    """M - required, with required per row (n_rows,) or per row and sample (n_rows, n_w)."""
+    return M - (required[:, None] if required.ndim == 1 else required)
+
+
 def _dense_check(rows, required, M: np.ndarray, w: np.ndarray) -> DenseCheck:
-    slack = M - required[:, None]
+    slack = _slack(M, required)
     i, j = np.unravel_index(int(np.argmin(slack)), slack.shape)
     return DenseCheck(int(len(w)), rows[i].name, float(slack[i, j]), float(w[j]),
                       bool(slack[i, j] >= -1e-9))
@@ -624,7 +708,7 @@ def _dense_check(rows, required, M: np.ndarray, w: np.ndarray) -> DenseCheck:
 
 def _violations(rows, required, M: np.ndarray, w: np.ndarray, limit: int = 5) -> list[dict]:
     """The most violated rows (report margin below required) with where they are worst."""
-    slack = M - required[:, None]
+    slack = _slack(M, required)
     worst = slack.min(axis=1)
     out = []
     # Finite shortfalls first: -inf (an entity behind the camera, so no image) says less
@@ -635,7 +719,7 @@ def _violations(rows, required, M: np.ndarray, w: np.ndarray, limit: int = 5) ->
             break
         j = int(np.argmin(slack[i]))
         out.append({"constraint": rows[i].name, "kind": rows[i].kind, "unit": rows[i].unit,
-                    "margin": float(M[i, j]), "required": float(required[i]),
+                    "margin": float(M[i, j]), "required": float(M[i, j] - slack[i, j]),
                     "w": float(w[j])})
     return out
 
@@ -670,23 +754,28 @@ class Plan:
     x: np.ndarray = field(repr=False)
     length: float = 0.0
     duals: tuple = field(default=(), repr=False)  # (lam_g, lam_x) of x, for warm starts
+    pivot: Pivot | None = None  # of the path; None: halfway along the short turn
+    end_margins: dict = field(default_factory=dict)  # mode, ramp, rows relaxed near an end
+    dense_check_time_s: float = 0.0
 
     # -- sampling the solution on any grid ------------------------------------------------------
     def _path(self):
         shape = PathShape(*self.degree)
-        q_f = cayley_from_matrix(self.problem.end.R)
-        return shape, ca.DM(self.x[: shape.size]), ca.DM(q_f), ca.DM(self.problem.end.t)
+        pv = self.pivot or geodesic_pivot(self.problem.end.R)
+        return (shape, ca.DM(self.x[: shape.size]), ca.DM(pv.q_f), ca.DM(self.problem.end.t),
+                ca.DM(pv.q_0), ca.DM(pv.R))
 
     def pose(self, w: float) -> Pose:
         """Planned camera pose at w (in F°)."""
-        shape, x, q_f, t_f = self._path()
-        R, t = pose_at(shape, float(w), x, q_f, t_f, self.length)
+        shape, x, q_f, t_f, q_0, R_p = self._path()
+        R, t = pose_at(shape, float(w), x, q_f, t_f, self.length, q_0, R_p)
         return Pose(np.array(R), np.array(t).reshape(3))
 
     def cayley(self, w: float) -> np.ndarray:
-        shape, x, q_f, _ = self._path()
+        """The path's own Cayley vector q(w), relative to its pivot rotation (R = R_p Cay(q))."""
+        shape, x, q_f, _, q_0, _ = self._path()
         a, _ = shape.split(x)
-        return np.array(cayley_at(float(w), q_f, a)).reshape(3)
+        return np.array(cayley_at(float(w), q_f, a, q_0)).reshape(3)
 
     @property
     def feature_functions(self) -> ca.Function:
@@ -715,18 +804,76 @@ class Plan:
             "collocation": self.collocation, "min_margin": self.min_margin,
             "margins": self.margins,
             "dense_check": self.dense_check.to_dict() if self.dense_check else None,
+            "dense_check_time_s": self.dense_check_time_s,
             "violations": self.violations, "starts": self.starts,
+            "pivot": (self.pivot or geodesic_pivot(self.problem.end.R)).to_dict(),
+            "end_margins": self.end_margins,
         }
 
 
 def _feature_functions(plan: Plan) -> ca.Function:
-    shape, x, q_f, t_f = plan._path()
+    shape, x, q_f, t_f, q_0, R_p = plan._path()
     w = ca.SX.sym("w")
-    R, t = pose_at(shape, w, x, q_f, t_f, plan.length)
+    R, t = pose_at(shape, w, x, q_f, t_f, plan.length, q_0, R_p)
     tgt = plan.problem.target
     C = ca.horzcat(*[ca.mtimes(R.T, ca.DM(c) - t) for c in tgt.centers])
     s = stacked_feature_expr(tgt, [C[:, i] for i in range(C.shape[1])], tgt.radii)
     return ca.Function("planned_features", [w], [s, ca.jacobian(s, w), C])
+
+
+def route_pivots(R_end) -> list[Pivot]:
+    """Pivots of the turns tried: the short way, and from BOTH_WAYS_DEG on also the other way
+    (at 180 deg both are geodesics, and either may be the one that keeps the target in view)."""
+    short = geodesic_pivot(R_end)
+    if np.degrees(rotation_angle(np.asarray(R_end, float))) < BOTH_WAYS_DEG:
+        return [short]
+    return [short, geodesic_pivot(R_end, long_way=True)]
+
+
+class _Clock:
+    """Seconds spent building, solving and checking, summed over everything a plan does."""
+
+    def __init__(self):
+        self.build = self.solve = self.check = 0.0
+
+    def built(self, st: Structure) -> Built:
+        t0 = time.perf_counter()
+        out = build(st)
+        self.build += time.perf_counter() - t0
+        return out
+
+    def solved(self, attempt: Attempt) -> Attempt:
+        self.solve += attempt.solve_time_s
+        return attempt
+
+    def margins(self, built: Built, pvec, xpath, w) -> np.ndarray:
+        t0 = time.perf_counter()
+        out = evaluate_margins(built, pvec, xpath, w)
+        self.check += time.perf_counter() - t0
+        return out
+
+
+def _end_report(rows, required, ends: np.ndarray, mode: str) -> dict:
+    """result.json 'end_margins': the rows whose end value is below the requirement, which the
+    plan requires only up to that value near that end (mode ramp)."""
+    relaxed = []
+    for i, row in enumerate(rows):
+        for j, which in enumerate(("start", "end")):
+            if ends[i, j] < required[i]:
+                relaxed.append({"constraint": row.name, "kind": row.kind, "unit": row.unit,
+                                "end": which, "value": float(ends[i, j]),
+                                "required": float(required[i])})
+    return {"mode": mode, "ramp_width_w": END_RAMP, "relaxed": relaxed}
+
+
+def _end_message(report: dict) -> str:
+    if not report["relaxed"]:
+        return ""
+    v = report["relaxed"][0]
+    more = len(report["relaxed"]) - 1
+    return (f"; near the {v['end']} the requirement ramps from the end pose's own margin "
+            f"({v['constraint']} {v['value']:.3g} {v['unit']}, required {v['required']:.3g}"
+            + (f"; {more} more" if more else "") + f") to the full one by {END_RAMP:g} of w")
 
 
 def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None = None,
@@ -745,100 +892,146 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                          "the visibility constraint (its QPs over the separating-plane "
                          "variables fail); use solver: ipopt")
     dense_w = np.linspace(0.0, 1.0, int(dense_samples or cfg.dense_samples))
-    t_build = time.perf_counter()
-    built = build(st)
-    build_time = time.perf_counter() - t_build
-    values = _param_values(problem, st)
-    pvec = built.params.pack(values)
+    clock = _Clock()
+    built = clock.built(st)
     rows = built.rows
     required = required_margins(rows, cfg.margins)
     degree = (cfg.degree_rotation, cfg.degree_translation)
+    zero = np.zeros(st.shape.size)
+    # The ends are fixed (the same for every pivot): a violation there cannot be repaired by any
+    # path (issue #5). Strict: every requirement; otherwise the hard limits (margin 0: in front,
+    # inside the image, no overlap, no collision), and near an end whose margin is below the
+    # requirement the plan asks only for that margin, ramping to the full one (issue #16).
+    ends = clock.margins(built, built.params.pack(_param_values(problem, st)), zero,
+                         np.array([0.0, 1.0]))
+    strict = cfg.end_margins == "strict"
+    end_report = _end_report(rows, required, ends, cfg.end_margins) if not strict else \
+        {"mode": "strict", "ramp_width_w": 0.0, "relaxed": []}
+    pivots = route_pivots(problem.end.R)
+    values = [_param_values(problem, st, pv, ends) for pv in pivots]
+    pvecs = [built.params.pack(v) for v in values]
+    capped = np.minimum(required[:, None], ends)
+    req_dense = ramped_requirement(required, capped[:, 0], capped[:, 1], dense_w)
+    solves: list[Attempt] = []  # every solve made, for the honest total time
+
+    def solve(b: Built, route: int, x0, s0=None, duals=()) -> Attempt:
+        a = _solve_start(b, pvecs[route], values[route], x0) if s0 is None and not duals else \
+            _solve_once(b, pvecs[route], values[route], x0, s0, duals)
+        a = replace(a, route=route)
+        solves.append(clock.solved(a))
+        return a
 
     def make(success, status, message, best: Attempt | None, M, dense, viol, starts, N):
-        x = best.x if best is not None else np.zeros(st.shape.size)
+        x = best.x if best is not None else zero
         mins = M.min(axis=1) if M is not None else np.full(len(rows), np.nan)
         by_kind = {}
         for row, v in zip(rows, mins):
             by_kind[row.kind] = min(by_kind.get(row.kind, np.inf), float(v))
+        route = best.route if best is not None else 0
         return Plan(
-            success=success, status=status, message=message, solver=st.solver,
-            solver_status=best.solver_status if best else "not_run",
-            iterations=best.iterations if best else 0, build_time_s=build_time,
-            solve_time_s=sum(a.solve_time_s for a in starts.get("_attempts", [])),
+            success=success, status=status, message=message + (_end_message(end_report) if success else ""),
+            solver=st.solver, solver_status=best.solver_status if best else "not_run",
+            iterations=best.iterations if best else 0, build_time_s=clock.build,
+            solve_time_s=clock.solve,
             objective=best.objective if best else float("nan"), degree=degree, collocation=N,
             min_margin=by_kind, margins={r.name: float(v) for r, v in zip(rows, mins)},
-            dense_check=dense, violations=viol,
-            starts={k: v for k, v in starts.items() if k != "_attempts"},
-            problem=problem, x=x, length=float(values["length"]),
+            dense_check=dense, violations=viol, starts=starts,
+            problem=problem, x=x, length=float(values[route]["length"]),
             duals=best.duals if best is not None and len(best.x) == built.n_x else (),
+            pivot=pivots[route], end_margins=end_report, dense_check_time_s=clock.check,
         )
 
-    # The ends are fixed: a violation there cannot be repaired by any path (issue #5).
-    ends = evaluate_margins(built, pvec, np.zeros(st.shape.size), np.array([0.0, 1.0]))
-    end_viol = _violations(rows, required, ends, np.array([0.0, 1.0]))
+    hard = required if strict else np.zeros(len(rows))
+    end_viol = _violations(rows, hard, ends, np.array([0.0, 1.0]), limit=len(rows))
     if end_viol:
-        msg = "boundary pose violates " + describe_violation(end_viol[0])
+        # The worst row of each kind first: a camera inside an obstacle also hides the target.
+        firsts = []
+        for v in end_viol:
+            if all(u["kind"] != v["kind"] for u in firsts):
+                firsts.append(v)
+        end_viol = (firsts + [v for v in end_viol if v not in firsts])[:5]
+        msg = "boundary pose violates " + "; ".join(describe_violation(v) for v in end_viol[:3])
+        if not strict:
+            msg += " (hard limits)"
         return make(False, "infeasible", msg, None, None, None, end_viol, {"tried": 0}, st.collocation)
 
     # The straight line (all coefficients zero) minimises the length objective over all
-    # paths with these ends (linear interpolation minimises the integral of |x'|^2), so when
-    # it passes the dense check it is the optimum and no solve is needed.
-    M = evaluate_margins(built, pvec, np.zeros(st.shape.size), dense_w)
-    dense = _dense_check(rows, required, M, dense_w)
-    if dense.satisfied:
-        q_f, t_f = np.asarray(values["q_f"]), np.asarray(values["t_f"])
-        length_cost = float(q_f @ q_f + t_f @ t_f / float(values["length"]) ** 2)
-        line = Attempt(np.zeros(built.n_x), length_cost if st.objective == "length" else 0.0,
-                       "not_run: straight line feasible (optimal)", True, 0, 0.0, float("nan"))
-        return make(True, "success", "straight line verified densely (optimal, no solve needed)",
-                    line, M, dense, [], {"tried": 0, "straight_line": True}, st.collocation)
+    # paths with these ends (linear interpolation minimises the integral of |q'|^2 in the
+    # pivot's chart), so when it passes the dense check it is the optimum and no solve is needed.
+    for route, v in enumerate(values):
+        M = clock.margins(built, pvecs[route], zero, dense_w)
+        dense = _dense_check(rows, req_dense, M, dense_w)
+        if dense.satisfied:
+            dq = np.asarray(v["q_f"]) - np.asarray(v["q_0"])
+            t_f = np.asarray(v["t_f"])
+            length_cost = float(dq @ dq + t_f @ t_f / float(v["length"]) ** 2)
+            line = Attempt(zero.copy(), length_cost if st.objective == "length" else 0.0,
+                           "not_run: straight line feasible (optimal)", True, 0, 0.0, float("nan"),
+                           route=route)
+            return make(True, "success", "straight line verified densely (optimal, no solve needed)",
+                        line, M, dense, [], {"tried": 0, "straight_line": True}, st.collocation)
 
     n_starts = int(n_starts if n_starts is not None else (cfg.starts if problem.obstacles else 1))
     attempts: list[Attempt] = []
     deadline = time.perf_counter() + cfg.max_cpu_time
-    guesses = initial_guesses(st, values, n_starts)
+    # Large turns also start from an orbit round the target (the straight line of a fly-around
+    # passes through or beside the target with the target out of view, issue #16).
+    orbit = pivots[0].turn_deg >= ORBIT_GUESS_DEG
+    routes = [(k, x0) for k in range(len(pivots))
+              for x0 in initial_guesses(st, values[k], n_starts, orbit)]
     screen = []
     warm = None
     if warm_start is not None and warm_start.success and len(warm_start.x) >= st.shape.size:
         xw = np.asarray(warm_start.x, float)
         same = len(xw) == built.n_x  # same structure: separators and multipliers carry over
-        warm = _solve_once(built, pvec, values, xw[: st.shape.size],
-                           xw[st.shape.size:] if same else None, warm_start.duals if same else ())
+        # The warm plan's direction of turn, if this problem offers it.
+        way = warm_start.pivot.long_way if warm_start.pivot is not None else False
+        k = next((k for k, pv in enumerate(pivots) if pv.long_way == way), 0)
+        warm = solve(built, k, xw[: st.shape.size], xw[st.shape.size:] if same else None,
+                     warm_start.duals if same else ())
     if warm is not None and _converged(warm):
-        attempts, guesses = [warm], [xw[: st.shape.size]]
+        attempts, routes = [warm], [(warm.route, xw[: st.shape.size])]
     else:
-        if len(guesses) > 1:
+        if len(routes) > POLISHED_ROUTES:
             # Route search, coarse to fine: every start is solved on a coarse grid (cheap), and
             # only the best coarse routes are polished on the full grid (DESIGN.md §7, issue #10).
-            coarse = build(replace(st, collocation=min(SCREEN_COLLOCATION, st.collocation)))
-            for x0 in guesses:
+            coarse = clock.built(replace(st, collocation=min(SCREEN_COLLOCATION, st.collocation)))
+            for k, x0 in routes:
                 if screen and time.perf_counter() > deadline:
                     break
-                screen.append(_solve_start(coarse, pvec, values, x0))
-            # Polish from the original guesses of the best routes: re-solving from the coarse
-            # optimum was measured to land in worse local optima (1.85 vs 1.55 on §4.1).
+                screen.append(solve(coarse, k, x0))
+            # Polish from the original guesses of the best routes with obstacles: re-solving
+            # from the coarse optimum was measured to land in worse local optima there (1.85
+            # vs 1.55 on §4.1). Without obstacles (a large turn), from the coarse optimum: the
+            # fly-around took 284-295 iterations from the guesses on the full grid.
             ranked = sorted(range(len(screen)), key=lambda i: (not _converged(screen[i]),
-                                                               screen[i].objective))
-            guesses = [guesses[i] for i in ranked[:POLISHED_ROUTES]]
-        for x0 in guesses:
+                                                               screen[i].objective))[:POLISHED_ROUTES]
+            coarse_x = [screen[i].x[: st.shape.size] if _converged(screen[i]) else None for i in ranked]
+            routes = [routes[i] for i in ranked]
+        else:
+            coarse_x = [None] * len(routes)
+        for (k, x0), xc in zip(routes, coarse_x):
             if attempts and time.perf_counter() > deadline:
                 break
-            attempts.append(_solve_start(built, pvec, values, x0))
+            first, second = (x0, xc) if problem.obstacles or xc is None else (xc, x0)
+            attempts.append(solve(built, k, first))
+            if not _converged(attempts[-1]) and second is not None:
+                attempts[-1] = solve(built, k, second)
     feasible = [a for a in attempts if _converged(a)]
-    routes = [a.objective for a in screen if _converged(a)] or [a.objective for a in feasible]
+    objectives = [a.objective for a in screen if _converged(a)] or [a.objective for a in feasible]
     starts = {"tried": max(len(screen), len(attempts)),
               "converged": sum(map(_converged, screen)) if screen else len(feasible),
               "polished": len(attempts),
-              "objective_min": min(routes) if routes else None,
-              "objective_max": max(routes) if routes else None,
+              "objective_min": min(objectives) if objectives else None,
+              "objective_max": max(objectives) if objectives else None,
               "screen_time_s": sum(a.solve_time_s for a in screen),
               "warm_start": None if warm is None else _converged(warm),
-              "_attempts": ([warm] if warm is not None and not _converged(warm) else []) + screen + attempts}
+              "turns_deg": [pv.turn_deg for pv in pivots]}
     if not feasible:
         best = max(attempts, key=lambda a: a.min_slack)
-        M = evaluate_margins(built, pvec, best.x[: st.shape.size], dense_w)
-        viol = _violations(rows, required, M, dense_w)
-        dense = _dense_check(rows, required, M, dense_w)
+        M = clock.margins(built, pvecs[best.route], best.x[: st.shape.size], dense_w)
+        viol = _violations(rows, req_dense, M, dense_w)
+        dense = _dense_check(rows, req_dense, M, dense_w)
         msg = (f"no feasible path found from {len(attempts)} start(s) (solver: {best.solver_status})"
                + (f"; most violated: {'; '.join(describe_violation(v) for v in viol[:3])}"
                   if viol else ""))
@@ -846,26 +1039,27 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         return make(False, status, msg, best, M, dense, viol, starts, st.collocation)
 
     best = min(feasible, key=lambda a: a.objective)
-    origin = guesses[attempts.index(best)]  # the guess `best` was solved from
+    origin = routes[attempts.index(best)][1]  # the guess `best` was solved from
     N = N_best = st.collocation  # N_best: the grid `best` was solved on
     for refinement in range(cfg.max_refinements + 1):
-        M = evaluate_margins(built, pvec, best.x[: st.shape.size], dense_w)
-        dense = _dense_check(rows, required, M, dense_w)
+        M = clock.margins(built, pvecs[best.route], best.x[: st.shape.size], dense_w)
+        dense = _dense_check(rows, req_dense, M, dense_w)
         if dense.satisfied or refinement == cfg.max_refinements:
             break
         # Dips between collocation points: double the grid and re-solve from the plan found.
         N *= 2
         st = _structure(problem, collocation=N, solver=solver)
-        built = build(st)
+        built = clock.built(st)
         # Re-solve from the plan found and from its original guess: a local optimum that
         # dips between points may be kept by the warm start (seen on a random scene).
-        tries = [_solve_start(built, pvec, values, x0) for x0 in (best.x[: st.shape.size], origin)]
+        tries = [solve(built, best.route, x0) for x0 in (best.x[: st.shape.size], origin)]
         attempts += tries
         tries = [a for a in tries if _converged(a)]
         if not tries:
             break
         best, N_best = min(tries, key=lambda a: a.objective), N
-    viol = _violations(rows, required, M, dense_w)
+    viol = _violations(rows, req_dense, M, dense_w)
+    starts["refinement_solves"] = len(attempts) - starts["polished"]
     if dense.satisfied:
         return make(True, "success", "plan found and verified densely", best, M, dense, viol, starts, N_best)
     msg = f"plan fails the dense check: {describe_violation(viol[0])}" if viol else "dense check failed"
@@ -890,6 +1084,12 @@ def straight_line_margins(problem: Problem, samples: int = 2001) -> tuple[list[d
     return _violations(built.rows, required_margins(built.rows, problem.config.margins), M, w), M
 
 
+def _margin_structure(st: Structure) -> Structure:
+    """Only the entities, obstacles and constraint options shape the margins."""
+    return replace(st, shape=PathShape(1, 1), collocation=1, objective="none",
+                   solver="ipopt", max_iter=0, max_cpu_time=0.0)
+
+
 @lru_cache(maxsize=32)
 def _pose_margins_function(st: Structure) -> tuple[ca.Function, tuple, _Params]:
     """(R, t, p) -> report margins, without building a solver (checks of executed paths)."""
@@ -902,9 +1102,7 @@ def _pose_margins_function(st: Structure) -> tuple[ca.Function, tuple, _Params]:
 def pose_margins(problem: Problem, poses) -> tuple[tuple, np.ndarray, np.ndarray]:
     """(rows, required (n_rows,), margins (n_rows, len(poses))) of camera poses in the
     problem's frame, e.g. an executed trajectory checked against the true scene."""
-    # Only the entities, obstacles and constraint options shape the margins.
-    st = replace(_structure(problem), shape=PathShape(1, 1), collocation=1, objective="none",
-                 solver="ipopt", max_iter=0, max_cpu_time=0.0)
+    st = _margin_structure(_structure(problem))
     fn, rows, params = _pose_margins_function(st)
     pvec = params.pack(_param_values(problem, st))
     n = len(poses)

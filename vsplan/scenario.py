@@ -27,7 +27,7 @@ from . import __version__
 from . import constraints as cons
 from .camera import Camera, check_intrinsics
 from .geometry import (
-    Pose, camera_from_parent, check_rotation, matrix_from_rotvec, rotation_angle, rotvec_from_matrix,
+    Pose, camera_from_parent, check_rotation, matrix_from_rotvec, rotvec_from_matrix,
 )
 from .spec import (
     Array, Choice, Ctx, Field, FieldError, ListOf, Number, Object, String, check, commented_yaml,
@@ -133,6 +133,11 @@ class PlannerConfig:
                                  "g_p), paper (eq 19, not a visibility test), off",
                                  choices=("cone", "paper", "off"))
     visibility: bool = param(True, "obstacles must not hide the target (issue #10)")
+    end_margins: str = param("ramp", "ramp: near an end pose whose margin is below the required "
+                             "one, require only the end's own margin, ramping to the full "
+                             "requirement over 0.1 of w (hard limits hold everywhere); strict: "
+                             "an end pose below a required margin is infeasible",
+                             choices=("ramp", "strict"))
     starts: int = param(8, "number of starts of the multi-start route search", minimum=1)
     dense_samples: int = param(2001, "samples of the dense feasibility check along w", minimum=2)
     max_refinements: int = param(3, "collocation refinements when the dense check fails",
@@ -387,8 +392,6 @@ def _build(data: dict, source: str) -> Scenario:
 
 _POSES = ("initial", "desired")
 _BORDERS = ("left", "right", "top", "bottom")
-# Rotations closer than this to pi have no usable Cayley vector (|q| = tan(theta/2)).
-_MAX_ROTATION = np.pi - 1e-6
 
 
 def _entity_paths(target: Target) -> list[str]:
@@ -476,6 +479,11 @@ class EndMargin:
     @property
     def ok(self) -> bool:
         return self.value > self.required if self.strict else self.value >= self.required
+
+    @property
+    def hard_ok(self) -> bool:
+        """Within the hard limit (margin 0: in front, inside the image, no overlap or contact)."""
+        return self.value > 0 if self.strict else self.value >= 0
 
 
 def _pose_margins(s: Scenario, which: str) -> list[EndMargin]:
@@ -575,8 +583,11 @@ def end_pose_margins(s: Scenario) -> list[EndMargin]:
 
 
 def _check_pose(s: Scenario, which: str) -> None:
+    # With planner.end_margins: ramp the planner starts from an end pose inside a required
+    # margin (the requirement ramps up away from it); only the hard limits are refused.
+    strict = s.planner.end_margins == "strict"
     for margin in _pose_margins(s, which):
-        if not margin.ok:
+        if not (margin.ok if strict else margin.hard_ok):
             raise FieldError(margin.path, margin.problem)
     try:
         check_target_rank(s.target, getattr(s, which))
@@ -588,10 +599,6 @@ def _check_pose(s: Scenario, which: str) -> None:
 def _check_geometry(s: Scenario) -> None:
     _check_parts(s)
     _check_target(s)
-    angle = rotation_angle(s.initial.R.T @ s.desired.R)
-    if angle > _MAX_ROTATION:
-        raise FieldError("poses", f"the rotation from the initial to the desired pose is "
-                         f"{np.degrees(angle):.6g} deg; the Cayley path needs less than 180 deg")
     for which in _POSES:
         _check_pose(s, which)
 
