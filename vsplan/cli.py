@@ -146,7 +146,8 @@ def _job(args, stop_after: str) -> int:
     figures = None if stop_after != "baseline" or args.no_figures else args.figures
     try:
         result = solve(args.file, out, seed=args.seed, progress=print, stop_after=stop_after,
-                       figures=figures, animate=stop_after == "baseline" and args.animate)
+                       figures=figures, animate=stop_after == "baseline" and args.animate,
+                       report=stop_after == "baseline" and not args.no_report)
     except OSError as exc:
         _error(f"vsplan {args.command}: cannot write the results to {out}: {exc}")
         return EXIT_FAILED
@@ -204,6 +205,22 @@ def _cmd_plot(args) -> int:
         _error(f"vsplan plot: cannot write the figures to {Path(args.out) / 'figures'}: {exc}")
         return EXIT_FAILED
     print(f"{Path(args.out) / 'figures'}/: {', '.join(p.name for p in paths)}")
+    return EXIT_OK
+
+
+def _cmd_report(args) -> int:
+    from .plots import OutputsError
+    from .report import ReportError, write_report
+
+    try:
+        path = write_report(args.out)
+    except OutputsError as exc:
+        _error(f"vsplan report: {exc}")
+        return EXIT_INPUT
+    except (ReportError, OSError) as exc:
+        _error(f"vsplan report: cannot write {Path(args.out) / 'report.html'}: {exc}")
+        return EXIT_FAILED
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
     return EXIT_OK
 
 
@@ -369,7 +386,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Validate the scenario, estimate F* in F° from the simulated images, plan "
         "the camera path, follow it with closed-loop IBVS (true K, noise), run plain IBVS as "
         "the baseline, and write OUT/result.json, plan.csv, tracking.csv and baseline.csv "
-        "(each atomically) and the figures in OUT/figures/. One progress line per stage, then "
+        "(each atomically), the figures in OUT/figures/ and the interactive OUT/report.html. "
+        "One progress line per stage, then "
         "a summary table.",
         epilog="Exit codes: 0 success, 1 the job failed (estimation, infeasible plan, solver "
         "or tracking failure; the reason is printed and recorded in result.json), 2 invalid "
@@ -380,6 +398,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="output directory (default: ./out/<scenario name>)")
     p.add_argument("--seed", type=int, default=None, help="noise seed (default: the scenario's)")
     _add_figure_options(p, solve=True)
+    p.add_argument("--no-report", action="store_true",
+                   help="write no OUT/report.html (an earlier one in OUT is removed)")
     p.set_defaults(run=_cmd_solve)
 
     # vsplan plot
@@ -394,6 +414,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("out", metavar="OUT", help="output directory of 'vsplan solve'")
     _add_figure_options(p, solve=False)
     p.set_defaults(run=_cmd_plot)
+
+    # vsplan report
+    p = sub.add_parser(
+        "report", help="write the interactive OUT/report.html from the saved outputs",
+        description="Write OUT/report.html from OUT/result.json, plan.csv, tracking.csv and "
+        "baseline.csv alone: one offline HTML file (plotly.js embedded, no network request) "
+        "with the 3-D scene to turn around, a time slider moving the camera along the "
+        "executed path with its image, the margins along w and t, and the summary. Needs "
+        "plotly: pip install 'vsplan[report]'.",
+        epilog="Exit codes: 0 written, 1 cannot write (or plotly missing), 2 OUT lacks the "
+        "saved outputs.",
+    )
+    p.add_argument("out", metavar="OUT", help="output directory of 'vsplan solve'")
+    p.set_defaults(run=_cmd_report)
 
     # vsplan plan
     p = sub.add_parser(

@@ -142,14 +142,15 @@ def _run_line(run) -> str:
 
 def solve(scenario, out_dir=None, seed: int | None = None,
           progress: Callable[[str], None] | None = print, *, stop_after: str = "baseline",
-          figures: str | None = None, animate: bool = False) -> Result:
+          figures: str | None = None, animate: bool = False, report: bool = False) -> Result:
     """Run the whole job on a scenario (path or Scenario); write OUT if out_dir is given.
 
     seed: None for the scenario's seed. progress: called with one line per stage (None for
     silence). stop_after: 'plan' runs estimation and planning only (`vsplan plan`).
     figures: None, or png | pdf | svg to draw OUT/figures/ from the written files
     (vsplan.plots.write_figures; animate adds the GIFs); figures of an earlier run in OUT are
-    removed either way. A plotting error is printed, never changes the result.
+    removed either way. report: also write OUT/report.html (vsplan.report; an earlier one is
+    removed either way). A plotting error is printed, never changes the result.
     Returns the Result (also when the job failed); raises ScenarioError for invalid input.
     """
     if stop_after not in ("plan", "baseline"):
@@ -231,6 +232,12 @@ def solve(scenario, out_dir=None, seed: int | None = None,
             # a plotting error is printed and kept in result.errors (result.json is written)
             stage("figures", lambda: write_figures(out_dir, figures, animate),
                   lambda paths: f"{Path(out_dir) / 'figures'}/: {len(paths)} files")
+        from .report import REPORT_NAME, write_report
+
+        (Path(out_dir) / REPORT_NAME).unlink(missing_ok=True)  # it would show an earlier run
+        if report:
+            stage("report", lambda: write_report(out_dir),
+                  lambda path: f"{path} ({path.stat().st_size / 1e6:.1f} MB)")
         timings["total_s"] = time.perf_counter() - t_all
     else:
         timings["total_s"] = time.perf_counter() - t_all

@@ -224,43 +224,49 @@ def _num(v, unit: str = "") -> str:
     return f"{float(v):.3g}{unit}"
 
 
-def summary_table(result: Result) -> str:
-    """The final summary of `vsplan solve`: status, pose errors, minimum margins per stage."""
-    sc = result.scenario
-    u = sc.units
-    lines = [f"status: {result.status}" + (f" ({result.reason})" if result.reason else "")]
-    est = result.estimate
+def summary_rows(d: dict) -> tuple[list[str], list[list[str]], list[str]]:
+    """(head lines, table rows (the first is the header), violation notes) of a result.json dict.
+
+    The one summary of a job: `vsplan solve` prints it (summary_table), report.html shows it.
+    """
+    from .servo import describe_event
+
+    u = (d.get("scenario") or {}).get("units", "")
+    head = [f"status: {d['status']}" + (f" ({d['reason']})" if d.get("reason") else "")]
+    est = d.get("estimation")
     if est is not None:
-        lines.append(f"estimate of F* in F°: rotation error {_num(est.rotation_error_deg)} deg, "
-                     f"translation error {_num(est.translation_error)} {u}")
-    runs = [("plan", result.plan.min_margin if result.plan is not None else None)]
-    for name, ex in (("execution", result.tracking), ("baseline", result.baseline)):
-        runs.append((name, ex.min_margin() if ex is not None else None))
-    kinds = list(dict.fromkeys(k for _, mm in runs if mm for k in mm))
+        head.append(f"estimate of F* in F°: rotation error {_num(est.get('rotation_error_deg'))} "
+                    f"deg, translation error {_num(est.get('translation_error'))} {u}")
+    plan = d.get("plan")
+    execs = [("execution", d.get("tracking")), ("baseline", d.get("baseline"))]
+    runs = [("plan", plan)] + execs
+    mins = [(name, (sec or {}).get("min_margin") or None) for name, sec in runs]
+    kinds = list(dict.fromkeys(k for _, mm in mins if mm for k in mm))
     units = {"depth": u, "fov": "px", "occlusion": "deg", "collision": u, "visibility": u}
-    width = 22
-    lines.append(f"{'min margin':<{width}}" + "".join(f"{name:>12}" for name, _ in runs))
+    rows = [["min margin"] + [name for name, _ in runs]]
     for kind in kinds:
-        label = f"{kind} ({units.get(kind, '')})"
-        lines.append(f"{label:<{width}}" + "".join(
-            f"{_num(mm.get(kind)) if mm else '-':>12}" for _, mm in runs))
-    execs = [("execution", result.tracking), ("baseline", result.baseline)]
-    row_t, row_r, row_v = "final translation", "final rotation (deg)", "violations"
-    cells_t, cells_r, cells_v = ["-"], ["-"], [str(len(result.plan.violations))
-                                               if result.plan is not None else "-"]
+        rows.append([f"{kind} ({units.get(kind, '')})"]
+                    + [_num(mm.get(kind)) if mm else "-" for _, mm in mins])
+    row_t, row_r = ["final translation", "-"], ["final rotation (deg)", "-"]
+    row_v = ["violations", str(len(plan.get("violations") or [])) if plan is not None else "-"]
     for _, ex in execs:
         if ex is None:
-            cells_t.append("-"); cells_r.append("-"); cells_v.append("-")
+            row_t.append("-"); row_r.append("-"); row_v.append("-")
             continue
-        rel = ex.final_translation_error / ex.initial_distance if ex.initial_distance > 0 else None
-        cells_t.append(f"{_num(100 * rel if rel is not None else None)} %")
-        cells_r.append(_num(ex.final_rotation_error_deg))
-        cells_v.append(str(len(ex.violations)) + ("" if ex.success else " (failed)"))
-    for label, cells in ((row_t, cells_t), (row_r, cells_r), (row_v, cells_v)):
-        lines.append(f"{label:<{width}}" + "".join(f"{c:>12}" for c in cells))
-    for name, ex in execs:
-        if ex is not None:
-            from .servo import describe_event
-            for v in ex.violations[:5]:
-                lines.append(f"  {name} violation: {describe_event(v, u)}")
-    return "\n".join(lines)
+        rel = ex.get("final_translation_error_relative")
+        row_t.append(f"{_num(100 * rel if rel is not None else None)} %")
+        row_r.append(_num(ex.get("final_rotation_error_deg")))
+        row_v.append(str(len(ex.get("violations") or [])) + ("" if ex.get("success") else
+                                                             " (failed)"))
+    rows += [row_t, row_r, row_v]
+    notes = [f"{name} violation: {describe_event(v, u)}"
+             for name, ex in execs if ex is not None for v in (ex.get("violations") or [])[:5]]
+    return head, rows, notes
+
+
+def summary_table(result: Result) -> str:
+    """The final summary of `vsplan solve`: status, pose errors, minimum margins per stage."""
+    head, rows, notes = summary_rows(result.to_dict())
+    width = 22
+    lines = head + [f"{r[0]:<{width}}" + "".join(f"{c:>12}" for c in r[1:]) for r in rows]
+    return "\n".join(lines + [f"  {n}" for n in notes])

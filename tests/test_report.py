@@ -1,0 +1,291 @@
+"""The interactive report (issue #19): OUT/report.html, checked in a real browser.
+
+The two paper scenes are solved once each through the command line (no figures). Without a
+browser: the file is one self-contained page within the size budget, written atomically, by
+`vsplan solve` (not with --no-report) and by `vsplan report OUT` from the saved files alone;
+bad OUT exits 2, a missing plotly exits 1 naming the fix; display thinning keeps each curve's
+extremes; every trace is valid for plotly's schema. In headless Chromium (Playwright, the
+system browser): no console error and no request but the file itself; the 3-D plot has one
+trace per entity, obstacle and camera path; the slider's end puts the camera marker at the
+last row of tracking.csv (read here with the csv module) and the image panel's sphere
+outlines at the ray-cast silhouette extremes (tests/oracles.py) of that pose, points at their
+pinhole projections. The screenshot goes to VSPLAN_SCREENSHOT when set (docs/report.png).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import json
+import os
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from oracles import project_point_pixel, sphere_pixel_extremes
+from vsplan import report
+from vsplan.cli import main
+from vsplan.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENES = {"three": ROOT / "scenarios" / "paper_three_spheres.yaml",
+          "obstacle": ROOT / "scenarios" / "paper_sphere_points_obstacle.yaml"}
+DATA_FILES = ("result.json", "plan.csv", "tracking.csv", "baseline.csv")
+BUDGET_BYTES = 6_000_000
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                  "--no-first-run", "--disable-background-networking",
+                  "--disable-component-update", "--disable-sync"]
+HOW_TO_GET_CHROMIUM = ("no Chromium found (looked for $VSPLAN_CHROMIUM, chromium, "
+                       "chromium-browser, google-chrome); install it with "
+                       "'sudo apt-get install chromium' (Debian) or set VSPLAN_CHROMIUM=/path")
+
+
+def _run(argv: list[str]) -> tuple[int, str, str]:
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(argv)
+    return code, out.getvalue(), err.getvalue()
+
+
+@pytest.fixture(scope="module")
+def solved_all(tmp_path_factory):
+    out = {}
+    for name, path in SCENES.items():
+        d = tmp_path_factory.mktemp(name)
+        code, stdout, stderr = _run(["solve", str(path), "-o", str(d), "--no-figures"])
+        assert code == 0, stderr
+        out[name] = {"name": name, "out": d, "stdout": stdout, "scenario": load_scenario(path)}
+    return out
+
+
+@pytest.fixture(scope="module", params=sorted(SCENES))
+def solved(request, solved_all):
+    return solved_all[request.param]
+
+
+def _copy_data(src: Path, dst: Path) -> Path:
+    dst.mkdir(parents=True, exist_ok=True)
+    for name in DATA_FILES:
+        shutil.copyfile(src / name, dst / name)
+    return dst
+
+
+# --- without a browser ---------------------------------------------------------------------------
+
+def test_solve_writes_one_self_contained_report_within_budget(solved):
+    path = solved["out"] / "report.html"
+    assert "report" in solved["stdout"] and path.is_file()
+    assert path.stat().st_size <= BUDGET_BYTES
+    text = path.read_text(encoding="utf-8")
+    assert text.startswith("<!DOCTYPE html>") and text.rstrip().endswith("</html>")
+    assert "<script src" not in text and "<link" not in text  # nothing fetched from elsewhere
+    assert not [p.name for p in solved["out"].iterdir() if p.name.startswith(".")]  # no temp
+
+
+def test_report_command_rewrites_it_from_the_saved_files_alone(solved, tmp_path):
+    copy = _copy_data(solved["out"], tmp_path / "moved")
+    js = json.loads((copy / "result.json").read_text())
+    js["scenario"]["file"] = str(tmp_path / "gone.yaml")  # the scenario file is not needed
+    (copy / "result.json").write_text(json.dumps(js))
+    code, stdout, stderr = _run(["report", str(copy)])
+    assert code == 0, stderr
+    assert (copy / "report.html").read_bytes() == (solved["out"] / "report.html").read_bytes()
+
+
+def test_no_report_removes_an_earlier_one(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "report.html").write_text("stale")
+    code, _, stderr = _run(["solve", str(SCENES["three"]), "-o", str(out), "--no-figures",
+                            "--no-report"])
+    assert code == 0, stderr
+    assert not (out / "report.html").exists()  # it would show another run
+
+
+@pytest.mark.parametrize("case", ["no_dir", "empty", "bad_json"])
+def test_report_without_usable_outputs_exits_2_with_one_line(case, tmp_path):
+    d = tmp_path / "out"
+    if case != "no_dir":
+        d.mkdir()
+    if case == "bad_json":
+        (d / "result.json").write_text("{not json")
+    code, stdout, stderr = _run(["report", str(d)])
+    assert code == 2 and stdout == ""
+    assert len(stderr.strip().splitlines()) == 1 and stderr.startswith("vsplan report: ")
+    assert not (d / "report.html").exists()
+
+
+def test_missing_plotly_exits_1_naming_the_fix(solved, tmp_path, monkeypatch):
+    copy = _copy_data(solved["out"], tmp_path / "copy")
+    monkeypatch.setitem(sys.modules, "plotly.offline", None)  # import plotly.offline fails
+    code, _, stderr = _run(["report", str(copy)])
+    assert code == 1 and "pip install 'vsplan[report]'" in stderr
+    assert len(stderr.strip().splitlines()) == 1 and not (copy / "report.html").exists()
+
+
+def test_display_thinning_keeps_ends_kept_steps_and_every_bucket_extreme():
+    rng = np.random.default_rng(0)
+    y = np.cumsum(rng.normal(size=20000))
+    y[12345] = -1e3  # a one-sample dip must survive
+    idx = report.display_indices(len(y), 1500, keep=[777], series=[y])
+    assert len(idx) <= 1500 + 2 and np.all(np.diff(idx) > 0)
+    assert {0, len(y) - 1, 777, 12345} <= set(idx.tolist())
+    assert y[idx].min() == y.min() and y[idx].max() == y.max()
+    assert np.array_equal(report.display_indices(10, 1500), np.arange(10))
+
+
+def test_every_trace_is_valid_for_plotlys_schema(solved):
+    import plotly.graph_objects as go
+
+    o = report.load_outputs(solved["out"])
+    for fig in (report.scene_figure(o), report.image_figure(o), report.margins_figure(o)):
+        go.Figure(data=fig["data"], layout=fig["layout"])  # raises on an unknown property
+
+
+# --- in a browser ------------------------------------------------------------------------------
+
+def _chromium() -> str | None:
+    for c in (os.environ.get("VSPLAN_CHROMIUM"), "chromium", "chromium-browser",
+              "google-chrome"):
+        if c and shutil.which(c):
+            return shutil.which(c)
+    return None
+
+
+@pytest.fixture(scope="module")
+def browser(tmp_path_factory):
+    exe = _chromium()
+    if exe is None:
+        if os.environ.get("CI") == "true":  # .ci/run installs it: a skip there hides a failure
+            pytest.fail(HOW_TO_GET_CHROMIUM)
+        pytest.skip(HOW_TO_GET_CHROMIUM)
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        ctx = p.chromium.launch_persistent_context(
+            str(tmp_path_factory.mktemp("chromium-profile")), executable_path=exe,
+            args=CHROMIUM_FLAGS, headless=True, viewport={"width": 1400, "height": 1000})
+        yield ctx
+        ctx.close()
+
+
+def _open(browser, html_path: Path) -> dict:
+    """Load a report; collect console errors, page errors and every request made."""
+    page = browser.new_page()
+    log = {"page": page, "errors": [], "requests": []}
+    page.on("console", lambda m: m.type == "error" and log["errors"].append(m.text))
+    page.on("pageerror", lambda e: log["errors"].append(str(e)))
+    page.on("request", lambda r: log["requests"].append(r.url))
+    page.goto(html_path.as_uri())
+    page.wait_for_function("window.vsplanReady === true", timeout=120_000)
+    return log
+
+
+@pytest.fixture(scope="module")
+def loaded(browser, solved):
+    log = _open(browser, solved["out"] / "report.html")
+    yield {**log, **solved}
+    log["page"].close()
+
+
+def _traces(page, div: str) -> list[dict]:
+    return page.evaluate(f"""() => document.getElementById('{div}').data.map(t => ({{
+        name: t.name, meta: t.meta || {{}}, x: Array.from(t.x || []), y: Array.from(t.y || []),
+        z: Array.from(t.z || [])}}))""")
+
+
+def _last_row(path: Path) -> dict:
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    return {k: float(v) for k, v in rows[-1].items() if k != "phase"}
+
+
+def test_page_makes_no_request_and_logs_no_error(loaded):
+    assert loaded["errors"] == []
+    assert loaded["requests"] == [(loaded["out"] / "report.html").as_uri()]
+
+
+def test_scene_has_one_trace_per_entity_obstacle_and_path(loaded):
+    sc = loaded["scenario"]
+    traces = _traces(loaded["page"], "vsplan-scene")
+    ids = {role: [t["meta"].get("id") for t in traces if t["meta"].get("role") == role]
+           for role in ("entity", "obstacle", "path")}
+    assert ids["entity"] == sc.target.labels
+    assert len(ids["obstacle"]) == len(sc.obstacles) == len(set(ids["obstacle"]))
+    assert sorted(ids["path"]) == ["baseline", "plan", "tracking"]
+
+
+def test_screenshot_mid_run(loaded, tmp_path):
+    page = loaded["page"]
+    page.evaluate("""() => { const s = document.getElementById('vsplan-slider');
+        s.value = Math.round(0.3 * s.max); s.dispatchEvent(new Event('input')); }""")
+    page.wait_for_timeout(500)
+    shot = tmp_path / "report.png"
+    page.screenshot(path=str(shot), full_page=True)
+    from PIL import Image
+
+    with Image.open(shot) as im:
+        rgb = np.asarray(im.convert("RGB"), dtype=float)
+    box = page.evaluate("""() => { const r = document.getElementById('vsplan-scene')
+        .getBoundingClientRect(); return [r.left, r.top, r.right, r.bottom].map(Math.round); }""")
+    scene = rgb[box[1]:box[3], box[0]:box[2]]
+    assert np.any(scene < 200, axis=2).mean() > 0.01  # the WebGL scene was drawn
+    target = os.environ.get("VSPLAN_SCREENSHOT")
+    if target and loaded["name"] == "obstacle":
+        shutil.copyfile(shot, target)
+
+
+def test_slider_end_shows_the_last_tracking_row_and_its_exact_image(loaded, record_error):
+    page, sc = loaded["page"], loaded["scenario"]
+    page.locator("#vsplan-slider").press("End")  # the keyboard, as a reader would
+    page.wait_for_timeout(300)
+    row = _last_row(loaded["out"] / "tracking.csv")
+    t = np.array([row["tx"], row["ty"], row["tz"]])
+    R = np.array([[row[f"r{i}{j}"] for j in (1, 2, 3)] for i in (1, 2, 3)])
+    cam = [tr for tr in _traces(page, "vsplan-scene") if tr["meta"].get("role") == "camera"]
+    assert len(cam) == 1
+    marker = np.array([cam[0]["x"][0], cam[0]["y"][0], cam[0]["z"][0]])
+    assert np.max(np.abs(marker - t)) <= 1e-6, (marker, t)
+    label = page.locator("#vsplan-time").text_content()
+    assert f"t = {row['t']:.2f} s" in label
+    image = {tr["meta"]["id"]: tr for tr in _traces(page, "vsplan-image")
+             if tr["meta"].get("role") == "image-entity"}
+    assert list(image) == sc.target.labels
+    K = sc.camera.K
+    for lab, e in zip(sc.target.labels, sc.target.entities):
+        C = R.T @ (np.asarray(e.center, float) - t)  # the entity in the camera frame
+        u, v = np.array(image[lab]["x"], float), np.array(image[lab]["y"], float)
+        if e.radius > 0:
+            ext = sphere_pixel_extremes(K, C[None], [e.radius])[0]
+            err = np.max(np.abs([u.min() - ext[0], u.max() - ext[1], v.min() - ext[2],
+                                 v.max() - ext[3]]))
+            record_error("report sphere outline vs ray-cast extremes (px)", err)
+        else:
+            err = float(np.max(np.abs(np.array([u[0], v[0]]) - project_point_pixel(K, C))))
+            record_error("report point vs pinhole projection (px)", err)
+        assert err <= 0.5, (lab, err)
+
+
+def test_failed_job_report_shows_what_it_has(browser, solved_all, tmp_path):
+    # as `vsplan solve` leaves an infeasible job: no plan.csv, no tracking.csv
+    copy = _copy_data(solved_all["three"]["out"], tmp_path / "failed")
+    js = json.loads((copy / "result.json").read_text())
+    js.update(status="infeasible", plan=None, tracking=None, files=["baseline.csv", "result.json"])
+    (copy / "result.json").write_text(json.dumps(js))
+    (copy / "plan.csv").unlink()
+    (copy / "tracking.csv").unlink()
+    code, _, stderr = _run(["report", str(copy)])
+    assert code == 0, stderr
+    log = _open(browser, copy / "report.html")
+    try:
+        assert log["errors"] == []
+        paths = [t["meta"].get("id") for t in _traces(log["page"], "vsplan-scene")
+                 if t["meta"].get("role") == "path"]
+        assert paths == ["baseline"]
+        assert not log["page"].locator("#vsplan-slider").is_visible()
+    finally:
+        log["page"].close()
