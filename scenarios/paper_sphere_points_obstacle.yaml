@@ -1,4 +1,4 @@
-# Shen & Chesi 2012, Sec. 4.1, as DESIGN.md §6 states it. World frame = F* (the desired camera).
+# Shen & Chesi 2012, Sec. 4.1, as docs/design.md §6 states it. World frame = F* (the desired camera).
 name: paper-sphere-points-obstacle
 description: >-
   Shen & Chesi 2012, Sec. 4.1: one sphere (r = 3 at [0, 0, 20]) and two points with an obstacle.

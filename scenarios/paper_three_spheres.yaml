@@ -1,4 +1,4 @@
-# Shen & Chesi 2012, Sec. 4.2, as DESIGN.md §6 states it. World frame = F* (the desired camera).
+# Shen & Chesi 2012, Sec. 4.2, as docs/design.md §6 states it. World frame = F* (the desired camera).
 name: paper-three-spheres
 description: >-
   Shen & Chesi 2012, Sec. 4.2: occlusion avoidance among three spheres of radius 2 at

@@ -4,7 +4,7 @@ description: >-
   the line through their centres free; the points fix it). The camera starts above and to the
   left, level with the far side of the target, rotated by 123 deg. On the straight line points
   pass behind the spheres and the target leaves the bottom of the image; with
-  point_occlusion = cone every point/sphere pair is tested exactly (MATH.md §3). World frame = F*.
+  point_occlusion = cone every point/sphere pair is tested exactly (docs/math.md §3). World frame = F*.
 units: mm
 seed: 3
 camera:

@@ -826,7 +826,7 @@ def main(argv=None) -> int:
             print(f"... options {f}", file=sys.stderr, flush=True)
             spec = {"scene": {"file": f}, "repeats": 1 if quick else 3}
             r = run_case("options", spec, limit)
-            # One thread for OpenMP/BLAS (DESIGN.md §7 measured 25-35 % faster): the baseline row.
+            # One thread for OpenMP/BLAS (docs/design.md §7 measured 25-35 % faster): the baseline row.
             r1 = run_case("options", {**spec, "only_baseline": True}, limit, env={"OMP_NUM_THREADS": "1"})
             if "rows" in r1 and r1["rows"]:
                 r["omp1"] = r1["rows"][0]

@@ -153,7 +153,7 @@ def main(argv=None) -> int:
              "(b) view at F°, (c) view at F*, (d) planned/executed image trajectories, (e) "
              "plain-IBVS image trajectories; for §4.1 the two 3-D views are put in Fig. 5 and "
              "the five image panels in Fig. 6, by analogy. The geometry the paper leaves out "
-             "(points, obstacle, true K) is DESIGN.md §6's choice.", "",
+             "(points, obstacle, true K) is docs/design.md §6's choice.", "",
              "Colours: one per target entity in every figure; red only for violations and "
              "required margins; black/grey for camera paths and obstacles. Images: pixel (0, 0) "
              "top-left, v down.", ""]

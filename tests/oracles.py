@@ -4,7 +4,7 @@ Nothing in this module imports vsplan. Each oracle re-derives what it needs from
 principles (a ray through a pixel centre, the ray/sphere quadratic, the matrix exponential of
 a twist, plain perspective division), so a test that compares vsplan with an oracle compares
 two independent derivations, never the code with itself. Conventions are those of
-DESIGN.md §3 and vsplan/camera.py:
+docs/design.md §3 and vsplan/camera.py:
 
 * camera frame x right, y down, z forward; normalized coordinates (x, y) = (X/Z, Y/Z);
 * K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]], pixel = K . normalized;
@@ -13,7 +13,7 @@ DESIGN.md §3 and vsplan/camera.py:
 * a twist (v, w) is the camera velocity in the camera frame, translation first; a static point
   moves in the camera frame as dP/dt = -v - w x P;
 * moments are those of eqs (5)-(6) with I = 1 on the silhouette, in normalized coordinates:
-  n_ij = mu_ij / area and the ellipse matrix M = 4 n (MATH.md §1).
+  n_ij = mu_ij / area and the ellipse matrix M = 4 n (docs/math.md §1).
 
 Oracles, cheapest first for each need:
 
@@ -26,7 +26,7 @@ Oracles, cheapest first for each need:
   under a camera twist (scipy's matrix exponential of the 4x4 twist) and central finite
   differences with Richardson extrapolation, giving interaction-matrix oracles;
 * ``point_interaction_closed_form``, ``sphere_interaction_closed_form``: the closed forms of
-  MATH.md §7 transcribed literally (a second derivation, fed with oracle moments);
+  docs/math.md §7 transcribed literally (a second derivation, fed with oracle moments);
 * ``sphere_pixel_extremes``: exact pixel extremes of a sphere's image from its limb (tangent)
   circle, dense sampling + bracket refinement, vectorised over many spheres.
 """
@@ -70,7 +70,7 @@ class Moments(NamedTuple):
 
     @property
     def M(self) -> np.ndarray:
-        """Ellipse matrix M = 4 n (MATH.md §1): the silhouette is (p-c)^T M^-1 (p-c) <= 1."""
+        """Ellipse matrix M = 4 n (docs/math.md §1): the silhouette is (p-c)^T M^-1 (p-c) <= 1."""
         return 4.0 * np.array([[self.n20, self.n11], [self.n11, self.n02]])
 
     def axes(self) -> tuple[float, float, float]:
@@ -81,7 +81,7 @@ class Moments(NamedTuple):
 
     @property
     def s3(self) -> float:
-        """Size feature s3 = (A^2 + B^2)/2 = (M20 + M02)/2 (MATH.md §1)."""
+        """Size feature s3 = (A^2 + B^2)/2 = (M20 + M02)/2 (docs/math.md §1)."""
         return float(2.0 * (self.n20 + self.n02))
 
     def ellipse(self) -> np.ndarray:
@@ -286,10 +286,10 @@ def numeric_interaction(
     return np.column_stack(cols)
 
 
-# --- closed forms of MATH.md §7 (a second derivation) -----------------------------------------
+# --- closed forms of docs/math.md §7 (a second derivation) -----------------------------------------
 
 def point_interaction_closed_form(P) -> np.ndarray:
-    """(2, 6) point interaction matrix of MATH.md §7, normalized coordinates."""
+    """(2, 6) point interaction matrix of docs/math.md §7, normalized coordinates."""
     X, Y, Z = np.asarray(P, dtype=float)
     x, y = X / Z, Y / Z
     return np.array([
@@ -301,7 +301,7 @@ def point_interaction_closed_form(P) -> np.ndarray:
 def sphere_interaction_closed_form(center, radius, moments: Moments | None = None) -> np.ndarray:
     """(3, 6) interaction matrix of [xc, yc, s3]: Chaumette's ellipse rows with mu := M = 4n.
 
-    MATH.md §7: the limb plane is 1/Z = aX + bY + c with (a, b, c) = o / (|o|^2 - r^2); the
+    docs/math.md §7: the limb plane is 1/Z = aX + bY + c with (a, b, c) = o / (|o|^2 - r^2); the
     centroid rows are the ellipse matrix of Chaumette (2004) with its 4 n_ij written as M_ij,
     and L_s3 = (L_M20 + L_M02)/2 with the rows printed there. The moments default to the
     quadrature oracle ``silhouette_moments``, so nothing here uses vsplan's formulas.

@@ -8,7 +8,7 @@ Two parts:
   distances, dense sampling of box surfaces, a slab test for segments against boxes, and the
   separating-plane clearance solved by SciPy's SLSQP. A plan is judged by these alone, so a
   test built on them does not compare ``vsplan.constraints`` with itself.
-* **Scenes** (``vsplan`` dataclasses, no formulas): the paper's two scenes of DESIGN.md §6 and
+* **Scenes** (``vsplan`` dataclasses, no formulas): the paper's two scenes of docs/design.md §6 and
   seeded random scenes. The YAML files in ``scenarios/`` are used when they and
   ``vsplan.scenario.load_scenario`` exist, else the scenes are built here.
 
@@ -330,7 +330,7 @@ def check_image(K, width: int, height: int, sphere_centers, sphere_radii, points
 def cayley_straight_line(R_end, t_end, w) -> tuple[np.ndarray, np.ndarray]:
     """Pose at w of the straight line q(w) = w q_f, t(w) = w t_f (via SciPy's rotations).
 
-    q = tan(theta/2) u (MATH.md §6), so R(w q_f) is the rotation about u by 2 atan(w tan(theta/2)).
+    q = tan(theta/2) u (docs/math.md §6), so R(w q_f) is the rotation about u by 2 atan(w tan(theta/2)).
     """
     rv = Rotation.from_matrix(np.asarray(R_end, float)).as_rotvec()
     theta = np.linalg.norm(rv)
@@ -368,11 +368,11 @@ def rotation_from_rotvec(rv) -> np.ndarray:
 
 
 # ==============================================================================================
-# Scenes (vsplan dataclasses; DESIGN.md §6)
+# Scenes (vsplan dataclasses; docs/design.md §6)
 # ==============================================================================================
 
 def paper_three_spheres(**planner):
-    """Sec. 4.2 of the paper with DESIGN.md §6's choices: three spheres r = 2, world = F*."""
+    """Sec. 4.2 of the paper with docs/design.md §6's choices: three spheres r = 2, world = F*."""
     from vsplan.geometry import Pose
     from vsplan.scenario import CameraSpec, Noise, PlannerConfig, Scenario
     from vsplan.target import Sphere, Target
@@ -387,7 +387,7 @@ def paper_three_spheres(**planner):
 
 
 def paper_sphere_points_obstacle(**planner):
-    """Sec. 4.1 with DESIGN.md §6's choices: sphere r = 3, two points, a box obstacle."""
+    """Sec. 4.1 with docs/design.md §6's choices: sphere r = 3, two points, a box obstacle."""
     from vsplan.geometry import Pose
     from vsplan.scenario import BoxObstacle, CameraSpec, Noise, PlannerConfig, Scenario
     from vsplan.target import Point, Sphere, Target

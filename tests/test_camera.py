@@ -57,7 +57,7 @@ def test_pixel_extremes_oracle_bounds_sphere_surface(name):
 
 
 def test_pixel_extremes_oracle_matches_tangent_plane_extremes_zero_skew(record_error):
-    """MATH.md §2: with zero skew, X_max/min = (x0 z0 +- r sqrt(x0^2 + D)) / D (and Y)."""
+    """docs/math.md §2: with zero skew, X_max/min = (x0 z0 +- r sqrt(x0^2 + D)) / D (and Y)."""
     K = KS["fx!=fy, cx!=w/2"]
     rng = np.random.default_rng(11)
     r = rng.uniform(0.5, 3.0, 200)
@@ -70,7 +70,7 @@ def test_pixel_extremes_oracle_matches_tangent_plane_extremes_zero_skew(record_e
     ref = np.column_stack([K[0, 2] + K[0, 0] * x_lo, K[0, 2] + K[0, 0] * x_hi,
                            K[1, 2] + K[1, 1] * y_lo, K[1, 2] + K[1, 1] * y_hi])
     err = np.max(np.abs(ext - ref))
-    record_error("limb-circle extremes vs MATH.md §2 closed form (px)", err)
+    record_error("limb-circle extremes vs docs/math.md §2 closed form (px)", err)
     assert err < 1e-7
 
 
@@ -136,7 +136,7 @@ def test_sphere_tangent_to_a_frustum_plane_touches_the_border(name, record_error
 
 
 def test_frustum_planes_imply_sphere_in_front():
-    """MATH.md §2: the four plane tests never all hold for z0 <= r."""
+    """docs/math.md §2: the four plane tests never all hold for z0 <= r."""
     K = KS["skew"]
     N = frustum_planes(K, WIDTH, HEIGHT)
     rng = np.random.default_rng(14)

@@ -1,9 +1,9 @@
-"""vsplan.constraints against independent oracles (MATH.md "How verified"):
+"""vsplan.constraints against independent oracles (docs/math.md "How verified"):
 
 * field of view: exact pixel extremes of the limb circle (oracles.sphere_pixel_extremes) and
   plain perspective division for points;
 * occlusion: ray-cast silhouettes (shared pixels) for sphere pairs, the segment/ball distance
-  for point/sphere (MATH.md §3's exact rule), and MATH.md's counterexamples to eqs (19), (23);
+  for point/sphere (docs/math.md §3's exact rule), and docs/math.md's counterexamples to eqs (19), (23);
 * obstacles: brute-force sampling of rotated box surfaces, and the separating-plane clearance
   solved by SciPy (tests/plan_oracle.py).
 """
@@ -183,7 +183,7 @@ def random_sphere_pairs(rng, n):
 
 
 def test_cone_separation_agrees_with_ray_cast_shared_pixels(record_error):
-    """cone_separation_deg > 0 <=> no pixel is hit by both spheres (MATH.md §4), 0 disagreements.
+    """cone_separation_deg > 0 <=> no pixel is hit by both spheres (docs/math.md §4), 0 disagreements.
 
     Cases within 1 deg of tangency (a few pixels at f = 300) are skipped.
     """
@@ -244,7 +244,7 @@ def test_cone_margin_nlp_sign_and_zero_match_the_separation():
 
 
 def test_paper_eq23_counterexample_is_caught_by_the_cones():
-    """MATH.md §4: eq (23) says 'no occlusion' (+0.031) while the cones overlap by 2.69 deg."""
+    """docs/math.md §4: eq (23) says 'no occlusion' (+0.031) while the cones overlap by 2.69 deg."""
     o1, r1 = np.array([2.1, -1.0, 2.0]), 0.85
     o2, r2 = np.array([1.0, 1.0, 2.1]), 1.4
     sep = float(SEP(o1, r1, o2, r2))
@@ -261,7 +261,7 @@ def test_paper_eq23_counterexample_is_caught_by_the_cones():
     assert shared_pixels(K, 700, 1000, o1, r1, o2, r2) > 500  # 770 at this resolution
 
 
-# --- point/sphere occlusion (MATH.md §3) ----------------------------------------------------------
+# --- point/sphere occlusion (docs/math.md §3) ----------------------------------------------------------
 
 def random_point_sphere(rng, n):
     """Balls o, r in front and points H just outside them (1 to 4 radii from the centre)."""
@@ -274,7 +274,7 @@ def random_point_sphere(rng, n):
 
 
 def test_point_sphere_exact_rule_matches_segment_ball_distance():
-    """hidden <=> separation(H, o) < 0 and |H|^2 > o.H (MATH.md §3), vs dist(o, [0, H]) < r."""
+    """hidden <=> separation(H, o) < 0 and |H|^2 > o.H (docs/math.md §3), vs dist(o, [0, H]) < r."""
     rng = np.random.default_rng(12)
     o, r, H = random_point_sphere(rng, 20000)
     keep = H[:, 2] > 0
@@ -303,7 +303,7 @@ def test_point_cone_margin_is_the_ray_test_and_conservative():
 
 
 def test_paper_eq19_is_neither_necessary_nor_sufficient():
-    """MATH.md §3's two examples: (19) holds for a hidden point, fails for a visible one."""
+    """docs/math.md §3's two examples: (19) holds for a hidden point, fails for a visible one."""
     o, r = np.array([0.0, 0.0, 2.0]), 1.0
     # Not sufficient: H outside the ball, (19) holds, but the segment crosses the ball.
     H = 2.1 * np.array([np.sin(np.radians(29)), 0.0, np.cos(np.radians(29))])

@@ -1,7 +1,7 @@
 """Virtual visual servoing pose estimation (vsplan.estimation) against the known truth.
 
-Oracles: the true poses of simulated scenes (paper §4.1/§4.2 as in DESIGN.md §6, and random
-scenes), MATH.md §8 (F* in F° is {R°^T, -R°^T t°} when F* is the world frame), finite
+Oracles: the true poses of simulated scenes (paper §4.1/§4.2 as in docs/design.md §6, and random
+scenes), docs/math.md §8 (F* in F° is {R°^T, -R°^T t°} when F* is the world frame), finite
 differences of the SO(3) log for the rotation-vector rate matrix, Kabsch on exact data.
 """
 
@@ -36,7 +36,7 @@ from vsplan.imaging import measure_scenario
 from vsplan.scenario import CameraSpec, EstimationConfig, Noise, Scenario
 from vsplan.target import Point, Sphere, Target, features_at, interaction_at
 
-NOISE = Noise(0.5, 1.0)  # the paper's "within (-1, 1) px" (DESIGN.md §6)
+NOISE = Noise(0.5, 1.0)  # the paper's "within (-1, 1) px" (docs/design.md §6)
 NO_NOISE = Noise(0.0, 1.0)
 TIGHT = EstimationConfig(tol_px=1e-9)
 
@@ -99,7 +99,7 @@ def true_relative(sc):
 # --- building blocks -----------------------------------------------------------------------------
 
 def test_rotvec_rate_matrix_is_the_log_derivative():
-    """d/de log(exp(r) exp(e w)) at e = 0 equals M(r) w for the corrected M (MATH.md §5)."""
+    """d/de log(exp(r) exp(e w)) at e = 0 equals M(r) w for the corrected M (docs/math.md §5)."""
     rng = np.random.default_rng(0)
     h = 1e-6
     for _ in range(30):
@@ -170,7 +170,7 @@ def test_noise_free_exact_K_recovers_paper_scene(make, method):
     est = estimate_relative_pose(sc, 0, method=method)
     assert est.converged, est.reason
     assert est.rotation_error_deg < 1e-6 and est.translation_error < 1e-6
-    # MATH.md §8: with F* the world frame, F* in F° is {R°^T, -R°^T t°}
+    # docs/math.md §8: with F* the world frame, F* in F° is {R°^T, -R°^T t°}
     rel = invert(sc.initial)
     assert np.allclose(est.relative.R, rel.R, atol=1e-8) and np.allclose(est.relative.t, rel.t, atol=1e-6)
     assert est.residual_px < 1e-9
@@ -249,7 +249,7 @@ def test_update_rules_converge_to_the_same_pose():
 @pytest.mark.parametrize("make", PAPER)
 def test_printed_M_converges_only_linearly(make):
     """Near the solution one step of the corrected rules contracts the error by ~d (quadratic
-    convergence); with the paper's printed M (MATH.md §5) the contraction stays ~0.03-0.08
+    convergence); with the paper's printed M (docs/math.md §5) the contraction stays ~0.03-0.08
     whatever d, because r + M w is then not a first-order retraction."""
     sc = make(noise=NO_NOISE, exact_K=True)
     s = measure_scenario(sc, sc.initial, None)

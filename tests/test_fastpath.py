@@ -1,6 +1,6 @@
 """The simulator's numpy fast path (vsplan.fastpath) held equal to the library's formula path.
 
-DESIGN.md §2: a numeric twin of a CasADi formula is allowed for speed only if a test holds the
+docs/design.md §2: a numeric twin of a CasADi formula is allowed for speed only if a test holds the
 two equal. Each twin is compared with the function it mirrors on seeded random inputs (and the
 special cases: skewed K, points mixed with spheres, tiny rotations, the rng stream after the
 draws), then whole closed-loop runs with ``fast=True`` and ``fast=False`` are compared step by

@@ -1,6 +1,6 @@
 """vsplan.features against independent oracles (tests/oracles.py): ray-cast silhouettes,
 quadrature of the ray/sphere hit region, finite differences of exact rigid motion, and the
-closed forms of MATH.md §1 and §7 as a second derivation."""
+closed forms of docs/math.md §1 and §7 as a second derivation."""
 
 from __future__ import annotations
 
@@ -146,7 +146,7 @@ def test_special_cases_orientation_and_circle():
 
 
 def test_paper_printed_semi_major_axis_is_wrong_by_sqrt_D(record_error):
-    """MATH.md §1: the printed A = sqrt(r^2 K2 / D) (f = 1) is the true A times sqrt(D)."""
+    """docs/math.md §1: the printed A = sqrt(r^2 K2 / D) (f = 1) is the true A times sqrt(D)."""
     for center, r in SPHERES[:10]:
         x0, y0, z0 = center
         D, K2 = z0**2 - r**2, center @ center - r**2
@@ -159,7 +159,7 @@ def test_paper_printed_semi_major_axis_is_wrong_by_sqrt_D(record_error):
 
 
 def test_paper_printed_orientation_is_wrong():
-    """MATH.md §1: printed phi = arccos(y0/x0) is NaN for |y0| > |x0| and wrong otherwise."""
+    """docs/math.md §1: printed phi = arccos(y0/x0) is NaN for |y0| > |x0| and wrong otherwise."""
     center, r = np.array([2.0, 1.0, 20.0]), 3.0
     phi_true = silhouette_moments(center, r).axes()[2]
     assert angle_mod_pi(np.arccos(1.0 / 2.0), phi_true) > 0.5
@@ -190,12 +190,12 @@ def test_sphere_interaction_matches_finite_differences_of_ray_hit_moments(center
 @pytest.mark.parametrize("center,radius", INTERACTION_SPHERES)
 def test_sphere_interaction_matches_closed_forms_and_fd_of_feature(center, radius, record_error):
     """Second derivation: Chaumette's ellipse rows with mu := M and the printed L_s3 of
-    MATH.md §7 (fed with oracle moments); also central differences of sphere_feature itself."""
+    docs/math.md §7 (fed with oracle moments); also central differences of sphere_feature itself."""
     L = sphere_interaction(center, radius)
     e_closed = relative_row_error(L, sphere_interaction_closed_form(center, radius))
     e_fd = relative_row_error(
         L, numeric_interaction(lambda c: sphere_feature(c, radius), center))
-    record_error("sphere L vs MATH.md §7 closed forms (rel/row)", e_closed)
+    record_error("sphere L vs docs/math.md §7 closed forms (rel/row)", e_closed)
     record_error("sphere L vs FD of sphere_feature (rel/row)", e_fd)
     assert e_closed < 1e-10 and e_fd < 1e-8
 
@@ -209,7 +209,7 @@ def random_points(seed: int, n: int) -> list[np.ndarray]:
 @pytest.mark.parametrize("P", random_points(4, 20))
 def test_point_feature_and_interaction(P, record_error):
     """x = X/Z by plain division; L against central differences of the division under exact
-    motion and against the closed form of MATH.md §7."""
+    motion and against the closed form of docs/math.md §7."""
     f_ref = project_point_pixel(np.eye(3), P)
     e_f = np.max(np.abs(point_feature(P) - f_ref)) / max(1.0, np.max(np.abs(f_ref)))
     L = point_interaction(P)
@@ -217,7 +217,7 @@ def test_point_feature_and_interaction(P, record_error):
     e_closed = relative_row_error(L, point_interaction_closed_form(P))
     record_error("point feature vs division", e_f)
     record_error("point L vs FD of division (rel/row)", e_fd)
-    record_error("point L vs MATH.md §7 closed form (rel/row)", e_closed)
+    record_error("point L vs docs/math.md §7 closed form (rel/row)", e_closed)
     assert e_f < 1e-15 and e_fd < 1e-6 and e_closed < 1e-13
 
 

@@ -139,7 +139,7 @@ def test_bad_vectors_are_rejected():
         motion_from_twist([0, 0, 0, 0, np.inf, 0], 1.0)
 
 
-# --- Cayley (MATH.md §6) -------------------------------------------------------------------------
+# --- Cayley (docs/math.md §6) -------------------------------------------------------------------------
 
 def test_cayley_matrix_is_rotation_and_inverse_formula(record_error):
     rng = np.random.default_rng(24)
@@ -204,7 +204,7 @@ def test_compose_invert_relative_identities():
         rel = relative(a, b)
         assert np.allclose(compose(a, rel).matrix(), b.matrix(), atol=1e-12)
         assert np.allclose(rel.matrix(), np.linalg.inv(a.matrix()) @ b.matrix(), atol=1e-12)
-        # A parent-frame point in camera coordinates: R^T (P - t) = (T^-1 P) (DESIGN.md §3).
+        # A parent-frame point in camera coordinates: R^T (P - t) = (T^-1 P) (docs/design.md §3).
         P = rng.uniform(-10, 10, (5, 3))
         ref = (np.linalg.inv(a.matrix()) @ np.column_stack([P, np.ones(5)]).T).T[:, :3]
         assert np.allclose(camera_from_parent(a, P), ref, atol=1e-12)
@@ -267,7 +267,7 @@ def test_integrate_twist_matches_many_small_steps(twist, record_error):
 @pytest.mark.parametrize("twist", TWISTS[:5])
 def test_static_point_moves_as_minus_v_minus_w_cross_p(twist):
     """A world point seen from the moved camera matches the oracle's exact motion, and its
-    velocity at dt -> 0 is -v - w x P (DESIGN.md §3)."""
+    velocity at dt -> 0 is -v - w x P (docs/design.md §3)."""
     rng = np.random.default_rng(30)
     start, Pw = random_pose(rng), rng.uniform(-5, 5, 3)
     P0 = camera_from_parent(start, Pw)

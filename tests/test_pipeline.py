@@ -1,4 +1,4 @@
-"""`vsplan solve` end to end on the paper's scenes, and the files it writes (DESIGN.md §5).
+"""`vsplan solve` end to end on the paper's scenes, and the files it writes (docs/design.md §5).
 
 Each paper scene is solved once (module fixtures): the three-sphere scene through the command
 line, the obstacle scene through the Python API. The written files are then re-checked by
@@ -121,7 +121,7 @@ def test_result_json_follows_design(case, request):
     est = js["estimation"]
     for key in ("converged", "iterations", "rotation_error_deg", "translation_error", "R", "t"):
         assert key in est
-    # R, t is F* in F° in the sense of DESIGN.md §3: R = R°^T R*, t = R°^T (t* - t°).
+    # R, t is F* in F° in the sense of docs/design.md §3: R = R°^T R*, t = R°^T (t* - t°).
     R0, t0 = scene.initial.R, scene.initial.t
     R_true, t_true = R0.T @ scene.desired.R, R0.T @ (scene.desired.t - t0)
     angle = np.degrees(Rotation.from_matrix(np.array(est["R"]).T @ R_true).magnitude())
@@ -156,7 +156,7 @@ def test_plan_csv(case, request, record_error):
     for r in rows:
         R, t = _pose(r)
         q = np.array([float(r[k]) for k in ("qx", "qy", "qz")])
-        # Cayley (MATH.md §6), written here independently: R = (I - [q]x)^-1 (I + [q]x).
+        # Cayley (docs/math.md §6), written here independently: R = (I - [q]x)^-1 (I + [q]x).
         Q = np.array([[0, -q[2], q[1]], [q[2], 0, -q[0]], [-q[1], q[0], 0]])
         worst = max(worst, np.abs(np.linalg.solve(np.eye(3) - Q, np.eye(3) + Q) - R).max())
     record_error("plan.csv: R vs Cayley q", worst)

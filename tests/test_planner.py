@@ -93,7 +93,7 @@ def camera_world_pose(sc, pose_f0: Pose):
     return compose(sc.initial.R, sc.initial.t, pose_f0.R, pose_f0.t)
 
 
-# --- the shipped scenes are the ones of DESIGN.md §6 ----------------------------------------------
+# --- the shipped scenes are the ones of docs/design.md §6 ----------------------------------------------
 
 @pytest.mark.parametrize("name", [THREE, OBSTACLE])
 def test_shipped_yaml_scene_matches_design_section6(name):
@@ -112,7 +112,7 @@ def test_shipped_yaml_scene_matches_design_section6(name):
     for a, b in zip(sc.obstacles, ref.obstacles):
         assert a.kind == b.kind and np.allclose(a.center, b.center) and np.allclose(a.size, b.size)
         assert np.allclose(a.R, b.R)
-    # The margins are the scene's choice (DESIGN.md §6 does not fix them); the tests use them.
+    # The margins are the scene's choice (docs/design.md §6 does not fix them); the tests use them.
 
 
 # --- the paper scenes plan, and the straight line does not -----------------------------------------

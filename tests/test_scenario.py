@@ -135,7 +135,7 @@ def test_shipped_targets_inside_image_with_margin_oracle(path, record_error):
 
 
 def test_paper_scenes_are_design_section_6():
-    """The numbers of DESIGN.md §6, with poses from scipy's rotation vectors."""
+    """The numbers of docs/design.md §6, with poses from scipy's rotation vectors."""
     a = load_scenario(PAPER_41)
     np.testing.assert_allclose(a.initial.R, rot([np.pi / 12, np.pi / 4, -np.pi / 6]), atol=1e-15)
     np.testing.assert_array_equal(a.initial.t, [-35, 10, 10])

@@ -20,7 +20,7 @@ from vsplan.target import (
     stacked_feature_expr,
 )
 
-# The paper's scenes (DESIGN.md §6) seen from their desired pose F* = (I, 0).
+# The paper's scenes (docs/design.md §6) seen from their desired pose F* = (I, 0).
 THREE_SPHERES = Target([Sphere([-10, 2, 20], 2), Sphere([-6, 3, 25], 2), Sphere([5, 5, 20], 2)])
 SPHERE_TWO_POINTS = Target([Sphere([0, 0, 20], 3)], [Point([6, 4, 20]), Point([-5, -6, 22])])
 OFF_POSE = Pose(Rotation.from_rotvec([0.1, -0.2, 0.05]).as_matrix(), [1.0, -2.0, -3.0])

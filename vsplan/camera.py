@@ -62,7 +62,7 @@ def normalized_from_pixel(K, uv) -> np.ndarray:
 def project_points(K, P) -> tuple[np.ndarray, np.ndarray]:
     """Pixels and depths of camera-frame points P, shape (n, 3) -> ((n, 2), (n,)).
 
-    λ [u, v, 1]^T = K P with λ = z (MATH.md §8 on eq 1: the printed form lacks the division).
+    λ [u, v, 1]^T = K P with λ = z (docs/math.md §8 on eq 1: the printed form lacks the division).
     """
     P = np.atleast_2d(np.asarray(P, dtype=float))
     if P.ndim != 2 or P.shape[1] != 3:
@@ -77,7 +77,7 @@ def project_points(K, P) -> tuple[np.ndarray, np.ndarray]:
 
 
 def border_lines(width: float, height: float, margin_px: float = 0.0) -> np.ndarray:
-    """Image border lines l_i (4, 3) in pixels, l_i . (u, v, 1) >= 0 inside (MATH.md §2).
+    """Image border lines l_i (4, 3) in pixels, l_i . (u, v, 1) >= 0 inside (docs/math.md §2).
 
     Each line is moved inward by margin_px; (l_i0, l_i1) is a unit vector, so l_i . (u, v, 1)
     is the distance in pixels from the (shifted) border.
@@ -92,7 +92,7 @@ def frustum_planes(K, width: float, height: float, margin_px: float = 0.0) -> np
     """Unit inward normals n_i = K^T l_i / |K^T l_i| (4, 3) of the frustum side planes.
 
     A sphere (centre o, radius r, camera frame) lies inside the image shrunk by margin_px
-    iff n_i . o >= r for i = 1..4 (MATH.md §2, the linear plane form); a point iff n_i . P >= 0.
+    iff n_i . o >= r for i = 1..4 (docs/math.md §2, the linear plane form); a point iff n_i . P >= 0.
     """
     if not (width > 0 and height > 0):
         raise ValueError(f"image size must be positive, got {width} x {height}")

@@ -1,42 +1,17 @@
 """Robustness campaigns: many perturbed pipeline runs, locally or on Dask, with nothing lost.
 
-A campaign spec (YAML, ``CAMPAIGN_SPEC``) names scenes (a scenario file, relative to the spec,
-or generator parameters), a number of runs per scene, perturbation ranges and a seed. Run i is
-fully determined by (campaign seed, i): ``numpy.random.SeedSequence(seed, spawn_key=(i,))``
-is spawned into three streams, for the perturbation, the pipeline's noise seed and the
-generator's seed, so the rows are the same whatever the executor, the number of workers, the
-order in which runs finish, and whether the campaign was interrupted and resumed.
+A campaign spec (YAML, ``CAMPAIGN_SPEC``) names scenes (a scenario file relative to the spec,
+or generator parameters), runs per scene, perturbation ranges (image noise in px, calibration
+error in %, initial rotation in deg and translation in scenario units) and a seed. Run i is
+fully determined by (seed, i) through ``run_streams``, whatever the executor, the number of
+workers, the finishing order or a resume.
 
-Perturbation of a run (each range is a number or [lo, hi], drawn uniformly):
-
-* ``noise_std_px``: the image noise std (px), clipped at ``noise_clip_px`` (default: the
-  scene's clip);
-* ``calibration_pct``: K_estimated := the true K with each of fx, fy, cx, cy off by a relative
-  error of magnitude drawn in the range (%) and a random sign; a number p means [0, p];
-* ``initial_rotation_deg``, ``initial_translation``: the true initial pose F° is rotated about
-  its centre by an angle drawn in the range about a uniformly random axis (world frame), and
-  moved by a length drawn in the range along a uniformly random direction.
-
-A key that is absent leaves the scene's value. A perturbed scene that does not validate (say,
-the target leaves the image) is redrawn from the same stream, at most ``max_tries`` times
-(the row records ``tries``), then the run is recorded with status ``invalid``.
-
-Execution: each run is executed by a *sandbox*, a worker interpreter started with
-``python -c`` (a fresh process, as multiprocessing's 'spawn': CasADi objects never cross a
-fork) that runs one run at a time and keeps its caches between runs. The local executor drives
-one sandbox per worker thread (all cores by default); the Dask executor sends each run to a
-Dask worker, which drives its own sandbox. So on both executors a run that raises is recorded
-with status ``error`` and the exception, a run that outlives the per-run timeout has its
-sandbox killed (status ``timeout``), and a run that kills its sandbox (a segfault, os._exit,
-the OOM killer) is recorded as ``crashed`` with the exit status and the end of its stderr;
-the sandbox is restarted for the next run and the campaign goes on.
-
-Outputs in OUT: ``campaign.json`` (what the campaign is: spec, seed, run function; a resume
-checks it), ``runs.csv`` (one line per finished run, appended and fsync'ed as each run
-finishes, so a crash of the campaign loses at most the runs in flight; ``--resume`` skips
-every index already there and drops a torn last line), ``summary.json`` (success rate with a
-Wilson 95 % interval, percentiles of errors and times, violation rates of vsplan vs the plain
-IBVS baseline, per scene and overall) and ``figures/*.png``.
+Each run executes in a sandbox interpreter (a fresh ``python -c`` process, one run at a time),
+driven by a worker thread (``local_rows``) or by a Dask worker (``dask_rows``); a run that
+raises, times out or kills its sandbox is recorded as ``error`` / ``timeout`` / ``crashed``
+and the campaign goes on. OUT holds ``campaign.json``, ``runs.csv`` (appended and fsync'ed
+per run; ``--resume`` continues it), ``summary.json`` and ``figures/``.
+Perturbation model, sandboxes and file contents: docs/design.md §11.
 """
 
 from __future__ import annotations
@@ -657,7 +632,7 @@ class Sandbox:
         env = dict(os.environ)
         # The child imports what this process can (e.g. a test module's run function).
         env["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p)
-        env.setdefault("OMP_NUM_THREADS", "1")  # one run per core (DESIGN.md §7: faster)
+        env.setdefault("OMP_NUM_THREADS", "1")  # one run per core (docs/design.md §7: faster)
         env.setdefault("MPLBACKEND", "Agg")
         self._proc = subprocess.Popen(
             [sys.executable, "-c", "from vsplan.campaign import _worker_main; _worker_main()",

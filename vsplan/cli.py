@@ -484,7 +484,7 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return EXIT_OK
-    except Exception as exc:  # never a bare traceback for users (DESIGN.md §5)
+    except Exception as exc:  # never a bare traceback for users (docs/design.md §5)
         if args.traceback:
             traceback.print_exc()
         _error(f"vsplan {args.command}: internal error: {type(exc).__name__}: {exc} "

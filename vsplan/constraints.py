@@ -1,11 +1,11 @@
-"""Constraint margins: depth, field of view, occlusion, collision (MATH.md §2-§4).
+"""Constraint margins: depth, field of view, occlusion, collision (docs/math.md §2-§4).
 
 Each margin is a CasADi expression of camera-frame centres c and radii r (a point is a sphere
 of radius 0), so it serves inside the NLP and, through ``casadi.Function``, for numbers.
 Two forms exist for some kinds, with the same sign:
 
 * smooth forms for the optimizer (``*_nlp``): length or dimensionless, well scaled;
-* report forms in the units of DESIGN.md §5: depth (length), fov (px), occlusion (deg),
+* report forms in the units of docs/design.md §5: depth (length), fov (px), occlusion (deg),
   collision (length).
 
 A margin >= 0 means satisfied; the required safety margins are handled by the caller
@@ -32,7 +32,7 @@ def depth_margin(c, r):
 # --- field of view -----------------------------------------------------------------------------
 
 def fov_margins_nlp(c, r, normals):
-    """n_i . c - r for the 4 unit frustum normals (4, 3) (MATH.md §2 plane form), length.
+    """n_i . c - r for the 4 unit frustum normals (4, 3) (docs/math.md §2 plane form), length.
 
     >= 0 for all i  <=>  the whole sphere (or the point, r = 0) is inside the image shrunk by
     the margin baked into the normals (vsplan.camera.frustum_planes); this implies z0 > r.
@@ -44,7 +44,7 @@ def image_margins_px_expr(K, width, height, c, r):
     """Pixel distance of an entity's image from the left, right, top, bottom borders (4,).
 
     The pixel ellipse has centre K (xc, yc, 1) and matrix M_pix = K2 M K2^T with M = 4 n
-    (MATH.md §1); its support in a unit direction d is d.centre + sqrt(d^T M_pix d), exact
+    (docs/math.md §1); its support in a unit direction d is d.centre + sqrt(d^T M_pix d), exact
     also with skew. -inf when the entity is not in front of the camera (z0 <= r).
     """
     e = sphere_ellipse_expr(c, r)
@@ -58,14 +58,14 @@ def image_margins_px_expr(K, width, height, c, r):
     return ca.if_else(c[2] > r, m, -ca.inf * ca.DM.ones(4))
 
 
-# --- occlusion (viewing cones, MATH.md §3-§4) ----------------------------------------------------
+# --- occlusion (viewing cones, docs/math.md §3-§4) ----------------------------------------------------
 
 def cone_margin_nlp(c1, r1, c2, r2, gamma):
     """cos(b1 + b2 + gamma) - cos(angle(c1, c2)), dimensionless; >= 0 <=> cones apart by gamma.
 
-    b_i = asin(r_i/|c_i|), k_i = sqrt(|c_i|^2 - r_i^2) (MATH.md §4: g12 = k1k2 - c1.c2 - r1r2
+    b_i = asin(r_i/|c_i|), k_i = sqrt(|c_i|^2 - r_i^2) (docs/math.md §4: g12 = k1k2 - c1.c2 - r1r2
     is the gamma = 0 case times |c1||c2|); smooth wherever |c_i| > r_i. r = 0 gives the
-    point test g_p of MATH.md §3.
+    point test g_p of docs/math.md §3.
     """
     n1, n2 = ca.norm_2(c1), ca.norm_2(c2)
     # Guard: an iterate may put the camera inside a ball (|c| < r), where the cone is
@@ -87,7 +87,7 @@ def cone_separation_deg(c1, r1, c2, r2):
 
 def paper_point_occlusion(o, H):
     """Eq (19) in the camera frame, |o|^2 - o.H (length^2): neither necessary nor sufficient
-    for visibility (MATH.md §3); kept only as the paper's option."""
+    for visibility (docs/math.md §3); kept only as the paper's option."""
     return ca.dot(o, o) - ca.dot(o, H)
 
 

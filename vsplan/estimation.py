@@ -1,42 +1,17 @@
 """Relative pose of F* in F° by virtual visual servoing on the target model (paper §3.1).
 
-Each image is fitted alone: a virtual camera, started at a guess of its pose in the target's
-(world) frame, is servoed until the model features (those of ``target.features_at``, stacked
-in one cached casadi.Function) match the measured ones (eq 7). Steps are damped Gauss-Newton
-(Levenberg–Marquardt) in pixel units:
+Each image is fitted alone: a virtual camera (pose in the target's world frame) is servoed by
+damped Gauss-Newton steps in pixel units until the model features of ``target.features_at``
+match the measured ones (eq 7); a step is kept only if it lowers the residual. Pose updates
+(``method``): ``se3`` (exact SE(3) exponential, default), ``rotvec`` (eqs 10-13 with the
+corrected rate matrix) and ``rotvec_printed`` (the printed one, kept as evidence); the maths
+is docs/math.md §5. Each view is fitted from several starts (the nominal pose, closed-form
+poses from the spheres, orbits for targets without spheres); the converged fit of least
+residual wins, and a second pose fitting nearly as well makes the view ambiguous.
 
-    xi = -gain (J^T J + mu I)^-1 J^T e,   e = W (s(pose) - s_meas),  J = W L(pose),
-
-with W = ``imaging.pixel_error_matrix`` (so e is in pixels and the stopping test
-max |e| < tol_px is in pixels) and L = ``target.interaction_at``. A step is kept only if it
-lowers |e|² with every entity in front of the camera; otherwise mu grows tenfold and the step is
-recomputed (mu shrinks again after a kept step). So the residual never increases, and a fit that
-cannot go on (mu runs away, or the decrease is below 1e-12 relative) is *stationary*: a
-least-squares minimum. It counts as converged only if its residual is at most ``accept_px``
-(the noise and calibration floor); above that it is reported as a local minimum, never as a
-pose. A fit above accept_px whose |e|² falls by < 1 % over 20 steps is stopped as stagnating.
-
-Pose updates (``method``):
-* ``se3`` (default): R <- R exp([w]x), t <- t + R V(w) v, the exact SE(3) exponential.
-* ``rotvec``: the paper's eqs (10)-(13) on (r, t) with R = exp([r]x): t <- t + R v,
-  r <- r + M(r) w with the corrected M = J_r^-1(r) of MATH.md §5; r is wrapped to |r| <= pi.
-* ``rotvec_printed``: the same with the paper's printed M (kept to document MATH.md §5).
-
-Starts. F* starts at the scenario's nominal desired pose; F° starts at the F* estimate (the
-paper moves the virtual camera from F* to F°). F° is ~60° from F* in the paper's scenes, and
-from such a start the fit can end in a local minimum (seen on random 3-sphere and
-1-sphere + 2-point scenes), so each view is also fitted from closed-form poses
-(``closed_form_candidates``): each sphere's camera-frame centre follows from (xc, yc, s3) and
-its known radius (``sphere_center_from_feature``), each point's depth from its distance to the
-first sphere centre (two roots each, all combinations), then the rigid transform by
-Kabsch/Horn. The converged fit of least residual wins; the start that led to it is reported.
-Distinct poses that also fit are listed; a 1-sphere + 2-point target (paper §4.1) typically
-has a second one ~90° away at ~2-3 px, and if one fits within ``ambiguity_px`` (default
-2 std_px) of the best the view is reported as ambiguous (not converged). Targets without
-spheres have no closed form; they are fitted again from 11 starts orbiting the target
-(``orbit_candidates``). Each fit
-also reports its conditioning (``rot_deg_per_px``, ``trans_per_px``): some random
-1-sphere + 2-point targets give 20-30 deg error at the least-squares optimum itself.
+``estimate_relative_pose`` returns an ``Estimate``: F° and F* in the world frame and
+``relative`` = F* in F° (R, t as in docs/design.md §3), residuals in px, conditioning and
+errors against the true poses. Design and measurements: docs/design.md §8.
 """
 
 from __future__ import annotations
@@ -66,10 +41,10 @@ from .target import Target
 METHODS = ("se3", "rotvec", "rotvec_printed")
 
 
-# --- rotation-vector update (MATH.md §5) -------------------------------------------------------
+# --- rotation-vector update (docs/math.md §5) -------------------------------------------------------
 
 def rotvec_rate_matrix(r, printed: bool = False) -> np.ndarray:
-    """M with r_dot = M(r) w for a camera-frame angular velocity w (MATH.md §5, eq 13).
+    """M with r_dot = M(r) w for a camera-frame angular velocity w (docs/math.md §5, eq 13).
 
     Corrected: M = J_r^-1(r) = I + [r]x/2 + (1/rho^2)(1 - (rho/2) cot(rho/2)) [r]x^2.
     printed=True: the paper's M, whose [delta]x^2 coefficient is about twice too large.
@@ -106,7 +81,7 @@ def _update(pose: Pose, xi: np.ndarray, method: str) -> Pose:
 def sphere_center_from_feature(feature, radius: float) -> np.ndarray:
     """Camera-frame centre (3,) of a sphere of known radius from its [xc, yc, s3] (normalized).
 
-    Inverts s = sphere_feature(c, r) (MATH.md §1): with x0 = xc D / z0, y0 = yc D / z0 and
+    Inverts s = sphere_feature(c, r) (docs/math.md §1): with x0 = xc D / z0, y0 = yc D / z0 and
     u = z0^2, 2 s3 / r^2 = rho^2 / u + 2 / (u - r^2), rho^2 = xc^2 + yc^2, i.e.
     (2 s3 / r^2) u^2 - (2 s3 + rho^2 + 2) u + rho^2 r^2 = 0, whose larger root is the only one
     with u > r^2 (the quadratic is -2 r^2 < 0 at u = r^2).
@@ -478,7 +453,7 @@ class Estimate:
         return "\n".join(lines)
 
     def to_dict(self) -> dict:
-        """The 'estimation' section of result.json (DESIGN.md §5): R, t = F* in F°."""
+        """The 'estimation' section of result.json (docs/design.md §5): R, t = F* in F°."""
         return {
             "converged": self.converged,
             "reason": self.reason,

@@ -1,20 +1,14 @@
 """Numpy twins of the simulator's per-step formulas, for closed-loop runs at kHz rates.
 
-The closed loop (``servo``) evaluates, at every control step, the measured image
-(``imaging.measure``, analytic model), the interaction matrix (``target.interaction_from_centers``,
-CasADi AD of ``features.sphere_feature_expr``), the pixel weighting
-(``imaging.pixel_error_matrix``), the control law (``servo.control_twist``) and the exact SE(3)
-step (``geometry.integrate_twist``). Each of those calls a ``casadi.Function`` or validates its
-inputs, which costs 20-150 us per call: a 3-sphere step took ~2 ms of CPU. This module computes
-the same numbers with plain floats per entity and one vectorised pass over all the boundary
-points of the noisy sphere images (DESIGN.md §2:
-"if a numeric twin in numpy is ever needed for speed, a test must hold the two equal":
-``tests/test_fastpath.py`` holds every function here equal to its CasADi/formula original,
-and the whole closed loop equal to the formula path).
-
-Nothing here is a new formula: each function names the one it mirrors and the MATH.md section.
-Inputs are trusted (the simulator validated the scenario once); frames and units are those of
-the originals: camera-frame centres (n, 3), normalized image coordinates, pixels of K.
+The noisy analytic measurement (``imaging.measure``), the interaction matrix
+(``target.interaction_from_centers``), the pixel weighting (``imaging.pixel_error_matrix``),
+the control law (``servo.control_twist``) and the SE(3) step (``geometry.integrate_twist``),
+computed with plain floats per entity and one vectorised pass over all boundary points.
+Nothing here is a new formula: each function names the one it mirrors (docs/math.md §1, §7,
+§8), and ``tests/test_fastpath.py`` holds every twin equal to its original, as docs/design.md
+§2 requires of a numeric twin. Inputs are trusted (the simulator validated the scenario once);
+frames and units are those of the originals: camera-frame centres (n, 3), normalized image
+coordinates, pixels of K. Measured rates: docs/performance.md (closed-loop simulator).
 """
 
 from __future__ import annotations
@@ -28,10 +22,10 @@ from .camera import check_intrinsics
 from .target import Target
 
 
-# --- features and interaction matrices (MATH.md §1, §7) ----------------------------------------
+# --- features and interaction matrices (docs/math.md §1, §7) ----------------------------------------
 
 def interaction_matrix(target_radii, n_spheres: int, C: np.ndarray) -> np.ndarray:
-    """(m, 6) stacked interaction matrix L = ds/dc [-I, [c]x] (MATH.md §7) for the twist (v, w).
+    """(m, 6) stacked interaction matrix L = ds/dc [-I, [c]x] (docs/math.md §7) for the twist (v, w).
 
     Twin of ``target.interaction_from_centers`` (which takes ds/dc by CasADi AD of
     ``features.sphere_feature_expr`` / ``point_feature_expr``). target_radii: (n,) radii in
@@ -205,7 +199,7 @@ class AnalyticMeasurer:
         rows = C.tolist()
         out = []
         # Spheres: the exact pixel ellipse, centroid (u, v) and moments N = A N_n A^T
-        # (sphere_ellipses, MATH.md §1, imaging.pixel_ellipse_from_normalized).
+        # (sphere_ellipses, docs/math.md §1, imaging.pixel_ellipse_from_normalized).
         ell = []
         for i in range(ns):
             x0, y0, z0 = rows[i]
@@ -256,7 +250,7 @@ class AnalyticMeasurer:
                     e[3] = (q[5] / (24.0 * a) - mx * my) / f
                     e[0] += z[o]
                     e[1] += z[o + 1]
-        # Normalize with K_estimated: p_n = A^-1 (p - c), N_n = A^-1 N A^-T (MATH.md §8);
+        # Normalize with K_estimated: p_n = A^-1 (p - c), N_n = A^-1 N A^-T (docs/math.md §8);
         # s3 = 2 tr(N_n) (imaging.sphere_feature_from_moments).
         for u, v, N00, N01, N11 in ell:
             out += [ia * (u - ecu) + ib * (v - ecv), id_ * (v - ecv),

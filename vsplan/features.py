@@ -1,22 +1,16 @@
-"""Image features of points and spheres and their interaction matrices (MATH.md §1, §7).
+"""Image features of points and spheres and their interaction matrices (docs/math.md §1, §7).
 
 Every formula is written once with CasADi operations (``*_expr``), so it is a symbolic
 expression inside the planner's NLP and, through the cached ``casadi.Function`` objects of
-``function()``, gives numbers for the estimator, the simulator and the checks. All quantities
-are in normalized image coordinates (f = 1) and the camera frame (x right, y down, z forward).
-
-Public numeric API (numpy in, numpy out)::
-
-    sphere_ellipse(center, radius)      -> [xc, yc, n20, n11, n02]   (n_ij = mu_ij / area)
-    sphere_axes(center, radius)         -> [A, B, phi, area]
-    sphere_feature(center, radius)      -> [xc, yc, s3]              (s3 = (A^2 + B^2) / 2)
-    sphere_interaction(center, radius)  -> (3, 6)
-    point_feature(P)                    -> [x, y]
-    point_interaction(P)                -> (2, 6)
+``function()``, gives numbers for the estimator, the simulator and the checks. Everything is
+in normalized image coordinates (f = 1) and the camera frame (x right, y down, z forward).
+Sphere feature [xc, yc, s3] with s3 = (A^2 + B^2)/2; point feature [x, y]. Numeric API (numpy
+in and out): ``sphere_ellipse``, ``sphere_axes``, ``sphere_feature``, ``sphere_interaction``,
+``point_feature``, ``point_interaction``.
 
 The interaction matrix of a feature s(c) of a static entity with camera-frame centre c is
-L = ds/dc · [-I, [c]x], because dc/dt = -v - w x c = [-I, [c]x] (v, w) (MATH.md conventions);
-ds/dc is taken by CasADi's exact AD, so no second hand-written copy of §7 exists.
+L = ds/dc · [-I, [c]x] (dc/dt = -v - w x c), with ds/dc by CasADi's exact AD, so no second
+hand-written copy of §7 exists.
 """
 
 from __future__ import annotations
@@ -33,12 +27,12 @@ from .geometry import skew
 
 def _depth_terms(c, r):
     x0, y0, z0 = c[0], c[1], c[2]
-    D = z0**2 - r**2  # D := z0^2 - r^2 (MATH.md §1)
+    D = z0**2 - r**2  # D := z0^2 - r^2 (docs/math.md §1)
     return x0, y0, z0, D
 
 
 def sphere_ellipse_expr(c, r):
-    """[xc, yc, n20, n11, n02] of a sphere's image, normalized coordinates (MATH.md §1)."""
+    """[xc, yc, n20, n11, n02] of a sphere's image, normalized coordinates (docs/math.md §1)."""
     x0, y0, z0, D = _depth_terms(c, r)
     k = r**2 / (4 * D**2)
     return ca.vertcat(
@@ -50,7 +44,7 @@ def sphere_axes_expr(c, r):
     """[A, B, phi, area] of a sphere's image: semi-axes, major-axis angle (rad), area."""
     x0, y0, z0, D = _depth_terms(c, r)
     K2 = x0**2 + y0**2 + z0**2 - r**2  # squared tangent length
-    A = r * ca.sqrt(K2) / D  # the printed A lacks the square on D (MATH.md §1)
+    A = r * ca.sqrt(K2) / D  # the printed A lacks the square on D (docs/math.md §1)
     B = r / ca.sqrt(D)
     # The major axis is radial: phi = atan2(y0, x0) mod pi (printed arccos(y0/x0) is wrong).
     phi = ca.fmod(ca.atan2(y0, x0) + 2 * ca.pi, ca.pi)
@@ -58,7 +52,7 @@ def sphere_axes_expr(c, r):
 
 
 def sphere_feature_expr(c, r):
-    """[xc, yc, s3] with s3 = (A^2 + B^2)/2 = r^2 (x0^2 + y0^2 + 2D) / (2 D^2) (MATH.md §1)."""
+    """[xc, yc, s3] with s3 = (A^2 + B^2)/2 = r^2 (x0^2 + y0^2 + 2D) / (2 D^2) (docs/math.md §1)."""
     x0, y0, z0, D = _depth_terms(c, r)
     return ca.vertcat(x0 * z0 / D, y0 * z0 / D, r**2 * (x0**2 + y0**2 + 2 * D) / (2 * D**2))
 

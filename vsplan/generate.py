@@ -1,27 +1,16 @@
 """Random scenes that validate: a target, two camera poses that see it, obstacles in the way.
 
 ``generate_scenario(n_spheres, n_points, n_obstacles, seed)`` builds a scenario in the paper's
-layout (world frame = F*, the desired camera at the origin looking along +z at the target):
+layout (world frame = F*, the desired camera at the origin looking along +z at the target): a
+rotated and offset initial pose F°, spheres and points around a centroid at depth 19-24, and
+obstacles (boxes and balls) across the straight path between the camera centres. Lengths are
+in the scenario's unit, angles in radians in the file.
 
-* initial pose F°: a random rotation of 20-70 deg about a uniform axis, the camera on its own
-  optical axis through the target centroid (0.8-1.25 times the desired distance) plus an
-  offset of up to 2 across it, so the target is seen from another direction, rolled;
-* target: spheres (radius 1.2-2.2) and points around a centroid at depth 19-24, placed one by
-  one, each pre-checked at both poses (apart from the others, inside the image with both K,
-  its viewing cone clear of the others', clear of the camera centres);
-* obstacles (alternately a rotated box and a ball), sized from the distance L between the
-  camera centres and centred at 0.35-0.65 of the straight segment between them, so that the
-  straight path collides with each (they matter), while both end poses keep clearance and an
-  unobstructed view of the target.
-
-A candidate is accepted when every end-pose margin of ``scenario.end_pose_margins`` exceeds
-its requirement by the generator's ``SLACK`` (room for a campaign's perturbations) and it then
-passes the full validation of ``scenario_from_dict`` (both K, every margin, rank 6). A rejected
-candidate is resampled, at most ``max_tries`` times per stage (target, each obstacle), then
-``ValueError`` names the stage and its most frequent rejection. Everything is drawn from
-``numpy.random.default_rng(seed)`` and rounded before validation: the same arguments give the
-same data, and ``write_generated`` the same file byte for byte (what it writes is exactly what
-was validated; planner, estimation and control settings are left to the defaults).
+A candidate is accepted when every end-pose margin (``scenario.end_pose_margins``) exceeds its
+requirement by ``SLACK`` and it passes ``scenario_from_dict``; a stage that keeps failing
+raises ``ValueError`` naming its most frequent rejection. Everything is drawn from
+``numpy.random.default_rng(seed)``: the same arguments give the same file, byte for byte.
+Sampling ranges and rationale: docs/design.md §12.
 """
 
 from __future__ import annotations
@@ -41,7 +30,7 @@ from .scenario import (
 from .target import Point, Sphere, Target
 
 # Extra margin (beyond planner.margins) required at both end poses of a generated scene, per
-# margin kind (units of DESIGN.md §5): room for noise, calibration and pose perturbations.
+# margin kind (units of docs/design.md §5): room for noise, calibration and pose perturbations.
 SLACK = {"fov": 15.0, "occlusion": 1.0, "clearance": 1.0, "depth": 1.0, "visibility": 1.0}
 IMAGE_SIZE = (800, 600)
 # Obstacles are sized from the distance L between the camera centres (box sides <= 0.22 L, at

@@ -1,11 +1,11 @@
 """Rotations and rigid motions: skew, SO(3) exp/log, Cayley vectors, poses, SE(3) twists.
 
-Conventions (DESIGN.md §3): a pose (R, t) maps camera coordinates to the parent frame,
+Conventions (docs/design.md §3): a pose (R, t) maps camera coordinates to the parent frame,
 R's columns are the camera axes and t is the camera centre in the parent frame. A twist
 (v, w) is the camera velocity expressed in the camera frame, translation first.
 
 ``skew`` and ``matrix_from_cayley`` accept CasADi symbols as well as numbers, because the
-planner builds the camera pose symbolically from the Cayley path (MATH.md §6); everything
+planner builds the camera pose symbolically from the Cayley path (docs/math.md §6); everything
 else is numeric (numpy).
 """
 
@@ -104,7 +104,7 @@ def rotvec_from_matrix(R) -> np.ndarray:
 
 
 def matrix_from_cayley(q):
-    """R(q) = [(1 - q.q) I + 2 q q^T + 2 [q]x] / (1 + q.q) (MATH.md §6); numbers or CasADi."""
+    """R(q) = [(1 - q.q) I + 2 q q^T + 2 [q]x] / (1 + q.q) (docs/math.md §6); numbers or CasADi."""
     if _is_symbolic(q):
         qq = ca.dot(q, q)
         return ((1 - qq) * ca.DM.eye(3) + 2 * ca.mtimes(q, q.T) + 2 * skew(q)) / (1 + qq)

@@ -1,28 +1,14 @@
-"""Image simulation: the features a camera measures at a pose (DESIGN.md §1, §3; MATH.md §1, §8).
+"""Image simulation: the features a camera measures at a pose (docs/design.md §1, §3).
 
 Pixels are made with the **true** intrinsics K and the true geometry, then normalized with
 **K_estimated**: this is where calibration error enters. The output is the stacked feature
 vector in the order of ``Target.entities`` (spheres [xc, yc, s3], then points [x, y]), in
-normalized coordinates of K_estimated, the same vector ``vsplan.target.features_at`` gives for
-a model pose. Two measurement models:
-
-* ``analytic``: the exact image (``vsplan.features``) plus pixel noise. A point gets a
-  clipped Gaussian offset in pixels. A sphere's ellipse gets one offset on its centroid, and its
-  second moments are those of the polygon through ~1 px-spaced boundary points, each moved by
-  its own clipped Gaussian offset (the edge-extraction error), corrected for the polygon's
-  known shrink factor so that zero noise gives the exact moments. The image border is not
-  applied (an entity outside the image still has features; the fov margins check that).
-* ``rendered``: the binary silhouette of each sphere rasterised at the image resolution
-  (pixel (i, j) is inside when its centre (i + 0.5, j + 0.5) is inside the ellipse), moments
-  by pixel sums with I = 1 (eqs 5-6), plus each unit square's own 1/12 px^2 (Sheppard's
-  correction, so that the moments are those of the union of pixel squares). Noise shifts the
-  silhouette (centroid offset); the boundary error is the rasterisation itself. Points: the
-  noisy pixel position reported as the centre of the pixel it falls in. Entities are rendered
-  independently (a sphere hiding another is not modelled; the planner's occlusion margins keep
-  images apart) and cut at the image border; an entity with no pixel in the image is an error.
-
-Noise: ``Noise(std_px, clip_px)``, each pixel coordinate offset is N(0, std_px^2) clipped to
-[-clip_px, clip_px] (DESIGN.md §6: the paper's "within (-1, 1) px" is std 0.5 clipped at 1).
+normalized coordinates, the vector ``vsplan.target.features_at`` gives for a model pose.
+Measurement models (``MODELS``): ``analytic`` (the exact ellipse of docs/math.md §1 plus
+centroid and boundary-point noise) and ``rendered`` (binary silhouettes, moments by pixel sums
+with I = 1, docs/math.md §8). Noise: ``Noise(std_px, clip_px)``, a Gaussian offset per pixel
+coordinate clipped to [-clip_px, clip_px]. Pixel/normalized ellipse maps: docs/math.md §8.
+How each model works and what it leaves out: docs/design.md §10.
 """
 
 from __future__ import annotations
@@ -38,7 +24,7 @@ from .target import Target
 MODELS = ("analytic", "rendered")
 
 
-# --- ellipse maps (MATH.md §8: p_n = K^-1 p, M_n = A^-1 M_pix A^-T, A = K[:2, :2]) ----------
+# --- ellipse maps (docs/math.md §8: p_n = K^-1 p, M_n = A^-1 M_pix A^-T, A = K[:2, :2]) ----------
 
 def pixel_ellipse_from_normalized(K, ellipse) -> tuple[np.ndarray, np.ndarray]:
     """Pixel centroid (2,) and moment matrix N_px = A N A^T (px^2) of a normalized ellipse.
@@ -63,7 +49,7 @@ def normalized_ellipse_from_pixel(K, center_px, N_px) -> tuple[np.ndarray, np.nd
 def sphere_feature_from_moments(center, N) -> np.ndarray:
     """[xc, yc, s3] from a centroid (2,) and area-normalized moments N (2, 2), same units.
 
-    s3 = (M20 + M02)/2 with M = 4 N (MATH.md §1, the recommended size feature).
+    s3 = (M20 + M02)/2 with M = 4 N (docs/math.md §1, the recommended size feature).
     """
     N = np.asarray(N, dtype=float)
     return np.array([center[0], center[1], 2.0 * (N[0, 0] + N[1, 1])])
@@ -167,7 +153,7 @@ def _rendered_sphere(camera: Camera, K_est, c, r, noise, rng, label) -> np.ndarr
     center, N = _sphere_pixel_ellipse(camera.K, c, r)
     if noise is not None and noise.std_px > 0:
         center = center + clipped_normal(rng, noise, 2)
-    M = 4.0 * N  # ellipse {(p - c)^T M^-1 (p - c) <= 1}, half-widths sqrt(M_ii) (MATH.md §2)
+    M = 4.0 * N  # ellipse {(p - c)^T M^-1 (p - c) <= 1}, half-widths sqrt(M_ii) (docs/math.md §2)
     half = np.sqrt(np.diag(M))
     lo = np.maximum(np.floor(center - half - 1.0), 0).astype(int)
     hi = np.minimum(np.ceil(center + half + 1.0), [camera.width, camera.height]).astype(int)

@@ -1,11 +1,11 @@
-"""Polynomial camera path with fixed ends (eqs 25-27, DESIGN.md §7).
+"""Polynomial camera path with fixed ends (eqs 25-27, docs/design.md §7).
 
 In the planning frame F° the camera pose at path parameter w in [0, 1] is
 
     q(w) = w q_f + w (1 - w) P(w),        P(w) = sum_k a_k w^k,  k = 0 .. d_r - 2
     t(w) = w t_f + w (1 - w) L Q(w),      Q(w) = sum_k b_k w^k,  k = 0 .. d_t - 2
 
-with q the Cayley vector (R(q) by MATH.md §6) and L a length scale. The ends q(0) = 0,
+with q the Cayley vector (R(q) by docs/math.md §6) and L a length scale. The ends q(0) = 0,
 t(0) = 0, q(1) = q_f, t(1) = t_f hold for any coefficients (eq 27), and all-zero coefficients
 give the straight line. Derivatives in w are taken by CasADi AD where needed.
 """
@@ -77,7 +77,7 @@ def pose_at(shape: PathShape, w, x, q_f, t_f, length):
 
 
 def length_objective(shape: PathShape, x, q_f, t_f, length):
-    """Integral over [0, 1] of |q'|^2 + |t'|^2 / L^2 (DESIGN.md §7), exact Gauss-Legendre."""
+    """Integral over [0, 1] of |q'|^2 + |t'|^2 / L^2 (docs/design.md §7), exact Gauss-Legendre."""
     n = shape.degree_rotation + shape.degree_translation  # exact for the squared derivatives
     nodes, weights = np.polynomial.legendre.leggauss(n)
     w = ca.SX.sym("w")

@@ -1,29 +1,16 @@
 """The whole job as one function: validate -> estimate -> plan -> track -> baseline -> write.
 
 ``solve(scenario, out_dir, seed, progress)`` is what `vsplan solve` runs; each stage is also a
-public function that takes the previous stage's output, so a Python user can stop, inspect or
-replace any of them:
+public function that takes the previous stage's output (``validate``, ``estimate``,
+``plan_path``, ``goal``, ``track``, ``baseline``), so a Python user can stop, inspect or
+replace any of them. Each stage draws from its own random stream derived from ``seed``, so
+every stage is reproducible on its own.
 
-    scenario, info = validate("scenarios/paper_three_spheres.yaml")
-    est = estimate(scenario, seed)                  # estimation.Estimate
-    plan = plan_path(scenario, est)                 # planner.Plan
-    s_star = goal(scenario, est, seed)              # the servo's s* (desired image)
-    run = track(scenario, plan, s_star, seed)       # servo.Execution
-    base = baseline(scenario, est, s_star, seed)    # servo.Execution
-
-Random streams: the estimation draws from ``seed`` exactly as ``estimate_relative_pose(
-scenario, seed)`` does alone; the goal frames, the tracking and the baseline draw from their
-own streams (``default_rng([seed, k])``), so every stage is reproducible on its own and adding
-steps to one run changes no other.
-
-Status: ``estimation_failed`` (the pose estimate did not converge), ``infeasible`` /
-``plan_failed`` (the planner's own status), ``tracking_failed`` (features lost, no settling,
-or the executed trajectory violates a constraint of the true scene), else ``success``. The
-baseline runs whenever an estimate exists, even if planning failed (it shows what plain IBVS
-would do); its outcome never changes the status. An unexpected exception inside a stage is
-caught, recorded (``errors``) and turned into that stage's failure status, so a job always
-ends with a result.json that says what happened. Only invalid input raises
-(``scenario.ScenarioError``).
+Status: ``estimation_failed``, ``infeasible`` / ``plan_failed``, ``tracking_failed``, else
+``success``; the baseline never changes it. An unexpected exception inside a stage is recorded
+(``errors``) as that stage's failure, so a job always ends with a result.json that says what
+happened; only invalid input raises (``scenario.ScenarioError``).
+Data flow, streams and status rules: docs/design.md §1, §13; files: docs/design.md §5.
 """
 
 from __future__ import annotations
@@ -165,7 +152,7 @@ def solve(scenario, out_dir=None, seed: int | None = None,
             out = fn()
         except ScenarioError:
             raise
-        except Exception as exc:  # recorded in result.json, never a traceback (DESIGN.md §5)
+        except Exception as exc:  # recorded in result.json, never a traceback (docs/design.md §5)
             timings[f"{name}_s"] = time.perf_counter() - t0
             errors[name] = f"{type(exc).__name__}: {exc}"
             say(f"{name:<9}{timings[f'{name}_s']:8.2f} s  error: {errors[name]}")

@@ -29,7 +29,7 @@ from .scenario import BoxObstacle, PlannerConfig, Scenario, SphereObstacle
 from .target import Point, Sphere, Target, stacked_feature_expr
 
 # The NLP asks for this much more than each required margin so that the dense check can ask
-# for the margin itself: a plan feasible at collocation points dips between them (DESIGN §7).
+# for the margin itself: a plan feasible at collocation points dips between them (docs/design.md §7).
 NLP_MARGIN_INFLATION = 1.05
 BORDERS = ("left", "right", "top", "bottom")
 
@@ -201,7 +201,7 @@ def _margins(st: Structure, R, t, P: dict, S=None):
     """(nlp margins, report margins, rows) of the camera pose (R, t) in F°.
 
     S: separating-plane variables (4, boxes) [normal; offset] of this collocation point.
-    Report margins are in the units of DESIGN.md §5 and aligned with ``rows``; each NLP
+    Report margins are in the units of docs/design.md §5 and aligned with ``rows``; each NLP
     margin is >= 0 iff its report margin is >= the (inflated) required margin.
     """
     labels = _labels(st)
@@ -342,7 +342,7 @@ def _point_derivatives(nlp_fn: ca.Function, n_path: int, full: bool) -> tuple[ca
 
     With z = (path coefficients x, separators s) of one point: (g, dg/dx, dg/ds) and
     (H_xx, H_xs, H_ss) of lam^T g, each block upper-triangular unless `full`. Derived on the
-    small per-point SX graph, so building costs do not grow with N (DESIGN.md §7)."""
+    small per-point SX graph, so building costs do not grow with N (docs/design.md §7)."""
     w, x, s, p = (ca.SX.sym(nlp_fn.name_in(i), nlp_fn.sparsity_in(i)) for i in range(4))
     g = nlp_fn(w, x, s, p)
     lam = ca.SX.sym("lam", g.numel())
@@ -505,7 +505,7 @@ def initial_guesses(st: Structure, values: dict, n_starts: int) -> list[np.ndarr
 
     A detour puts b_0 = alpha e with e perpendicular to t_f, so that the path bulges by
     alpha L / 4 at mid-path; distinct directions lead IPOPT to distinct local optima
-    (over, under, beside an obstacle: DESIGN.md §7).
+    (over, under, beside an obstacle: docs/design.md §7).
     """
     shape = st.shape
     guesses = [np.zeros(shape.size)]
@@ -583,7 +583,7 @@ def _c_stdout_silenced():
 
 def _solve_start(built: Built, pvec: np.ndarray, values: dict, x0: np.ndarray) -> Attempt:
     """Solve from one path guess. sqpmethod is tried from the guess itself (5 iterations,
-    ~20 ms on §4.2); when it fails, as it can from infeasible starts (DESIGN.md §7), it is
+    ~20 ms on §4.2); when it fails, as it can from infeasible starts (docs/design.md §7), it is
     warm-started by IPOPT on a coarse grid. The attempt's time counts every solve made."""
     st = built.structure
     first = _solve_once(built, pvec, values, x0)
@@ -648,7 +648,7 @@ def describe_violation(v: dict) -> str:
 
 @dataclass(frozen=True)
 class Plan:
-    """A planned path in F° and its report (DESIGN.md §5 'plan')."""
+    """A planned path in F° and its report (docs/design.md §5 'plan')."""
 
     success: bool
     status: str  # success | infeasible | plan_failed
@@ -809,7 +809,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     else:
         if len(guesses) > 1:
             # Route search, coarse to fine: every start is solved on a coarse grid (cheap), and
-            # only the best coarse routes are polished on the full grid (DESIGN.md §7, issue #10).
+            # only the best coarse routes are polished on the full grid (docs/design.md §7, issue #10).
             coarse = build(replace(st, collocation=min(SCREEN_COLLOCATION, st.collocation)))
             for x0 in guesses:
                 if screen and time.perf_counter() > deadline:

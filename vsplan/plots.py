@@ -1,29 +1,14 @@
-"""Figures of a solved scenario, drawn from the saved outputs alone (DESIGN.md §5, issue #7).
+"""Figures of a solved scenario, drawn from the saved outputs alone (docs/design.md §5, issue #7).
 
-``write_figures(OUT)`` reads OUT/result.json (which carries the scenario itself, so a moved
-or edited scenario file does not matter), plan.csv, tracking.csv and baseline.csv, and writes
-OUT/figures/<name>.<fmt>; `vsplan solve` calls it after writing the results and `vsplan plot
-OUT` calls it alone, so both draw exactly the same thing. Nothing is re-solved: the planned
-features are the planning model's features at the saved planned poses (K_estimated, the
-estimated F°), the margins along w and t are the planner's margin functions
-(``planner.pose_margins`` / ``servo.check_execution``) evaluated at the saved poses.
+``write_figures(OUT)`` reads OUT/result.json (which carries the scenario itself), plan.csv,
+tracking.csv and baseline.csv, and writes OUT/figures/<name>.<fmt> for each of ``FIGURES``
+whose data the job produced; `vsplan solve` and `vsplan plot OUT` call it alike. Nothing is
+re-solved: planned features and margins are the planner's own functions evaluated at the saved
+poses. Units are those of the files: world-frame lengths, pixels with (0, 0) at the top-left
+corner and v down, margins in their report units, time in s.
 
-Figures (``FIGURES``; a figure whose data the job did not produce is skipped):
-
-* ``scene``: the 3-D world: target spheres and points, obstacles, camera frustums at F°, F*
-  and along the executed path, the planned, executed and baseline camera paths;
-* ``view_initial`` / ``view_desired``: the true image at F° / F* (true K, no noise);
-* ``image_trajectories``: planned (model, K_estimated) and executed (measured) image
-  trajectories of every entity; start o, end ◇;
-* ``image_baseline``: the same for plain IBVS, its violations marked where they happen;
-* ``margins_plan``: margins along w by kind (the planning model), zero and required lines;
-* ``margins_execution``: margins along t by kind against the true scene, execution | baseline;
-* ``errors_velocities``: feature errors (px) and camera twist over time, execution | baseline.
-
-Conventions: one colour per target entity in every figure (``entity_color``), red only for
-violations and required margins, black/grey for camera paths and obstacles. Images have
-pixel (0, 0) at the top-left corner with v pointing down (DESIGN.md §3). Everything is drawn on
-``matplotlib.figure.Figure`` objects with the Agg canvas: no pyplot, no global backend switch.
+Everything is drawn on ``matplotlib.figure.Figure`` objects with the Agg canvas: no pyplot,
+no global backend switch. The list of figures and the colour rules: docs/design.md §14.
 """
 
 from __future__ import annotations

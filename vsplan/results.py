@@ -1,25 +1,15 @@
-"""Result of a `vsplan solve` job and the files it writes (DESIGN.md §5), written atomically.
+"""Result of a `vsplan solve` job and the files it writes (docs/design.md §5), written atomically.
 
 ``Result`` gathers what the stages returned (``Estimate``, ``Plan``, the tracking and baseline
 ``Execution``), the status and its reason, and timings; ``Result.to_dict()`` is the content of
-``result.json``. Writers put every file in place atomically (a temporary file in the same
-directory, then ``os.replace``: ``scenario.write_text_atomic``), so a reader never sees a
-half-written file, and ``result.json`` is written last: when it exists, the CSV files it lists
-are complete and belong to it. Output files of an earlier run that this run did not produce
-are removed, so a directory never mixes two runs.
+``result.json``. Every file is written to a temporary file in the same directory and moved in
+place with ``os.replace`` (``scenario.write_text_atomic``), and ``result.json`` last: when it
+exists, the CSV files it lists are complete and belong to it. Output files of an earlier run
+that this run did not produce are removed, so a directory never mixes two runs.
 
-Files (in OUT):
-
-* ``result.json``: valid JSON (NaN and infinities are written as null); ``scenario.data`` is
-  the scenario itself (every key, rotations as R), so that `vsplan plot OUT` needs no other file;
-* ``plan.csv``: ``w,tx,ty,tz,qx,qy,qz,r11,...,r33``, the planned camera pose in F° (t the camera
-  centre, q the Cayley vector, R row-major) at PLAN_ROWS evenly spaced w in [0, 1];
-* ``tracking.csv`` and ``baseline.csv``: one row per control step, ``t,w,tx,ty,tz,r11,...,r33,
-  vx,vy,vz,wx,wy,wz`` (true camera pose in the world, commanded twist in the camera frame),
-  then ``s<k>_meas`` (measured features) and ``s<k>_plan`` (the reference the controller used:
-  s_p(w) while tracking, s* while regulating and in the baseline), then ``margin_<kind>`` (the
-  smallest true-scene margin of that kind at the step) and ``phase`` (track, regulate, ibvs).
-  The feature order is ``result.json`` "features"; w is nan in the baseline.
+Files: ``result.json`` (NaN written as null; carries the scenario), ``plan.csv`` (planned pose
+in F°), ``tracking.csv`` / ``baseline.csv`` (true pose in the world, twist in the camera frame,
+features, margins per step); columns and units in docs/design.md §5.
 """
 
 from __future__ import annotations
@@ -111,7 +101,7 @@ class Result:
         return self.status == "success"
 
     def to_dict(self) -> dict:
-        """The content of result.json (DESIGN.md §5)."""
+        """The content of result.json (docs/design.md §5)."""
         sc = self.scenario
         est, plan = self.estimate, self.plan
         goal = None

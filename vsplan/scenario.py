@@ -1,6 +1,6 @@
 """Scenario: the frozen description of one planning problem, its YAML format and validation.
 
-All geometry is in the scenario's world frame and length unit; angles in radians (DESIGN.md §3,
+All geometry is in the scenario's world frame and length unit; angles in radians (docs/design.md §3,
 §4). The format is described once, by ``SCENARIO_SPEC`` (built with vsplan.spec from the
 dataclasses below, whose ``param`` fields carry each default, bound and meaning); the same
 description validates files, yields the JSON Schema (``json_schema()``), the reference table
@@ -129,7 +129,7 @@ class PlannerConfig:
     objective: str = param("length", "length: minimise the path length; none: feasibility only",
                            choices=("length", "none"))
     solver: str = param("ipopt", "NLP solver (CasADi)", choices=("ipopt", "sqpmethod"))
-    point_occlusion: str = param("cone", "point/sphere occlusion test: cone (exact, MATH.md §3 "
+    point_occlusion: str = param("cone", "point/sphere occlusion test: cone (exact, docs/math.md §3 "
                                  "g_p), paper (eq 19, not a visibility test), off",
                                  choices=("cone", "paper", "off"))
     visibility: bool = param(True, "obstacles must not hide the target (issue #10)")
@@ -146,7 +146,7 @@ class EstimationConfig:
     """Virtual visual servoing pose estimation (paper §3.1)."""
 
     method: str = param("se3", "se3: exact SE(3) update; rotvec: paper eq 10-13 with the "
-                        "corrected M (MATH.md §5)", choices=("se3", "rotvec"))
+                        "corrected M (docs/math.md §5)", choices=("se3", "rotvec"))
     measurement: str = param("analytic", "analytic: features from the closed forms; rendered: "
                              "moments of rendered images", choices=("analytic", "rendered"))
     gain: float = param(1.0, "step gain", exclusive_minimum=0)
@@ -317,7 +317,7 @@ SCENARIO_SPEC = Object(
         "estimation": Field(object_from_dataclass(EstimationConfig), "pose estimation settings"),
         "control": Field(object_from_dataclass(ControlConfig), "tracking control settings"),
     },
-    "A vsplan scenario (DESIGN.md §4): lengths in `units`, angles in radians, world frame.",
+    "A vsplan scenario (docs/design.md §4): lengths in `units`, angles in radians, world frame.",
 )
 
 
@@ -462,7 +462,7 @@ def _check_target(s: Scenario) -> None:
 @dataclass(frozen=True)
 class EndMargin:
     """One margin at an end pose: its kind, the field blamed, value and requirement (units of
-    DESIGN.md §5: length, px, deg), and the message shown when it is violated."""
+    docs/design.md §5: length, px, deg), and the message shown when it is violated."""
 
     kind: str  # clearance | depth | fov | occlusion | visibility
     pose: str  # initial | desired
@@ -490,7 +490,7 @@ def _pose_margins(s: Scenario, which: str) -> list[EndMargin]:
     def add(kind, path, value, required, unit, problem, strict=False):
         out.append(EndMargin(kind, which, path, float(value), float(required), unit, problem, strict))
 
-    # Clearance of the camera centre (DESIGN §4: to obstacle and target-sphere surfaces).
+    # Clearance of the camera centre (docs/design.md §3: to obstacle and target-sphere surfaces).
     for k, ob in enumerate(s.obstacles):
         d = cons.obstacle_distance(pose.t, ob)
         add("clearance", f"poses.{which}.t", d, m.clearance, "length",
@@ -527,7 +527,7 @@ def _pose_margins(s: Scenario, which: str) -> list[EndMargin]:
     for j in range(len(paths)):
         for i in range(j):
             if i < ns <= j and s.planner.point_occlusion != "cone":
-                continue  # 'paper' is not a visibility test (MATH.md §3); 'off' checks nothing
+                continue  # 'paper' is not a visibility test (docs/math.md §3); 'off' checks nothing
             gap = float(cons.cone_separation_deg(C[i], r[i], C[j], r[j]))
             add("occlusion", paths[j], gap, m.occlusion_deg, "deg",
                 f"overlaps {paths[i]} in the image {at} (their viewing cones overlap by "
@@ -721,7 +721,7 @@ def dump_scenario(s: Scenario, path, comments: bool = True) -> None:
 _STARTER_HEADER = """\
 A vsplan scenario. Check it with `vsplan validate FILE`; every key is listed with its meaning.
 Lengths are in `units`, angles in radians; poses are (R, t) with R camera->world and t the
-camera centre in the world (DESIGN.md §3). Optional keys may be deleted: they then take the
+camera centre in the world (docs/design.md §3). Optional keys may be deleted: they then take the
 defaults written here. `vsplan schema > scenario.schema.json` gives editors completion."""
 
 

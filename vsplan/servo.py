@@ -1,74 +1,18 @@
 """Closed-loop IBVS: tracking the planned image trajectories, and the plain-IBVS baseline.
 
-The simulated camera is the *true* one: it sits at a true pose in the world, moves by the
-commanded twist integrated exactly on SE(3) (``geometry.integrate_twist``), and measures the
-features with the true K and image noise, normalized with K_estimated
-(``imaging.measure_scenario``, the measurement code of the estimation stage). The controller
-only sees those measurements and the plan.
+The simulated camera is the true one: true pose in the world, motion by the commanded twist
+integrated exactly on SE(3), features measured with the true K and image noise and normalized
+with K_estimated (``imaging``). The controller sees only those measurements and the plan.
+Tracking is the paper's eq (28) with w = 1 - exp(-lambda2 t) (docs/math.md §8), then a
+regulation phase to the measured desired features s* until the camera settles; the baseline
+is plain IBVS from F° to s*. Twists (v, w) are in the camera frame, features in normalized
+coordinates, feature errors and the settling test in pixels of K_estimated.
 
-Tracking (paper eq 28, MATH.md §8 on (28)), with w = 1 - exp(-lambda2 t):
-
-    T = -lambda1 L^+ (s - s_p(w)) + L^+ ds_p/dt,    ds_p/dt = lambda2 exp(-lambda2 t) ds_p/dw
-
-for ``control.duration`` seconds, then a regulation phase T = -lambda_r L^+ (s - s*) to the
-measured desired features s* (the plan ends at the *estimated* F*, whose model features differ
-from s* by the estimation error) until the camera has settled or ``control.regulation_time``
-is up. ds_p/dw is the plan's AD derivative. The regulation gain lambda_r
-(``control.regulation_gain``, default 1/s) is below lambda1 (default 5/s) on purpose: tracking
-needs a stiff loop (its error under calibration error scales with lambda2 / lambda1), but at
-rest the loop only turns image noise into camera motion, and the final pose is one sample of
-that motion; on the paper's obstacle scene (seeds 7-12) lambda_r = 5 ends up to 0.85 deg from
-F*, lambda_r = 1 at most 0.35 deg. L^ (``control.interaction``):
-
-* ``current`` (default): at the current measured features, with the depths the plan predicts
-  at w: a sphere's camera-frame centre is rebuilt from its measured centroid and the planned
-  z0 (x0 = xc D / z0, y0 = yc D / z0, D = z0^2 - r^2, the inverse of MATH.md §1's centroid); a
-  point is Z_plan (x, y, 1);
-* ``planned``: at the planned features, i.e. at the plan's camera-frame centres.
-
-The pseudo-inverse is taken in pixel units: L^+ := (W L)^+ W with W the pixel-error matrix of
-``imaging.pixel_error_matrix`` at the reference. This changes nothing where the reference can be
-matched exactly, but under calibration error the planned features are not exactly reachable
-(on the paper's three-sphere scene by ~1.5 px at best), and W decides how the residual is
-spread: in pixels, like the image margins. Measured on that scene it keeps ~0.3 deg and
-~1.5 px more of the planned occlusion and image margins than the unweighted L^+.
-
-Baseline: plain IBVS from F° straight to s*, T = -lambda1 L^+ (s - s*), same gains, time step,
-weighting and total time (duration + regulation_time), stopped by the same settling test. Its
-L^ is at the current measured features with the *desired* depths z0* (the entity depths at the
-estimated F*, put into ``centers_from_depths`` like the plan's depths above), the textbook
-choice that needs no depth estimation during the motion.
-
-s*: the mean of ``control.desired_frames`` images taken at the true F* (``desired_features``);
-the first is the one the estimation used. The final pose of IBVS is exactly as good as s*:
-with one noisy image (0.5 px) the pose that reproduces it lies 0.3-1.5 deg and 0.35-1.5 % of
-the distance travelled from F* on the paper's scenes (seeds 7-11); 25 frames divide that by 5.
-
-Settling: each step's feature error is converted to pixels of K_estimated (W above); because
-single measurements carry noise of up to clip_px, the test is on its mean over the last
-SETTLE_WINDOW_S seconds: max |mean(W (s - s*))| < tol_px. The tolerance must be small: the
-weakest pose direction of a small target costs little in the image (on the obstacle scene
-0.2 px of mean error still left the camera 0.3 deg from the goal).
-
-Features lost: before measuring, every entity must be entirely in the true image and in front
-of the camera (frustum plane test of MATH.md §2 with the true K). Otherwise the run stops with
-``success = False`` and the reason (which entity, which border, when); a real feature extractor
-would return a truncated silhouette. Occlusion is not simulated by the measurement (entities
-are measured independently): it is reported by the execution check, not treated as a loss.
-
-Execution check: the recorded true poses are evaluated against the true scene (true K, true
-geometry) with ``planner.pose_margins``, the same margins the planner uses (depth length, fov
-px, occlusion deg, collision and visibility length). A *violation* is a margin below 0: the
-constraint itself fails (an entity out of view, two images overlapping, the camera centre
-inside an obstacle or a target sphere, an obstacle in a line of sight). A *shortfall* is a
-margin >= 0 but below the scenario's safety margin (``planner.margins``); the safety margins
-exist to absorb exactly these execution errors, so shortfalls are reported, not failures.
-
-Speed: every step's numbers (measurement, L^, pixel weighting, control law, SE(3) step) come
-from the numpy twins of ``vsplan.fastpath`` unless ``fast=False``, which runs the library's
-CasADi formulas instead; tests/test_fastpath.py holds the two paths equal step by step. The
-planned references of all tracking steps are evaluated once, by a mapped call of the plan's
-feature function (docs/performance.md has the measured rates).
+A run stops unsuccessful when an entity leaves the true image or the camera does not settle.
+The executed true poses are checked against the true scene with the planner's margins
+(``planner.pose_margins``): below 0 is a violation, below the safety margin a shortfall.
+Per-step numbers come from ``vsplan.fastpath`` unless ``fast=False``.
+Design, gains and settling: docs/design.md §9; speed: docs/performance.md.
 """
 
 from __future__ import annotations
@@ -120,7 +64,7 @@ def centers_from_depths(target: Target, s, depths) -> np.ndarray:
     """Camera-frame centres (n, 3) from measured features s and given depths z0 (n,).
 
     Sphere: x0 = xc D / z0, y0 = yc D / z0 with D = z0^2 - r^2 (inverse of the centroid
-    xc = x0 z0 / D, MATH.md §1); point: Z (x, y, 1). Length units of the depths.
+    xc = x0 z0 / D, docs/math.md §1); point: Z (x, y, 1). Length units of the depths.
     """
     s = np.asarray(s, dtype=float)
     out = []
@@ -176,7 +120,7 @@ class ExecutionCheck:
     shortfalls: list  # 0 <= margin < required
 
     def min_margin(self) -> dict:
-        """Kind -> minimum margin over all rows and steps (units of DESIGN.md §5)."""
+        """Kind -> minimum margin over all rows and steps (units of docs/design.md §5)."""
         out = {}
         for kind in dict.fromkeys(self.kinds):
             rows = [i for i, k in enumerate(self.kinds) if k == kind]
@@ -215,7 +159,7 @@ def check_execution(scenario: Scenario, times, poses) -> ExecutionCheck:
     from .planner import pose_margins, problem_from_scenario  # the planner pulls in the NLP
 
     problem = problem_from_scenario(scenario, Pose.identity(), scenario.desired, K=scenario.camera.K)
-    # Judge point/sphere occlusion by the viewing cones (MATH.md §3 g_p), whatever form the
+    # Judge point/sphere occlusion by the viewing cones (docs/math.md §3 g_p), whatever form the
     # planner was asked to use: eq (19) is neither necessary nor sufficient.
     problem = replace(problem, config=replace(problem.config, point_occlusion="cone"))
     rows, required, M = pose_margins(problem, list(poses))
@@ -302,7 +246,7 @@ class Execution:
         return out
 
     def to_dict(self) -> dict:
-        """The 'tracking' / 'baseline' section of result.json (DESIGN.md §5)."""
+        """The 'tracking' / 'baseline' section of result.json (docs/design.md §5)."""
         chk = self.check
         margins = ({n: float(np.min(chk.margins[i])) for i, n in enumerate(chk.names)}
                    if chk is not None and chk.margins.size else {})
@@ -341,7 +285,7 @@ def _lost(scenario: Scenario, pose: Pose, planes: np.ndarray) -> str | None:
     """Why the true image of some entity is not fully usable at pose, or None."""
     tgt = scenario.target
     C = camera_from_parent(pose, tgt.centers)
-    inside = C @ planes.T - tgt.radii[:, None]  # >= 0 <=> inside the image (MATH.md §2)
+    inside = C @ planes.T - tgt.radii[:, None]  # >= 0 <=> inside the image (docs/math.md §2)
     bad = np.flatnonzero(inside.min(axis=1) < 0)
     if bad.size == 0:
         return None
@@ -415,7 +359,7 @@ class _FastStep(_FormulaStep):
 
     def observe(self, R, t, rng):
         C = (self.centers_world - t) @ R
-        inside = C @ self.planes.T - self.radii[:, None]  # as _lost (MATH.md §2)
+        inside = C @ self.planes.T - self.radii[:, None]  # as _lost (docs/math.md §2)
         if not inside.min() >= 0:  # lost (or not finite): the formula path says why
             return super().observe(R, t, rng)
         if self.measurer is None:

@@ -1,7 +1,7 @@
 """Target entities (spheres and points) behind one small protocol, and stacked features.
 
 An entity is a centre and a radius in the world frame plus an image feature. A point is a
-sphere of radius 0 for everything geometric (depth, field of view, occlusion cones, MATH.md
+sphere of radius 0 for everything geometric (depth, field of view, occlusion cones, docs/math.md
 §4: "setting r2 = 0 gives the point test"), so constraint code never switches on the type;
 only ``feature_expr`` differs. Adding a primitive means adding one such class.
 """

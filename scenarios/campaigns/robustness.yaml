@@ -3,7 +3,7 @@
 #   vsplan campaign scenarios/campaigns/robustness.yaml -o out/robustness
 # Each run redraws K_estimated from the true K (every one of fx, fy, cx, cy off by 0-5 %, random
 # sign), so the scenes' own K_estimated is replaced; the noise is 0.5 px clipped at 1 px
-# ("normally distributed within (-1, 1) px", DESIGN.md §6); the poses are the paper's.
+# ("normally distributed within (-1, 1) px", docs/design.md §6); the poses are the paper's.
 name: robustness
 description: >-
   Shen & Chesi 2012, Sec. 4.1 and 4.2 scenes, 200 runs each: image noise 0.5 px (clipped at
