@@ -276,3 +276,29 @@ def test_baseline_violations_are_marked_in_red(solved, outputs):
         return int(np.sum(np.max(np.abs(rgb - red), axis=2) < 40))
 
     assert red_pixels("image_baseline") > red_pixels("image_trajectories") + 1000
+
+
+def test_scene_orthographic_views_draw_each_sphere_as_a_circle_of_its_radius(outputs):
+    """Top, front and side views: equal scales, every sphere a disc of its radius around its
+    centre's two coordinates (the orthographic image of a ball)."""
+    from matplotlib.colors import to_rgb
+
+    sc = outputs.scenario
+    fig = plots.make_figure(outputs, "scene")
+    fig.canvas.draw()
+    img = np.asarray(fig.canvas.buffer_rgba())[:, :, :3].astype(float)
+    H = img.shape[0]
+    views = {ax.get_title(): ax for ax in fig.axes if ax.name != "3d"}
+    assert sorted(views) == sorted(t for t, *_ in plots.ORTHO_VIEWS)
+    for title, (i, j), _, _ in plots.ORTHO_VIEWS:
+        ax = views[title]
+        (x0, y0), (x1, y1) = ax.transData.transform([(0, 0), (1, 1)])
+        assert np.isclose(abs(x1 - x0), abs(y1 - y0), rtol=1e-6)  # equal scales
+        scale = abs(x1 - x0)
+        for k, e in enumerate(sc.target.entities):
+            x, y = ax.transData.transform((e.center[i], e.center[j]))
+            inside = img[int(round(H - y)), int(round(x + 0.6 * e.radius * scale))]
+            outside = img[int(round(H - y)), int(round(x + 1.25 * e.radius * scale))]
+            disc = 255 * (0.5 * np.array(to_rgb(plots.entity_color(k))) + 0.5)
+            assert np.max(np.abs(inside - disc)) < 12, (title, k, inside, disc)
+            assert np.max(np.abs(outside - disc)) > 40, (title, k, outside)

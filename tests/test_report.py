@@ -159,9 +159,7 @@ def _chromium() -> str | None:
 @pytest.fixture(scope="module")
 def browser(tmp_path_factory):
     exe = _chromium()
-    if exe is None:
-        if os.environ.get("CI") == "true":  # .ci/run installs it: a skip there hides a failure
-            pytest.fail(HOW_TO_GET_CHROMIUM)
+    if exe is None:  # .ci/run installs it; there, VSPLAN_NO_SKIP turns this skip into a failure
         pytest.skip(HOW_TO_GET_CHROMIUM)
     from playwright.sync_api import sync_playwright
 
@@ -225,7 +223,7 @@ def test_screenshot_mid_run(loaded, tmp_path):
         s.value = Math.round(0.3 * s.max); s.dispatchEvent(new Event('input')); }""")
     page.wait_for_timeout(500)
     shot = tmp_path / "report.png"
-    page.screenshot(path=str(shot), full_page=True)
+    page.screenshot(path=str(shot))  # the viewport: scene, image, slider, first margins
     from PIL import Image
 
     with Image.open(shot) as im:

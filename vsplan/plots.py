@@ -35,7 +35,7 @@ from .target import features_from_centers
 
 DPI = 110
 FIGURES = {  # name -> size in inches (PNG size = size * DPI pixels)
-    "scene": (10.5, 7.0),
+    "scene": (16.0, 8.0),
     "view_initial": (8.0, 7.0),
     "view_desired": (8.0, 7.0),
     "image_trajectories": (8.0, 7.5),
@@ -423,7 +423,7 @@ def figure_scene(o: Outputs, runs=("plan", "tracking", "baseline"), *, title: st
 
     sc = o.scenario
     fig = _new_figure("scene", layout=None)  # constrained layout cuts 3-D axis labels
-    ax = fig.add_axes((0.03, 0.0, 0.71, 0.95), projection="3d")
+    ax = fig.add_axes((0.025, 0.0, 0.48, 0.95), projection="3d")
     pts = [sc.initial.t, sc.desired.t]
     handles = []
     tgt = sc.target
@@ -467,7 +467,7 @@ def figure_scene(o: Outputs, runs=("plan", "tracking", "baseline"), *, title: st
     P = np.array(pts)
     span = float(np.max(P.max(axis=0) - P.min(axis=0)))
     size = 0.07 * span
-    segs = []
+    segs, ends, marks = [], [], []
     if frustums_along and frustums_along in paths:
         poses = (o.plan_world if frustums_along == "plan" else getattr(o, frustums_along).poses)
         # evenly spaced along the path's length, not its time (the camera slows down at the end)
@@ -484,6 +484,7 @@ def figure_scene(o: Outputs, runs=("plan", "tracking", "baseline"), *, title: st
         tip = pose.t - 1.1 * size * pose.R[:, 1]  # above the camera (its y is down)
         ax.text(*_d(tip), name, fontsize=12, fontweight="bold", ha="center", va="bottom")
         pts += list(np.vstack(fr))
+        ends += fr
     handles.append(Line2D([], [], color="black", marker=">", markerfacecolor="none",
                           linestyle="none", markersize=9, label="camera frustum at F°, F*"))
     if segs:
@@ -500,6 +501,7 @@ def figure_scene(o: Outputs, runs=("plan", "tracking", "baseline"), *, title: st
             for j, (v, k) in enumerate(_violation_steps(o, run)):
                 ax.scatter(*_d(run.tvec[k]), marker="x", color=VIOLATION, s=70, linewidths=2,
                            depthshade=False, zorder=10)
+                marks.append(run.tvec[k])
                 marked = True
     if marked:
         handles.append(Line2D([], [], color=VIOLATION, marker="x", linestyle="none",
@@ -520,9 +522,60 @@ def figure_scene(o: Outputs, runs=("plan", "tracking", "baseline"), *, title: st
     elev, azim = view if view is not None else (25, -120)
     ax.view_init(elev=elev, azim=azim)
     fig.suptitle(title or f"{sc.name}: scene and camera paths (world frame, {u})", y=0.97)
-    fig.legend(handles=handles, loc="center left", bbox_to_anchor=(0.74, 0.5), fontsize=9,
+    _orthographic_views(fig, o, paths, segs, ends, marks, np.array(pts, float).reshape(-1, 3))
+    fig.legend(handles=handles, loc="lower left", bbox_to_anchor=(0.775, 0.04), fontsize=9,
                frameon=False)
     return fig
+
+
+ORTHO_VIEWS = (  # title, (horizontal, vertical) world axes, vertical pointing down, rect
+    ("top (looking along +y, down)", (0, 2), False, (0.53, 0.5, 0.21, 0.42)),
+    ("front (looking along +z)", (0, 1), True, (0.775, 0.5, 0.21, 0.42)),
+    ("side (looking along -x)", (2, 1), True, (0.53, 0.03, 0.21, 0.42)),
+)
+
+
+def _orthographic_views(fig, o: Outputs, paths: dict, along: list, ends: list, marks: list,
+                        pts: np.ndarray) -> None:
+    """Top, front and side views of the scene (orthographic, equal scales): does a path pass
+    above, beside or through an obstacle? A sphere's projection is a circle of its radius."""
+    from matplotlib.patches import Circle, Polygon
+
+    sc = o.scenario
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    pad = 0.04 * float(np.max(hi - lo))
+    for title, (i, j), down, rect in ORTHO_VIEWS:
+        ax = fig.add_axes(rect)
+        for k, e in enumerate(sc.target.entities):
+            if e.radius > 0:
+                ax.add_patch(Circle((e.center[i], e.center[j]), e.radius, alpha=0.5, zorder=3,
+                                    facecolor=entity_color(k), edgecolor=entity_color(k)))
+            else:
+                ax.plot(e.center[i], e.center[j], "o", color=entity_color(k), markersize=4,
+                        zorder=3)
+        for ob in sc.obstacles:
+            if ob.kind == "box":
+                for f in _box_faces(ob):
+                    ax.add_patch(Polygon(f[:, [i, j]], closed=True, facecolor=OBSTACLE,
+                                         alpha=0.08, edgecolor="0.3", linewidth=0.6, zorder=2))
+            else:
+                ax.add_patch(Circle((ob.center[i], ob.center[j]), ob.radius, alpha=0.25,
+                                    facecolor=OBSTACLE, edgecolor="0.3", zorder=2))
+        for name, P in paths.items():
+            ax.plot(P[:, i], P[:, j], zorder=4, **PATH_STYLES[name][1])
+        for segs, col, lw in ((along, "0.5", 0.6), (ends, "black", 1.0)):
+            for s_ in segs:
+                ax.plot(s_[:, i], s_[:, j], color=col, linewidth=lw, zorder=4)
+        for m in marks:
+            ax.plot(m[i], m[j], "x", color=VIOLATION, markersize=8, markeredgewidth=2, zorder=6)
+        ax.set_xlim(lo[i] - pad, hi[i] + pad)
+        ax.set_ylim(*((hi[j] + pad, lo[j] - pad) if down else (lo[j] - pad, hi[j] + pad)))
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_xlabel(f"{'xyz'[i]} ({o.units})", fontsize=8)
+        ax.set_ylabel(f"{'xyz'[j]} ({o.units}{', down' if down else ''})", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.set_title(title, fontsize=9)
+        ax.grid(True, linewidth=0.3, alpha=0.5)
 
 
 # --- camera views --------------------------------------------------------------------------------

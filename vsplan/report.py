@@ -206,21 +206,25 @@ def scene_traces(o: Outputs, paths: dict, size: float, nd: int) -> list[dict]:
                        "meta": {"role": "frustum"}, "hoverinfo": "skip",
                        "line": {"color": "rgb(140,140,140)", "width": 2},
                        **dict(zip("xyz", _lines(segs)))})
-    vx, vy, vz, vt = [], [], [], []
+    # violations: a red 3-D cross at the camera centre where each is worst (line segments:
+    # WebGL marker symbols other than circles are font glyphs, missing without the font)
+    segs, texts = [], []
     for name in ("tracking", "baseline"):
         run = getattr(o, name)
         if run is not None and len(run.t):
             for v, k in _violation_steps(o, run):
-                vx.append(float(run.tvec[k, 0])); vy.append(float(run.tvec[k, 1]))
-                vz.append(float(run.tvec[k, 2]))
-                vt.append(f"{'execution' if name == 'tracking' else 'baseline'}: "
-                          f"{v['constraint']} {v['worst_margin']:.3g} at t = "
-                          f"{v['worst_time_s']:.2f} s")
-    if vx:
-        traces.append({"type": "scatter3d", "mode": "markers", "name": "violation (worst)",
-                       "meta": {"role": "violation"}, "x": vx, "y": vy, "z": vz, "text": vt,
+                c = run.tvec[k]
+                segs += [(c - 0.25 * size * a, c + 0.25 * size * a) for a in np.eye(3)]
+                texts += 3 * [f"{'execution' if name == 'tracking' else 'baseline'}: "
+                              f"{v['constraint']} {v['worst_margin']:.3g} at t = "
+                              f"{v['worst_time_s']:.2f} s"]
+    if segs:
+        x, y, z = _lines(segs)
+        traces.append({"type": "scatter3d", "mode": "lines", "name": "violation (worst)",
+                       "meta": {"role": "violation"}, "x": x, "y": y, "z": z,
+                       "text": [t for t in texts for _ in range(3)],
                        "hovertemplate": "%{text}<extra></extra>",
-                       "marker": {"symbol": "x", "size": 6, "color": VIOLATION}})
+                       "line": {"color": VIOLATION, "width": 6}})
     if o.tracking is not None and len(o.tracking.t):
         traces.append({"type": "scatter3d", "mode": "lines", "name": "camera at t",
                        "meta": {"role": "camera-frustum"}, "showlegend": False,
@@ -367,8 +371,9 @@ def image_figure(o: Outputs) -> dict:
                        "line": {"color": VIOLATION, "width": 1, "dash": "dot"}})
     pad = 0.05
     layout = {
-        "title": {"text": "true camera view (true K)", "font": {"size": 13}},
-        "margin": {"l": 50, "r": 10, "t": 60, "b": 10},
+        "title": {"text": "true camera view (true K)", "font": {"size": 13}, "y": 0.99,
+                  "yanchor": "top"},
+        "margin": {"l": 50, "r": 10, "t": 90, "b": 10},
         "xaxis": {"range": [-pad * W, (1 + pad) * W], "side": "top", "title": {"text": "u (px)"},
                   "constrain": "domain", "zeroline": False},
         "yaxis": {"range": [(1 + pad) * H, -pad * H], "title": {"text": "v (px)"},
