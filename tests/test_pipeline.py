@@ -55,7 +55,8 @@ def three(tmp_path_factory):
     out = tmp_path_factory.mktemp("three")
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
-        code = main(["solve", str(THREE), "-o", str(out), "--no-figures"])  # figures: test_plots
+        code = main(["solve", str(THREE), "-o", str(out), "--no-figures",
+                     "--no-report"])  # figures: test_plots, report: test_report
     return {"code": code, "stdout": buf.getvalue(), "out": out, "scene": load_scenario(THREE),
             "json": _strict_json(out / "result.json")}
 
@@ -339,7 +340,8 @@ def test_infeasible_job_exits_1_and_says_why(infeasible_file, tmp_path, capsys):
     assert js["reason"] and js["reason"] in cap.err
     assert js["tracking"] is None and js["plan"]["success"] is False
     assert not (out / "plan.csv").exists() and not (out / "tracking.csv").exists()
-    assert sorted(p.name for p in out.iterdir()) == sorted(js["files"])
+    # the report shows what the failed job has (no temp file left)
+    assert sorted(p.name for p in out.iterdir()) == sorted(js["files"] + ["report.html"])
 
 
 def test_plan_command(tmp_path, capsys):
