@@ -3,12 +3,16 @@
 Pixel coordinates (u, v): u right, v down, the image covers u in [0, width], v in [0, height];
 pixel (i, j) is the unit square with top-left corner (i, j), so its centre is (i + 0.5, j + 0.5).
 K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]] maps normalized (x, y, 1) to (u, v, 1).
+``pixel_point_expr`` / ``pixel_ellipse_expr`` write that map once as CasADi expressions of the
+intrinsics vector k = (fx, fy, cx, cy, s), so the estimator differentiates it in k.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
+import casadi as ca
 import numpy as np
 
 
@@ -26,6 +30,48 @@ def check_intrinsics(K) -> np.ndarray:
     if K[0, 0] <= 0 or K[1, 1] <= 0:
         raise ValueError(f"focal lengths must be > 0, got fx = {K[0, 0]}, fy = {K[1, 1]}")
     return K
+
+
+def intrinsics_vector(K) -> np.ndarray:
+    """k = (fx, fy, cx, cy, s) of an intrinsic matrix (px)."""
+    K = check_intrinsics(K)
+    return np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]])
+
+
+def intrinsics_matrix(k) -> np.ndarray:
+    """K (3, 3) of k = (fx, fy, cx, cy[, s]) (px; s = 0 when absent)."""
+    k = np.asarray(k, dtype=float).reshape(-1)
+    s = k[4] if k.size > 4 else 0.0
+    return check_intrinsics([[k[0], s, k[2]], [0.0, k[1], k[3]], [0.0, 0.0, 1.0]])
+
+
+def pixel_point_expr(k, xy):
+    """Pixel (u, v) of a normalized point xy for k = (fx, fy, cx, cy, s): K (x, y, 1)."""
+    return ca.vertcat(k[0] * xy[0] + k[4] * xy[1] + k[2], k[1] * xy[1] + k[3])
+
+
+def pixel_ellipse_expr(k, e):
+    """[u, v, N20, N11, N02] (px, px^2) of a normalized ellipse e = [xc, yc, n20, n11, n02].
+
+    An affine map moves the centroid with it and the area-normalized moment tensor N to
+    A N A^T, A = [[fx, s], [0, fy]] (docs/math.md §8).
+    """
+    fx, fy, s = k[0], k[1], k[4]
+    n20, n11, n02 = e[2], e[3], e[4]
+    return ca.vertcat(
+        pixel_point_expr(k, e[:2]),
+        fx * fx * n20 + 2 * fx * s * n11 + s * s * n02,
+        fy * (fx * n11 + s * n02),
+        fy * fy * n02,
+    )
+
+
+@lru_cache(maxsize=None)
+def pixel_function(size: int) -> ca.Function:
+    """casadi.Function (k (5,), q) -> pixel quantities for a point (size 2) or ellipse (size 5)."""
+    k, q = ca.SX.sym("k", 5), ca.SX.sym("q", size)
+    out = pixel_point_expr(k, q) if size == 2 else pixel_ellipse_expr(k, q)
+    return ca.Function(f"pixel{size}", [k, q], [out])
 
 
 @dataclass(frozen=True)

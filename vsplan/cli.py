@@ -118,7 +118,7 @@ def _cmd_estimate(args) -> int:
 
     s = load_scenario(args.file)
     est = estimate_relative_pose(s, args.seed, method=args.method, measurement=args.measurement,
-                                 accept_px=args.accept_px)
+                                 accept_px=args.accept_px, intrinsics=args.intrinsics)
     if args.json:
         print(json.dumps(est.to_dict(), indent=2))
     else:
@@ -360,6 +360,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--accept-px", type=float, default=None, metavar="PX",
                    help="largest residual (px) accepted at a least-squares minimum "
                    "(default 3 clip_px + 2)")
+    p.add_argument("--intrinsics", choices=("fixed", "refine"), default=None,
+                   help="trust K_estimated, or estimate fx, fy, cx, cy with both poses "
+                   "(default: the scenario's estimation.intrinsics)")
     p.add_argument("--json", action="store_true", help="print the result.json section instead")
     p.set_defaults(run=_cmd_estimate)
 

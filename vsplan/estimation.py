@@ -59,8 +59,10 @@ from .geometry import (
     camera_from_parent,
     skew,
 )
-from .imaging import measure_scenario, pixel_error_matrix
-from .scenario import EstimationConfig, Scenario
+from .imaging import (features_from_pixels, measure_scenario_pixels, pixel_error_matrix,
+                      pixel_noise_covariance)
+from .intrinsics import MIN_INFORMATION_SV, NAMES, JointFit, condition, fit_joint
+from .scenario import EstimationConfig, Noise, Scenario
 from .target import Target
 
 METHODS = ("se3", "rotvec", "rotvec_printed")
@@ -444,8 +446,10 @@ class Estimate:
     fit_desired: ViewFit
     method: str
     measurement: str
-    s_initial: np.ndarray = field(repr=False)  # measured features at F° (normalized, K_estimated)
+    s_initial: np.ndarray = field(repr=False)  # measured features at F° (normalized with K)
     s_desired: np.ndarray = field(repr=False)
+    K: np.ndarray | None = field(default=None, repr=False)  # intrinsics used downstream
+    intrinsics: dict = field(default_factory=dict)  # "refine" report (empty for fixed)
 
     def is_success(self) -> bool:
         return self.converged
@@ -469,6 +473,8 @@ class Estimate:
             lines.append(
                 f"      sensitivity: {f.rot_deg_per_px:.3g} deg/px, {f.trans_per_px:.3g}{u}/px "
                 "(worst direction, per px of feature noise)")
+        if self.intrinsics:
+            lines.append("  intrinsics: " + intrinsics_line(self.intrinsics))
         lines += [
             f"  R: rotvec [{rv[0]:.4f}, {rv[1]:.4f}, {rv[2]:.4f}] deg (angle {np.linalg.norm(rv):.4f} deg)",
             "  t: [" + ", ".join(f"{x:.4f}" for x in self.relative.t) + f"]{u}",
@@ -491,6 +497,8 @@ class Estimate:
             "method": self.method,
             "measurement": self.measurement,
             "views": {"desired": self.fit_desired.to_dict(), "initial": self.fit_initial.to_dict()},
+            "K": None if self.K is None else np.asarray(self.K).tolist(),
+            "intrinsics": dict(self.intrinsics) if self.intrinsics else {"mode": "fixed"},
             "measured": {"initial": self.s_initial.tolist(), "desired": self.s_desired.tolist()},
         }
 
@@ -504,51 +512,167 @@ def estimate_relative_pose(
     accept_px: float | None = None,
     ambiguity_px: float | None = None,
     restart: bool = True,
+    intrinsics: str | None = None,
 ) -> Estimate:
     """Simulate both images and estimate the pose of F* in F° by virtual visual servoing.
 
     rng_or_seed: a Generator, a seed, or None for scenario.seed; s° is drawn first, then s*.
-    method / measurement default to scenario.estimation. accept_px: the largest stationary
-    residual (px) accepted as converged; default 3 clip_px + 2 px (noise plus calibration floor).
-    ambiguity_px: a distinct pose fitting within this of the best residual makes the view
-    ambiguous (not converged); default 2 std_px. restart: also fit from the closed-form starts.
+    method / measurement / intrinsics default to scenario.estimation. accept_px: the largest
+    stationary residual (px) accepted as converged; default 3 clip_px + 2 px (noise plus
+    calibration floor). ambiguity_px: a distinct pose fitting within this of the best residual
+    makes the view ambiguous (not converged); default 2 std_px. restart: also fit from the
+    closed-form starts.
     """
     cfg = scenario.estimation
-    method = cfg.method if method is None else method
     measurement = cfg.measurement if measurement is None else measurement
-    if accept_px is None:
-        accept_px = 3.0 * scenario.camera.noise.clip_px + 2.0
-    if ambiguity_px is None:
-        ambiguity_px = 2.0 * scenario.camera.noise.std_px
     if isinstance(rng_or_seed, np.random.Generator):
         rng = rng_or_seed
     else:
         rng = np.random.default_rng(scenario.seed if rng_or_seed is None else rng_or_seed)
+    px_init = measure_scenario_pixels(scenario, scenario.initial, rng, measurement)
+    px_des = measure_scenario_pixels(scenario, scenario.desired, rng, measurement)
+    est = estimate_from_pixels(scenario, px_init, px_des, method=method, measurement=measurement,
+                               accept_px=accept_px, ambiguity_px=ambiguity_px, restart=restart,
+                               intrinsics=intrinsics)
+    rot_err, trans_err = pose_error(relative(scenario.initial, scenario.desired), est.relative)
+    out = replace(est, rotation_error_deg=rot_err, translation_error=trans_err)
+    if out.intrinsics.get("refined"):  # in simulation: the refined K against the true one
+        out.intrinsics["error_vs_true"] = _k_errors(out.K, scenario.camera.K)
+        out.intrinsics["K_estimated_error_vs_true"] = _k_errors(scenario.camera.K_estimated,
+                                                                 scenario.camera.K)
+    return out
+
+
+def _k_errors(K, K_true) -> dict:
+    """{fx, fy, cx, cy: K - K_true (px)}."""
+    k, kt = np.asarray(K, float), np.asarray(K_true, float)
+    return {n: float(k[i, j] - kt[i, j]) for n, (i, j) in zip(NAMES, ((0, 0), (1, 1), (0, 2), (1, 2)))}
+
+
+def estimate_from_pixels(
+    scenario: Scenario,
+    px_initial,
+    px_desired,
+    *,
+    method: str | None = None,
+    measurement: str | None = None,
+    accept_px: float | None = None,
+    ambiguity_px: float | None = None,
+    restart: bool = True,
+    intrinsics: str | None = None,
+    covariances: tuple | None = None,
+) -> Estimate:
+    """Estimate F° and F* from one pixel measurement per view (``imaging.measure_pixels`` layout).
+
+    The scenario gives the target, K_estimated, the noise (its model weighs the residuals of
+    ``refine`` unless covariances = (cov at F°, cov at F*) is given) and the settings. Errors
+    against the truth are left NaN (estimate_relative_pose fills them in simulation).
+    """
+    cfg = scenario.estimation
+    method = cfg.method if method is None else method
+    measurement = cfg.measurement if measurement is None else measurement
+    mode = cfg.intrinsics if intrinsics is None else intrinsics
+    if mode not in ("fixed", "refine"):
+        raise ValueError(f"estimation intrinsics must be 'fixed' or 'refine', got {mode!r}")
+    if accept_px is None:
+        accept_px = 3.0 * scenario.camera.noise.clip_px + 2.0
+    if ambiguity_px is None:
+        ambiguity_px = 2.0 * scenario.camera.noise.std_px
     target, K_est = scenario.target, scenario.camera.K_estimated
-    s_init = measure_scenario(scenario, scenario.initial, rng, measurement)
-    s_des = measure_scenario(scenario, scenario.desired, rng, measurement)
+    px_init, px_des = np.asarray(px_initial, float), np.asarray(px_desired, float)
+    s_init = features_from_pixels(target, K_est, px_init)
+    s_des = features_from_pixels(target, K_est, px_des)
 
     fit_d = fit_view_robust(target, s_des, K_est, scenario.desired, cfg, method, accept_px,
                             "nominal desired pose", restart, ambiguity_px)
     fit_i = fit_view_robust(target, s_init, K_est, fit_d.pose, cfg, method, accept_px,
                             "desired estimate", restart, ambiguity_px)
-    rel = relative(fit_i.pose, fit_d.pose)
-    rot_err, trans_err = pose_error(relative(scenario.initial, scenario.desired), rel)
     bad = [f"{name}: {f.reason}" for name, f in (("F*", fit_d), ("F°", fit_i)) if not f.converged]
-    return Estimate(
+    est = Estimate(
         initial=fit_i.pose,
         desired=fit_d.pose,
-        relative=rel,
+        relative=relative(fit_i.pose, fit_d.pose),
         converged=not bad,
         reason="; ".join(bad) if bad else "both views converged",
         residual_px=max(fit_d.residual_px, fit_i.residual_px),
         iterations={"desired": fit_d.iterations, "initial": fit_i.iterations},
-        rotation_error_deg=rot_err,
-        translation_error=trans_err,
+        rotation_error_deg=float("nan"),
+        translation_error=float("nan"),
         fit_initial=fit_i,
         fit_desired=fit_d,
         method=method,
         measurement=measurement,
         s_initial=s_init,
         s_desired=s_des,
+        K=np.array(K_est, dtype=float),
     )
+    if mode == "fixed":
+        return est
+    if covariances is None:
+        covariances = tuple(_weights_covariance(scenario, p, measurement) for p in (px_init, px_des))
+    return _refined(scenario, est, ((px_init, covariances[0]), (px_des, covariances[1])),
+                    accept_px)
+
+
+def _weights_covariance(scenario: Scenario, px, measurement: str) -> np.ndarray:
+    """Noise covariance of a pixel measurement (the weights of the joint fit).
+
+    Exact analytic images (std_px = 0) are weighted as if their noise were 1e-3 px: the data
+    then outweigh the prior on K, as exact data should.
+    """
+    noise = scenario.camera.noise
+    if not noise.std_px > 0:
+        noise = Noise(std_px=1e-3, clip_px=1.0)
+    return pixel_noise_covariance(scenario.target, px, noise, measurement)
+
+
+def _refined(scenario: Scenario, est: Estimate, views, accept_px: float) -> Estimate:
+    """est with both poses and K from the joint fit, or est (K fixed) and the reason why not."""
+    cfg, target = scenario.estimation, scenario.target
+    report = {"mode": "refine", "prior_pct": cfg.intrinsics_prior_pct,
+              "min_singular_value": MIN_INFORMATION_SV}
+    ambiguous = [f"{n}: {f.reason}" for n, f in (("F*", est.fit_desired), ("F°", est.fit_initial))
+                 if f.reason.startswith("ambiguous")]
+    try:
+        fit = fit_joint(target, views, scenario.camera.K_estimated, est.initial, est.desired,
+                        cfg.intrinsics_prior_pct, cfg.max_iter, accept_px)
+    except ValueError as exc:
+        return replace(est, intrinsics={**report, "refined": False,
+                                        "reason": f"kept K_estimated: {exc}"})
+    report.update(fit.to_dict())
+    sv = fit.singular_values
+    if not fit.observable:
+        why = (f"kept K_estimated: not observable (the data's information about fx, fy, cx, cy "
+               f"has singular value {sv.min():.3g} < {MIN_INFORMATION_SV:g} prior stds^-1; "
+               f"data-only std " + ", ".join(f"{n} {v:.3g}" for n, v in zip(NAMES, fit.data_std))
+               + " px)")
+        return replace(est, intrinsics={**report, "refined": False, "reason": why})
+    if not fit.converged:
+        return replace(est, intrinsics={**report, "refined": False,
+                                        "reason": f"kept K_estimated: joint fit {fit.reason}"})
+    K = fit.K
+    report.update(refined=True, reason=(
+        f"refined: std " + ", ".join(f"{n} {v:.3g}" for n, v in zip(NAMES, fit.std))
+        + f" px, condition {condition(sv):.3g}"))
+    joint = "; pose replaced by the joint fit of both views and K"
+    return replace(
+        est, initial=fit.initial, desired=fit.desired, relative=relative(fit.initial, fit.desired),
+        fit_initial=replace(est.fit_initial, pose=fit.initial, reason=est.fit_initial.reason + joint),
+        fit_desired=replace(est.fit_desired, pose=fit.desired, reason=est.fit_desired.reason + joint),
+        converged=not ambiguous,
+        reason="; ".join(ambiguous) if ambiguous else f"joint fit: {fit.reason}",
+        residual_px=fit.residual_px,
+        s_initial=features_from_pixels(target, K, views[0][0]),
+        s_desired=features_from_pixels(target, K, views[1][0]),
+        K=K, intrinsics=report)
+
+
+def intrinsics_line(report: dict) -> str:
+    """One line on the intrinsics of an estimate ('refine' report of Estimate.intrinsics)."""
+    if not report or report.get("mode") == "fixed":
+        return "fixed (K_estimated)"
+    line = report["reason"]
+    err = report.get("error_vs_true")
+    if err:
+        line += "; error vs true K " + ", ".join(f"{n} {v:+.3g}" for n, v in err.items()) + " px"
+    return line

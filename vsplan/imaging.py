@@ -27,10 +27,13 @@ Noise: ``Noise(std_px, clip_px)``, each pixel coordinate offset is N(0, std_px^2
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from . import features
-from .camera import Camera, check_intrinsics, normalized_from_pixel, project_points
+from .camera import (Camera, check_intrinsics, intrinsics_vector, normalized_from_pixel,
+                     pixel_function, project_points)
 from .geometry import Pose, camera_from_parent
 from .scenario import Noise, Scenario
 from .target import Target
@@ -43,15 +46,11 @@ MODELS = ("analytic", "rendered")
 def pixel_ellipse_from_normalized(K, ellipse) -> tuple[np.ndarray, np.ndarray]:
     """Pixel centroid (2,) and moment matrix N_px = A N A^T (px^2) of a normalized ellipse.
 
-    ellipse: [xc, yc, n20, n11, n02] (n = mu / area, normalized coordinates); A = K[:2, :2].
-    An affine map moves the centroid with it and transforms the (area-normalized) second
-    moment tensor as A N A^T, skew included.
+    ellipse: [xc, yc, n20, n11, n02] (n = mu / area, normalized coordinates); A = K[:2, :2]
+    (camera.pixel_ellipse_expr, skew included).
     """
-    K = np.asarray(K, dtype=float)
-    e = np.asarray(ellipse, dtype=float).reshape(5)
-    A = K[:2, :2]
-    N = np.array([[e[2], e[3]], [e[3], e[4]]])
-    return A @ e[:2] + K[:2, 2], A @ N @ A.T
+    p = np.array(pixel_function(5)(intrinsics_vector(K), np.asarray(ellipse, float))).reshape(-1)
+    return p[:2], np.array([[p[2], p[3]], [p[3], p[4]]])
 
 
 def normalized_ellipse_from_pixel(K, center_px, N_px) -> tuple[np.ndarray, np.ndarray]:
@@ -151,7 +150,7 @@ def _sphere_pixel_ellipse(K, c, r) -> tuple[np.ndarray, np.ndarray]:
     return pixel_ellipse_from_normalized(K, ellipse)
 
 
-def _analytic_sphere(K, K_est, c, r, noise, rng, spacing_px) -> np.ndarray:
+def _analytic_sphere(K, c, r, noise, rng, spacing_px) -> np.ndarray:
     center, N = _sphere_pixel_ellipse(K, c, r)
     if noise is not None and noise.std_px > 0:
         rms = np.sqrt(2.0 * np.trace(N))  # RMS semi-axis sqrt((A^2 + B^2)/2) in pixels
@@ -160,10 +159,14 @@ def _analytic_sphere(K, K_est, c, r, noise, rng, spacing_px) -> np.ndarray:
         boundary = ellipse_boundary(center, N, n) + clipped_normal(rng, noise, (n, 2))
         N = polygon_moments(boundary)[2] / _regular_polygon_factor(n)
         center = center + offset
-    return sphere_feature_from_moments(*normalized_ellipse_from_pixel(K_est, center, N))
+    return _stack_ellipse(center, N)
 
 
-def _rendered_sphere(camera: Camera, K_est, c, r, noise, rng, label) -> np.ndarray:
+def _stack_ellipse(center, N) -> np.ndarray:
+    return np.array([center[0], center[1], N[0, 0], N[0, 1], N[1, 1]])
+
+
+def _rendered_sphere(camera: Camera, c, r, noise, rng, label) -> np.ndarray:
     center, N = _sphere_pixel_ellipse(camera.K, c, r)
     if noise is not None and noise.std_px > 0:
         center = center + clipped_normal(rng, noise, 2)
@@ -188,8 +191,7 @@ def _rendered_sphere(camera: Camera, K_est, c, r, noise, rng, label) -> np.ndarr
         [[(du * du).mean() + 1.0 / 12.0, (du * dv).mean()],
          [(du * dv).mean(), (dv * dv).mean() + 1.0 / 12.0]]
     )
-    centroid = center + np.array([mu, mv])
-    return sphere_feature_from_moments(*normalized_ellipse_from_pixel(K_est, centroid, N_px))
+    return _stack_ellipse(center + np.array([mu, mv]), N_px)
 
 
 def measure(
@@ -204,6 +206,25 @@ def measure(
 ) -> np.ndarray:
     """Stacked measured features (normalized with K_estimated) of the target at a world pose.
 
+    features_from_pixels(K_estimated, measure_pixels(...)); see measure_pixels for the rest.
+    """
+    K_est = check_intrinsics(K_estimated)
+    px = measure_pixels(target, camera, pose, noise, rng, model, boundary_spacing_px)
+    return features_from_pixels(target, K_est, px)
+
+
+def measure_pixels(
+    target: Target,
+    camera: Camera,
+    pose: Pose,
+    noise: Noise | None = None,
+    rng: np.random.Generator | None = None,
+    model: str = "analytic",
+    boundary_spacing_px: float = 1.0,
+) -> np.ndarray:
+    """Stacked pixel measurement of the target at a world pose (``Target.image_slices``).
+
+    Spheres [u, v, N20, N11, N02] (centroid px, area-normalized moments px^2), points [u, v].
     camera: the true camera (K makes the pixels; width/height bound the rendered image).
     pose: true camera pose in the target's (world) frame. noise: None or std_px = 0 for none;
     otherwise rng is required (draws in entity order: sphere centroid, boundary; point).
@@ -216,16 +237,15 @@ def measure(
         raise ValueError("rng is required when noise.std_px > 0")
     if noise is not None and (noise.std_px < 0 or noise.clip_px < 0):
         raise ValueError(f"noise std_px and clip_px must be >= 0, got {noise}")
-    K_est = check_intrinsics(K_estimated)
     C = _camera_centers(target, pose)
     out = []
     for label, c, e in zip(target.labels, C, target.entities):
         if e.feature_size == 3:
             if model == "analytic":
-                out.append(_analytic_sphere(camera.K, K_est, c, e.radius, noise, rng,
+                out.append(_analytic_sphere(camera.K, c, e.radius, noise, rng,
                                             boundary_spacing_px))
             else:
-                out.append(_rendered_sphere(camera, K_est, c, e.radius, noise, rng, label))
+                out.append(_rendered_sphere(camera, c, e.radius, noise, rng, label))
         else:
             uv = project_points(camera.K, c)[0][0]
             if noisy:
@@ -237,8 +257,93 @@ def measure(
                         f"{camera.width}x{camera.height} image"
                     )
                 uv = np.floor(uv) + 0.5
-            out.append(normalized_from_pixel(K_est, uv))
+            out.append(uv)
     return np.concatenate(out) if out else np.zeros(0)
+
+
+def features_from_pixels(target: Target, K, px) -> np.ndarray:
+    """Stacked normalized features (spheres [xc, yc, s3], points [x, y]) of a pixel measurement."""
+    K = check_intrinsics(K)
+    px = np.asarray(px, dtype=float)
+    out = []
+    for e, sl in zip(target.entities, target.image_slices()):
+        p = px[sl]
+        if e.image_size == 5:
+            N = np.array([[p[2], p[3]], [p[3], p[4]]])
+            out.append(sphere_feature_from_moments(*normalized_ellipse_from_pixel(K, p[:2], N)))
+        else:
+            out.append(normalized_from_pixel(K, p))
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+# --- noise model of a pixel measurement (what the estimator weighs its residuals by) ------------
+
+def clipped_normal_variance(noise: Noise) -> float:
+    """Variance (px^2) of N(0, std_px^2) clipped to [-clip_px, clip_px]."""
+    s, c = noise.std_px, noise.clip_px
+    if s <= 0:
+        return 0.0
+    a = c / s
+    inside = math.erf(a / math.sqrt(2.0))  # P(|x| <= c)
+    pdf = math.exp(-0.5 * a * a) / math.sqrt(2.0 * math.pi)
+    return s * s * (inside - 2.0 * a * pdf) + c * c * (1.0 - inside)
+
+
+def _boundary_moment_covariance(center, N, n: int, var: float) -> tuple[np.ndarray, np.ndarray]:
+    """First-order covariance of (centroid (2, 2), moments N20, N11, N02 (3, 3)) of the polygon
+    through n boundary points of an ellipse, each moved by independent isotropic noise of
+    variance var (px^2) per coordinate.
+
+    Moving vertex k by d changes the integral of f over the polygon by f(p_k) m_k . d with
+    m_k = rot90(p_{k+1} - p_{k-1}) / 2; the centroid and the area-normalized central moments
+    are such integrals (f = p - c and (p - c)(p - c)^T - N) divided by the area.
+    """
+    P = ellipse_boundary(center, N, n)
+    d = P - np.asarray(center, dtype=float)
+    m2 = np.sum((np.roll(P, -1, axis=0) - np.roll(P, 1, axis=0)) ** 2, axis=1) / 4.0
+    area = np.pi * np.sqrt(np.linalg.det(4.0 * np.asarray(N, dtype=float)))
+    F = np.stack([d[:, 0] ** 2 - N[0, 0], d[:, 0] * d[:, 1] - N[0, 1], d[:, 1] ** 2 - N[1, 1]], 1)
+    cov_c = var * (d * m2[:, None]).T @ d / area**2
+    cov_n = var * (F * m2[:, None]).T @ F / area**2
+    return cov_c, cov_n
+
+
+def pixel_noise_covariance(target: Target, px, noise: Noise, model: str = "analytic",
+                           boundary_spacing_px: float = 1.0) -> np.ndarray:
+    """Covariance (block diagonal, px and px^2 units) of a measure_pixels output under noise.
+
+    analytic: the centroid's own clipped offset, the moments of the polygon through the noisy
+    boundary points (``_boundary_moment_covariance``, the same point count as measure_pixels),
+    points the clipped offset. rendered: the clipped silhouette offset plus rasterisation,
+    modelled as an independent boundary error of variance 1/12 px^2 per 1 px of boundary
+    (the pixel-centre test), and points quantised to the pixel centre (+1/12 px^2).
+    An approximation (first order, rasterisation errors are not independent); the weights of
+    the joint estimate (docs/estimation.md).
+    """
+    if model not in MODELS:
+        raise ValueError(f"measurement model must be one of {MODELS}, got {model!r}")
+    px = np.asarray(px, dtype=float)
+    var = clipped_normal_variance(noise)
+    cov = np.zeros((px.size, px.size))
+    for e, sl in zip(target.entities, target.image_slices()):
+        p, i = px[sl], sl.start
+        if e.image_size == 2:
+            cov[i:i + 2, i:i + 2] = np.eye(2) * (var + (1.0 / 12.0 if model == "rendered" else 0.0))
+            continue
+        N = np.array([[p[2], p[3]], [p[3], p[4]]])
+        rms = np.sqrt(2.0 * np.trace(N))
+        if model == "analytic":
+            n = max(16, int(np.ceil(2.0 * np.pi * rms / boundary_spacing_px)))
+            cov_c, cov_n = _boundary_moment_covariance(p[:2], N, n, var)
+            cov_n = cov_n / _regular_polygon_factor(n) ** 2
+            cov_c = np.eye(2) * var
+        else:
+            n = max(16, int(np.ceil(2.0 * np.pi * rms)))
+            cov_c, cov_n = _boundary_moment_covariance(p[:2], N, n, 1.0 / 12.0)
+            cov_c = cov_c + np.eye(2) * var
+        cov[i:i + 2, i:i + 2] = cov_c
+        cov[i + 2:i + 5, i + 2:i + 5] = cov_n
+    return cov
 
 
 def measure_exact(target: Target, K, K_estimated, pose: Pose) -> np.ndarray:
@@ -265,3 +370,10 @@ def measure_scenario(
         rng,
         scenario.estimation.measurement if model is None else model,
     )
+
+
+def measure_scenario_pixels(scenario: Scenario, pose: Pose, rng: np.random.Generator | None,
+                            model: str | None = None) -> np.ndarray:
+    """measure_pixels() with the scenario's true camera, noise and measurement model."""
+    return measure_pixels(scenario.target, scenario.camera.true, pose, scenario.camera.noise, rng,
+                          scenario.estimation.measurement if model is None else model)

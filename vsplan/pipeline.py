@@ -6,6 +6,7 @@ replace any of them:
 
     scenario, info = validate("scenarios/paper_three_spheres.yaml")
     est = estimate(scenario, seed)                  # estimation.Estimate
+    scenario = believed_scenario(scenario, est)     # K_estimated := the estimate's K
     plan = plan_path(scenario, est)                 # planner.Plan
     s_star = goal(scenario, est, seed)              # the servo's s* (desired image)
     run = track(scenario, plan, s_star, seed)       # servo.Execution
@@ -65,11 +66,26 @@ def estimate(scenario: Scenario, seed: int | None = None):
     return estimate_relative_pose(scenario, scenario.seed if seed is None else int(seed))
 
 
+def believed_scenario(scenario: Scenario, est) -> Scenario:
+    """The scenario with K_estimated := est.K (the refined K of estimation.intrinsics: refine).
+
+    Planning (FOV margins in px, the frame the obstacles are placed in) and the servo's feature
+    normalisation then use what the estimate believes; unchanged when K was kept fixed.
+    """
+    from dataclasses import replace
+
+    K = getattr(est, "K", None)
+    if K is None or np.array_equal(K, scenario.camera.K_estimated):
+        return scenario
+    return replace(scenario, camera=replace(scenario.camera, K_estimated=np.array(K, float)))
+
+
 def plan_path(scenario: Scenario, est):
-    """Plan in the estimated F° towards the estimated F* (planner.plan_scenario)."""
+    """Plan in the estimated F° towards the estimated F*, with the estimate's K (planner)."""
     from .planner import plan_scenario
 
-    return plan_scenario(scenario, initial=est.initial, desired=est.desired)
+    return plan_scenario(believed_scenario(scenario, est), initial=est.initial,
+                         desired=est.desired)
 
 
 def goal(scenario: Scenario, est, seed: int | None = None) -> np.ndarray:
@@ -115,10 +131,13 @@ def tracking_status(run) -> tuple[str, str]:
 # --- progress lines ------------------------------------------------------------------------------
 
 def _estimate_line(est, units: str) -> str:
+    from .estimation import intrinsics_line
+
+    tail = f"; intrinsics {intrinsics_line(est.intrinsics)}" if est.intrinsics else ""
     if not est.converged:
-        return f"NOT converged: {est.reason}"
+        return f"NOT converged: {est.reason}{tail}"
     return (f"converged; F* in F° off by {est.rotation_error_deg:.3g} deg, "
-            f"{est.translation_error:.3g} {units}; residual {est.residual_px:.3g} px")
+            f"{est.translation_error:.3g} {units}; residual {est.residual_px:.3g} px{tail}")
 
 
 def _plan_line(plan) -> str:
@@ -184,12 +203,13 @@ def solve(scenario, out_dir=None, seed: int | None = None,
 
     est = stage("estimate", lambda: estimate(sc, seed), lambda e: _estimate_line(e, sc.units))
     parts["estimate"] = est
+    down = sc if est is None else believed_scenario(sc, est)  # every later stage believes est.K
     if est is None or not est.converged:
         status = "estimation_failed"
         reason = (f"estimation: {est.reason}" if est is not None
                   else f"estimation raised {errors['estimate']}")
     else:
-        plan = stage("plan", lambda: plan_path(sc, est), _plan_line)
+        plan = stage("plan", lambda: plan_path(down, est), _plan_line)
         parts["plan"] = plan
         if plan is None:
             status, reason = "plan_failed", f"planning raised {errors['plan']}"
@@ -198,20 +218,20 @@ def solve(scenario, out_dir=None, seed: int | None = None,
         else:
             status, reason = "success", plan.message
         if stop_after == "baseline":
-            s_star = stage("goal", lambda: goal(sc, est, seed),
+            s_star = stage("goal", lambda: goal(down, est, seed),
                            lambda s: f"s* = mean of {sc.control.desired_frames} images at F*")
             parts["s_desired"] = s_star
             if s_star is None:
                 status, reason = "tracking_failed", f"measuring s* raised {errors['goal']}"
             elif plan is not None and plan.success:
-                run = stage("track", lambda: track(sc, plan, s_star, seed), _run_line)
+                run = stage("track", lambda: track(down, plan, s_star, seed), _run_line)
                 parts["tracking"] = run
                 if run is None:
                     status, reason = "tracking_failed", f"tracking raised {errors['track']}"
                 else:
                     status, reason = tracking_status(run)
             if s_star is not None:
-                parts["baseline"] = stage("baseline", lambda: baseline(sc, est, s_star, seed),
+                parts["baseline"] = stage("baseline", lambda: baseline(down, est, s_star, seed),
                                           _run_line)
     result = Result(status=status, reason=reason, scenario=sc, scenario_file=info["file"],
                     scenario_sha256=info["sha256"], seed=seed, command=command,

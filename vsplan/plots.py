@@ -33,7 +33,7 @@ import json
 import math
 import os
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import replace, dataclass, field
 from functools import cached_property
 from pathlib import Path
 
@@ -247,6 +247,9 @@ def load_outputs(out_dir) -> Outputs:
             raise OutputsError(f"{out}: {name} is listed in result.json but missing")
     m = scenario.target.feature_size
     est = js.get("estimation") or {}
+    if (est.get("intrinsics") or {}).get("refined"):  # the plan and servo believed this K
+        scenario = replace(scenario, camera=replace(scenario.camera,
+                                                    K_estimated=np.array(est["K"], float)))
     views = est.get("views") or {}
     est_initial, est_desired = _pose(views.get("initial")), _pose(views.get("desired"))
     goal = js.get("desired_features") or {}

@@ -30,6 +30,8 @@ class Entity(Protocol):
     kind: ClassVar[str]
     feature_size: ClassVar[int]
     feature_expr: ClassVar[Callable]
+    image_size: ClassVar[int]  # what an image measures: ellipse [xc, yc, n20, n11, n02] or (x, y)
+    image_expr: ClassVar[Callable]
     center: np.ndarray  # world frame
     radius: float
 
@@ -43,6 +45,8 @@ class Sphere:
     kind: ClassVar[str] = "sphere"
     feature_size: ClassVar[int] = 3
     feature_expr: ClassVar[Callable] = staticmethod(features.sphere_feature_expr)
+    image_size: ClassVar[int] = 5
+    image_expr: ClassVar[Callable] = staticmethod(features.sphere_ellipse_expr)
 
     def __post_init__(self):
         object.__setattr__(self, "center", _center(self.center, "sphere centre"))
@@ -61,6 +65,8 @@ class Point:
     kind: ClassVar[str] = "point"
     feature_size: ClassVar[int] = 2
     feature_expr: ClassVar[Callable] = staticmethod(features.point_feature_expr)
+    image_size: ClassVar[int] = 2
+    image_expr: ClassVar[Callable] = staticmethod(features.point_feature_expr)
 
     def __post_init__(self):
         object.__setattr__(self, "center", _center(self.center, "point"))
@@ -103,11 +109,19 @@ class Target:
 
     def feature_slices(self) -> list[slice]:
         """Slice of each entity in the stacked feature vector."""
-        out, i = [], 0
-        for e in self.entities:
-            out.append(slice(i, i + e.feature_size))
-            i += e.feature_size
-        return out
+        return _slices([e.feature_size for e in self.entities])
+
+    def image_slices(self) -> list[slice]:
+        """Slice of each entity in a stacked pixel measurement (ellipse 5, point 2)."""
+        return _slices([e.image_size for e in self.entities])
+
+
+def _slices(sizes) -> list[slice]:
+    out, i = [], 0
+    for n in sizes:
+        out.append(slice(i, i + n))
+        i += n
+    return out
 
 
 def stacked_feature_expr(target: Target, centers_cam, radii) -> ca.SX | ca.MX:
