@@ -1,12 +1,13 @@
-"""Constraint margins: depth, field of view, occlusion, collision (docs/math.md §2-§4).
+"""Constraint margins: depth, field of view, occlusion, collision, visibility.
 
+The maths: docs/math.md §2-§4 (image margins) and §9-§10 (clearance, obstacles in view).
 Each margin is a CasADi expression of camera-frame centres c and radii r (a point is a sphere
 of radius 0), so it serves inside the NLP and, through ``casadi.Function``, for numbers.
 Two forms exist for some kinds, with the same sign:
 
 * smooth forms for the optimizer (``*_nlp``): length or dimensionless, well scaled;
 * report forms in the units of docs/design.md §5: depth (length), fov (px), occlusion (deg),
-  collision (length).
+  collision and visibility (length).
 
 A margin >= 0 means satisfied; the required safety margins are handled by the caller
 (shifted border lines for fov, an angle gamma for occlusion, a clearance for collision).
