@@ -126,6 +126,43 @@ def _cmd_estimate(args) -> int:
     return EXIT_OK if est.converged else EXIT_FAILED
 
 
+# --- vsplan render (issue #14) --------------------------------------------------------------------
+
+def _cmd_render(args) -> int:
+    from .detect import DetectionError, require_image_libraries
+    from .scenario import load_scenario
+
+    try:
+        require_image_libraries()
+    except DetectionError as exc:
+        _error(f"vsplan render: {exc}")
+        return EXIT_FAILED
+    from .render import RenderOptions, render_pair
+
+    s = load_scenario(args.file)
+    if not s.has_truth:
+        _error(f"{args.file}: poses: required to render the images")
+        return EXIT_INPUT
+    for name, v in (("--supersample", args.supersample), ("--blur", args.blur),
+                    ("--noise", args.noise), ("--seed", args.seed)):
+        if v is not None and v < (1 if name == "--supersample" else 0):
+            _error(f"vsplan render: {name} must be >= {1 if name == '--supersample' else 0}, "
+                   f"got {v}")
+            return EXIT_INPUT
+    out = Path(args.output)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        paths = render_pair(s, out, s.seed if args.seed is None else args.seed,
+                            RenderOptions(supersample=args.supersample, blur_px=args.blur,
+                                          noise_grey=args.noise), jitter=not args.no_jitter)
+    except OSError as exc:
+        _error(f"vsplan render: cannot write the images to {out}: {exc}")
+        return EXIT_INPUT
+    print(f"wrote {paths[0]} and {paths[1]} (try: vsplan solve {args.file} --images "
+          f"{paths[0]} {paths[1]})")
+    return EXIT_OK
+
+
 # --- vsplan solve / vsplan plan (issue #6) ------------------------------------------------------
 
 def _job(args, stop_after: str) -> int:
@@ -381,6 +418,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, help="noise seed (default: the scenario's)")
     _add_figure_options(p, solve=True)
     p.set_defaults(run=_cmd_solve)
+
+    # vsplan render
+    p = sub.add_parser(
+        "render", help="draw the camera images at F° and F* as PNG (for the images path)",
+        description="Ray cast the target as the true camera sees it at F° and F*: shaded "
+        "coloured spheres (Lambertian), point markers (size_px), a grey textured background, "
+        "anti-aliasing by supersampling, optional blur and sensor noise; each entity's image "
+        "is moved by the scenario's camera noise unless --no-jitter. Writes DIR/initial.png "
+        "and DIR/desired.png (atomically).",
+        epilog="Exit codes: 0 written, 1 the images extra is missing, 2 invalid input or "
+        "cannot write DIR.",
+    )
+    p.add_argument("file", metavar="FILE", help="scenario YAML file (with poses)")
+    p.add_argument("-o", "--output", metavar="DIR", required=True, help="output directory")
+    p.add_argument("--seed", type=int, default=None, help="seed (default: the scenario's)")
+    p.add_argument("--supersample", type=int, default=4, metavar="S",
+                   help="S x S rays per pixel (default 4)")
+    p.add_argument("--blur", type=float, default=0.0, metavar="PX",
+                   help="Gaussian blur sigma in px (default 0)")
+    p.add_argument("--noise", type=float, default=2.0, metavar="GREY",
+                   help="sensor noise std in grey levels of 255 (default 2)")
+    p.add_argument("--no-jitter", action="store_true",
+                   help="do not move the entities by the scenario's camera noise")
+    p.set_defaults(run=_cmd_render)
 
     # vsplan plot
     p = sub.add_parser(

@@ -30,7 +30,8 @@ from .geometry import (
     Pose, camera_from_parent, check_rotation, matrix_from_rotvec, rotation_angle, rotvec_from_matrix,
 )
 from .spec import (
-    Array, Choice, Ctx, Field, FieldError, ListOf, Number, Object, String, check, commented_yaml,
+    Array, Choice, Color, Ctx, Either, Field, FieldError, ListOf, Number, Object, String, check,
+    commented_yaml,
     data_from_dataclass, dataclass_from_data, json_schema as _json_schema, load_yaml,
     markdown_table, object_from_dataclass, param, reference_rows,
 )
@@ -182,12 +183,16 @@ class ControlConfig:
 
 @dataclass(frozen=True)
 class Scenario:
-    """One planning problem: camera, true poses F° and F*, target, obstacles, settings."""
+    """One planning problem: camera, true poses F° and F*, target, obstacles, settings.
+
+    With images (paths of the pictures taken at F° and F*), the poses may be None (unknown):
+    the measured features then come from the images (vsplan.detect).
+    """
 
     name: str
     camera: CameraSpec
-    initial: Pose  # true camera pose F° in the world
-    desired: Pose  # true camera pose F* in the world
+    initial: Pose | None  # true camera pose F° in the world (None: unknown, images given)
+    desired: Pose | None  # true camera pose F* in the world
     target: Target
     obstacles: tuple = ()
     description: str = ""
@@ -197,6 +202,12 @@ class Scenario:
     estimation: EstimationConfig = EstimationConfig()
     control: ControlConfig = ControlConfig()
     source: str = ""  # the file it was loaded from ('' when built in code)
+    images: tuple[str, str] | None = None  # (initial, desired) image files
+
+    @property
+    def has_truth(self) -> bool:
+        """Whether the true poses are known (simulation), not only the images."""
+        return self.initial is not None and self.desired is not None
 
     def summary(self) -> str:
         """'3 spheres, 0 points, 1 obstacle'."""
@@ -246,6 +257,20 @@ _SPHERE = Object(
     },
     "a sphere",
 )
+_COLOR = "colour in the images (detection, `vsplan render`)"
+_TARGET_SPHERE = Object(
+    {**_SPHERE.fields, "color": Field(Color(), _COLOR, default_note="none: matched by the fit")},
+    "a target sphere",
+)
+_POINT = Object(
+    {
+        "position": Field(_VEC3, "position in the world frame (length)", required=True),
+        "color": Field(Color(), _COLOR + " of its marker", default_note="none: matched by the fit"),
+        "size_px": Field(Number(exclusive_minimum=0, maximum=1000), "marker diameter (px)",
+                         default_note="8"),
+    },
+    "a target point with its image marker",
+)
 _BOX = Object(
     {
         "center": Field(_VEC3, "centre in the world frame (length)", required=True),
@@ -294,14 +319,28 @@ SCENARIO_SPEC = Object(
                 },
                 "camera poses in the world frame",
             ),
-            "camera poses in the world frame", required=True,
+            "camera poses in the world frame", default_note="required unless `images` are "
+            "given (then used only to report errors)",
+        ),
+        "images": Field(
+            Object(
+                {
+                    "initial": Field(String(nonempty=True), "image taken at F° (PNG)",
+                                     required=True),
+                    "desired": Field(String(nonempty=True), "image taken at F* (PNG)",
+                                     required=True),
+                },
+                "camera images; paths relative to the scenario file",
+            ),
+            "measured features come from these images (vsplan.detect)",
+            default_note="none: simulated images",
         ),
         "target": Field(
             Object(
                 {
-                    "spheres": Field(ListOf(_SPHERE), "target spheres", default=[]),
-                    "points": Field(ListOf(_VEC3), "target points [x, y, z] in the world frame",
-                                    default=[]),
+                    "spheres": Field(ListOf(_TARGET_SPHERE), "target spheres", default=[]),
+                    "points": Field(ListOf(Either(_VEC3, _POINT)), "target points [x, y, z] in "
+                                    "the world frame, or {position, color, size_px}", default=[]),
                 },
                 "the target: spheres and points (>= 3 spheres, or >= 1 sphere and >= 2 "
                 "points, or >= 4 points)",
@@ -346,7 +385,36 @@ def _rotation(d: dict, path: str) -> np.ndarray:
     return matrix_from_rotvec(d.get("rotvec", (0.0, 0.0, 0.0)))
 
 
-def _build(data: dict, source: str) -> Scenario:
+def _rgb(c) -> tuple | None:
+    return None if c is None else tuple(v / 255.0 for v in c)
+
+
+def _point(p) -> Point:
+    if isinstance(p, dict):
+        return Point(p["position"], color=_rgb(p.get("color")), size_px=p.get("size_px"))
+    return Point(p)
+
+
+def _pose(data: dict, which: str) -> Pose | None:
+    if "poses" not in data:
+        return None
+    return Pose(_rotation(data["poses"][which], f"poses.{which}"), data["poses"][which]["t"])
+
+
+def _images(data: dict, source: str, images) -> tuple[str, str] | None:
+    """Image paths: given ones (command line) as they are, the file's relative to the file."""
+    if images is not None:
+        return tuple(str(p) for p in images)
+    if "images" not in data:
+        return None
+    base = Path(source).parent if source else Path(".")
+    return tuple(str(base / data["images"][k]) for k in ("initial", "desired"))
+
+
+def _build(data: dict, source: str, images=None) -> Scenario:
+    if "poses" not in data and images is None and "images" not in data:
+        raise FieldError("poses", "required key is missing (it may be omitted only when "
+                         "images are given)")
     cam = data["camera"]
     K = np.array(cam["K"], dtype=float)
     obstacles = []
@@ -366,11 +434,12 @@ def _build(data: dict, source: str) -> Scenario:
             height=int(cam["image_size"][1]),
             noise=dataclass_from_data(Noise, cam.get("noise", {})),
         ),
-        initial=Pose(_rotation(data["poses"]["initial"], "poses.initial"), data["poses"]["initial"]["t"]),
-        desired=Pose(_rotation(data["poses"]["desired"], "poses.desired"), data["poses"]["desired"]["t"]),
+        initial=_pose(data, "initial"),
+        desired=_pose(data, "desired"),
         target=Target(
-            [Sphere(s["center"], s["radius"]) for s in target.get("spheres", [])],
-            [Point(p) for p in target.get("points", [])],
+            [Sphere(s["center"], s["radius"], _rgb(s.get("color")))
+             for s in target.get("spheres", [])],
+            [_point(p) for p in target.get("points", [])],
         ),
         obstacles=tuple(obstacles),
         description=data.get("description", _default("description")),
@@ -380,6 +449,7 @@ def _build(data: dict, source: str) -> Scenario:
         estimation=dataclass_from_data(EstimationConfig, data.get("estimation", {})),
         control=dataclass_from_data(ControlConfig, data.get("control", {})),
         source=str(source),
+        images=_images(data, source, images),
     )
 
 
@@ -408,7 +478,7 @@ def _check_parts(s: Scenario) -> None:
             check_intrinsics(getattr(s.camera, key))
         except ValueError as exc:
             raise FieldError(f"camera.{key}", str(exc)) from None
-    for which in _POSES:
+    for which in _POSES if s.has_truth else ():
         try:
             check_rotation(getattr(s, which).R)
         except ValueError as exc:
@@ -588,6 +658,8 @@ def _check_pose(s: Scenario, which: str) -> None:
 def _check_geometry(s: Scenario) -> None:
     _check_parts(s)
     _check_target(s)
+    if not s.has_truth:
+        return  # only the images are known: the end poses are checked after estimation
     angle = rotation_angle(s.initial.R.T @ s.desired.R)
     if angle > _MAX_ROTATION:
         raise FieldError("poses", f"the rotation from the initial to the desired pose is "
@@ -598,15 +670,18 @@ def _check_geometry(s: Scenario) -> None:
 
 # --- public API --------------------------------------------------------------------------------
 
-def scenario_from_dict(data, source: str = "") -> Scenario:
-    """Validate plain data (as loaded from YAML/JSON) and build the Scenario; ScenarioError."""
+def scenario_from_dict(data, source: str = "", images=None) -> Scenario:
+    """Validate plain data (as loaded from YAML/JSON) and build the Scenario; ScenarioError.
+
+    images: (initial, desired) image files that replace the file's `images` (command line).
+    """
     ctx = Ctx()
     try:
         if data is None:
             raise FieldError("", "the scenario is empty (expected a mapping with name, camera, "
                              "poses, target, ...)")
         checked = check(SCENARIO_SPEC, data, "", ctx)
-        scenario = _build(checked, source)
+        scenario = _build(checked, source, images)
         _check_geometry(scenario)
     except FieldError as exc:
         line = exc.line if exc.line is not None else ctx.line_for(exc.path)
@@ -614,8 +689,11 @@ def scenario_from_dict(data, source: str = "") -> Scenario:
     return scenario
 
 
-def load_scenario(path) -> Scenario:
-    """Read, validate and build a scenario from a YAML file; ScenarioError on any problem."""
+def load_scenario(path, images=None) -> Scenario:
+    """Read, validate and build a scenario from a YAML file; ScenarioError on any problem.
+
+    images: (initial, desired) image files overriding the file's `images` key.
+    """
     path = str(path)
     try:
         text = Path(path).read_text(encoding="utf-8")
@@ -625,7 +703,7 @@ def load_scenario(path) -> Scenario:
         data = load_yaml(text)
     except FieldError as exc:
         raise ScenarioError(exc.path, exc.problem, exc.line, path, exc.column) from None
-    return scenario_from_dict(data, source=path)
+    return scenario_from_dict(data, source=path, images=images)
 
 
 def validate_scenario(s: Scenario) -> Scenario:
@@ -645,6 +723,16 @@ def _plain(x):
 
 def _rotation_dict(R, rotations: str) -> dict:
     return {"R": _plain(R)} if rotations == "R" else {"rotvec": _plain(rotvec_from_matrix(R))}
+
+
+def _look_dict(e) -> dict:
+    """The color (as "#rrggbb") and size_px keys of an entity, those that are set."""
+    out = {}
+    if e.color is not None:
+        out["color"] = "#" + "".join(f"{int(round(255 * v)):02x}" for v in e.color)
+    if getattr(e, "size_px", None) is not None:
+        out["size_px"] = float(e.size_px)
+    return out
 
 
 def scenario_to_dict(s: Scenario, rotations: str = "rotvec") -> dict:
@@ -670,11 +758,14 @@ def scenario_to_dict(s: Scenario, rotations: str = "rotvec") -> dict:
             "K_estimated": _plain(s.camera.K_estimated),
             "noise": data_from_dataclass(s.camera.noise),
         },
-        "poses": {"initial": pose(s.initial), "desired": pose(s.desired)},
+        **({"poses": {"initial": pose(s.initial), "desired": pose(s.desired)}}
+           if s.has_truth else {}),
+        **({"images": {"initial": s.images[0], "desired": s.images[1]}} if s.images else {}),
         "target": {
-            "spheres": [{"center": _plain(e.center), "radius": float(e.radius)}
-                        for e in s.target.spheres],
-            "points": [_plain(e.center) for e in s.target.points],
+            "spheres": [{"center": _plain(e.center), "radius": float(e.radius),
+                         **_look_dict(e)} for e in s.target.spheres],
+            "points": [{"position": _plain(e.center), **_look_dict(e)} if _look_dict(e)
+                       else _plain(e.center) for e in s.target.points],
         },
         "obstacles": obstacles,
         "planner": data_from_dataclass(s.planner),

@@ -537,6 +537,49 @@ class Choice:
         return out
 
 
+_HEX = re.compile(r"#[0-9a-fA-F]{6}")
+
+
+@dataclass(frozen=True)
+class Color:
+    """An RGB colour: "#rrggbb" or [r, g, b] integers 0-255; checked value: [r, g, b] ints."""
+
+    def describe(self) -> str:
+        return "`\"#rrggbb\"` or [r, g, b] (0-255)"
+
+    def check(self, value, path: str, line, ctx: Ctx):
+        if isinstance(value, str):
+            if not _HEX.fullmatch(value):
+                raise FieldError(path, f"must be \"#rrggbb\" (6 hex digits), got {show(value)}",
+                                 line)
+            return [int(value[i:i + 2], 16) for i in (1, 3, 5)]
+        return Array((3,), Number(integer=True, minimum=0, maximum=255)).check(value, path, line,
+                                                                               ctx)
+
+    def json(self) -> dict:
+        return {"anyOf": [{"type": "string", "pattern": "^#[0-9a-fA-F]{6}$"},
+                          Array((3,), Number(integer=True, minimum=0, maximum=255)).json()]}
+
+
+@dataclass(frozen=True, eq=False)
+class Either:
+    """A value written either as a list (the ``short`` node) or as a mapping (``long``)."""
+
+    short: Any
+    long: Object
+
+    def describe(self) -> str:
+        return f"{self.short.describe()} or mapping"
+
+    def check(self, value, path: str, line, ctx: Ctx):
+        if isinstance(value, dict):
+            return self.long.check(value, path, line, ctx)
+        return self.short.check(value, path, line, ctx)
+
+    def json(self) -> dict:
+        return {"anyOf": [self.short.json(), self.long.json()]}
+
+
 def check(node, data, path: str = "", ctx: Ctx | None = None):
     """Validate data against node; the plain checked value (lists, dicts, numbers)."""
     return node.check(data, path, getattr(data, "line", None), ctx or Ctx())
@@ -567,6 +610,8 @@ def reference_rows(node, path: str = "") -> list[tuple[str, str, str, str]]:
                 rows += reference_rows(f.node, sub)
             elif is_list and isinstance(f.node.item, (Object, Choice)):
                 rows += reference_rows(f.node.item, sub + "[]")
+            elif is_list and isinstance(f.node.item, Either):
+                rows += reference_rows(f.node.item.long, sub + "[]")
     elif isinstance(node, Choice):
         for key, v in node.variants.items():
             sub = join(path, key)

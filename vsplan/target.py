@@ -36,10 +36,14 @@ class Entity(Protocol):
 
 @dataclass(frozen=True)
 class Sphere:
-    """A target sphere: centre (3,) in the world frame and radius (> 0), scenario units."""
+    """A target sphere: centre (3,) in the world frame and radius (> 0), scenario units.
+
+    color: RGB in [0, 1] as seen in images (vsplan.detect), or None.
+    """
 
     center: np.ndarray
     radius: float
+    color: tuple | None = None
     kind: ClassVar[str] = "sphere"
     feature_size: ClassVar[int] = 3
     feature_expr: ClassVar[Callable] = staticmethod(features.sphere_feature_expr)
@@ -54,10 +58,15 @@ class Sphere:
 
 @dataclass(frozen=True)
 class Point:
-    """A target point (3,) in the world frame; radius 0 by definition."""
+    """A target point (3,) in the world frame; radius 0 by definition.
+
+    color: RGB in [0, 1] of its image marker, size_px: the marker's diameter (px), or None.
+    """
 
     center: np.ndarray
     radius: float = 0.0
+    color: tuple | None = None
+    size_px: float | None = None
     kind: ClassVar[str] = "point"
     feature_size: ClassVar[int] = 2
     feature_expr: ClassVar[Callable] = staticmethod(features.point_feature_expr)
