@@ -118,12 +118,49 @@ def _cmd_estimate(args) -> int:
 
     s = load_scenario(args.file)
     est = estimate_relative_pose(s, args.seed, method=args.method, measurement=args.measurement,
-                                 accept_px=args.accept_px)
+                                 accept_px=args.accept_px, intrinsics=args.intrinsics)
     if args.json:
         print(json.dumps(est.to_dict(), indent=2))
     else:
         print(f"{s.name}: {est.summary(s.units)}")
     return EXIT_OK if est.converged else EXIT_FAILED
+
+
+# --- vsplan render (issue #14) --------------------------------------------------------------------
+
+def _cmd_render(args) -> int:
+    from .detect import DetectionError, require_image_libraries
+    from .scenario import load_scenario
+
+    try:
+        require_image_libraries()
+    except DetectionError as exc:
+        _error(f"vsplan render: {exc}")
+        return EXIT_FAILED
+    from .render import RenderOptions, render_pair
+
+    s = load_scenario(args.file)
+    if not s.has_truth:
+        _error(f"{args.file}: poses: required to render the images")
+        return EXIT_INPUT
+    for name, v in (("--supersample", args.supersample), ("--blur", args.blur),
+                    ("--noise", args.noise), ("--seed", args.seed)):
+        if v is not None and v < (1 if name == "--supersample" else 0):
+            _error(f"vsplan render: {name} must be >= {1 if name == '--supersample' else 0}, "
+                   f"got {v}")
+            return EXIT_INPUT
+    out = Path(args.output)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        paths = render_pair(s, out, s.seed if args.seed is None else args.seed,
+                            RenderOptions(supersample=args.supersample, blur_px=args.blur,
+                                          noise_grey=args.noise), jitter=not args.no_jitter)
+    except OSError as exc:
+        _error(f"vsplan render: cannot write the images to {out}: {exc}")
+        return EXIT_INPUT
+    print(f"wrote {paths[0]} and {paths[1]} (try: vsplan solve {args.file} --images "
+          f"{paths[0]} {paths[1]})")
+    return EXIT_OK
 
 
 # --- vsplan solve / vsplan plan (issue #6) ------------------------------------------------------
@@ -146,7 +183,8 @@ def _job(args, stop_after: str) -> int:
     figures = None if stop_after != "baseline" or args.no_figures else args.figures
     try:
         result = solve(args.file, out, seed=args.seed, progress=print, stop_after=stop_after,
-                       figures=figures, animate=stop_after == "baseline" and args.animate)
+                       figures=figures, animate=stop_after == "baseline" and args.animate,
+                       report=stop_after == "baseline" and not args.no_report)
     except OSError as exc:
         _error(f"vsplan {args.command}: cannot write the results to {out}: {exc}")
         return EXIT_FAILED
@@ -204,6 +242,22 @@ def _cmd_plot(args) -> int:
         _error(f"vsplan plot: cannot write the figures to {Path(args.out) / 'figures'}: {exc}")
         return EXIT_FAILED
     print(f"{Path(args.out) / 'figures'}/: {', '.join(p.name for p in paths)}")
+    return EXIT_OK
+
+
+def _cmd_report(args) -> int:
+    from .plots import OutputsError
+    from .report import ReportError, write_report
+
+    try:
+        path = write_report(args.out)
+    except OutputsError as exc:
+        _error(f"vsplan report: {exc}")
+        return EXIT_INPUT
+    except (ReportError, OSError) as exc:
+        _error(f"vsplan report: cannot write {Path(args.out) / 'report.html'}: {exc}")
+        return EXIT_FAILED
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
     return EXIT_OK
 
 
@@ -360,6 +414,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--accept-px", type=float, default=None, metavar="PX",
                    help="largest residual (px) accepted at a least-squares minimum "
                    "(default 3 clip_px + 2)")
+    p.add_argument("--intrinsics", choices=("fixed", "refine"), default=None,
+                   help="trust K_estimated, or estimate fx, fy, cx, cy with both poses "
+                   "(default: the scenario's estimation.intrinsics)")
     p.add_argument("--json", action="store_true", help="print the result.json section instead")
     p.set_defaults(run=_cmd_estimate)
 
@@ -369,7 +426,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Validate the scenario, estimate F* in F° from the simulated images, plan "
         "the camera path, follow it with closed-loop IBVS (true K, noise), run plain IBVS as "
         "the baseline, and write OUT/result.json, plan.csv, tracking.csv and baseline.csv "
-        "(each atomically) and the figures in OUT/figures/. One progress line per stage, then "
+        "(each atomically), the figures in OUT/figures/ and the interactive OUT/report.html. "
+        "One progress line per stage, then "
         "a summary table.",
         epilog="Exit codes: 0 success, 1 the job failed (estimation, infeasible plan, solver "
         "or tracking failure; the reason is printed and recorded in result.json), 2 invalid "
@@ -380,7 +438,33 @@ def build_parser() -> argparse.ArgumentParser:
                    help="output directory (default: ./out/<scenario name>)")
     p.add_argument("--seed", type=int, default=None, help="noise seed (default: the scenario's)")
     _add_figure_options(p, solve=True)
+    p.add_argument("--no-report", action="store_true",
+                   help="write no OUT/report.html (an earlier one in OUT is removed)")
     p.set_defaults(run=_cmd_solve)
+
+    # vsplan render
+    p = sub.add_parser(
+        "render", help="draw the camera images at F° and F* as PNG (for the images path)",
+        description="Ray cast the target as the true camera sees it at F° and F*: shaded "
+        "coloured spheres (Lambertian), point markers (size_px), a grey textured background, "
+        "anti-aliasing by supersampling, optional blur and sensor noise; each entity's image "
+        "is moved by the scenario's camera noise unless --no-jitter. Writes DIR/initial.png "
+        "and DIR/desired.png (atomically).",
+        epilog="Exit codes: 0 written, 1 the images extra is missing, 2 invalid input or "
+        "cannot write DIR.",
+    )
+    p.add_argument("file", metavar="FILE", help="scenario YAML file (with poses)")
+    p.add_argument("-o", "--output", metavar="DIR", required=True, help="output directory")
+    p.add_argument("--seed", type=int, default=None, help="seed (default: the scenario's)")
+    p.add_argument("--supersample", type=int, default=4, metavar="S",
+                   help="S x S rays per pixel (default 4)")
+    p.add_argument("--blur", type=float, default=0.0, metavar="PX",
+                   help="Gaussian blur sigma in px (default 0)")
+    p.add_argument("--noise", type=float, default=2.0, metavar="GREY",
+                   help="sensor noise std in grey levels of 255 (default 2)")
+    p.add_argument("--no-jitter", action="store_true",
+                   help="do not move the entities by the scenario's camera noise")
+    p.set_defaults(run=_cmd_render)
 
     # vsplan plot
     p = sub.add_parser(
@@ -394,6 +478,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("out", metavar="OUT", help="output directory of 'vsplan solve'")
     _add_figure_options(p, solve=False)
     p.set_defaults(run=_cmd_plot)
+
+    # vsplan report
+    p = sub.add_parser(
+        "report", help="write the interactive OUT/report.html from the saved outputs",
+        description="Write OUT/report.html from OUT/result.json, plan.csv, tracking.csv and "
+        "baseline.csv alone: one offline HTML file (plotly.js embedded, no network request) "
+        "with the 3-D scene to turn around, a time slider moving the camera along the "
+        "executed path with its image, the margins along w and t, and the summary. Needs "
+        "plotly: pip install 'vsplan[report]'.",
+        epilog="Exit codes: 0 written, 1 cannot write (or plotly missing), 2 OUT lacks the "
+        "saved outputs.",
+    )
+    p.add_argument("out", metavar="OUT", help="output directory of 'vsplan solve'")
+    p.set_defaults(run=_cmd_report)
 
     # vsplan plan
     p = sub.add_parser(
@@ -484,7 +582,7 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return EXIT_OK
-    except Exception as exc:  # never a bare traceback for users (DESIGN.md §5)
+    except Exception as exc:  # never a bare traceback for users (docs/design.md §5)
         if args.traceback:
             traceback.print_exc()
         _error(f"vsplan {args.command}: internal error: {type(exc).__name__}: {exc} "

@@ -1,4 +1,4 @@
-"""Polynomial camera path with fixed ends (eqs 25-27, DESIGN.md §7), about a pivot rotation.
+"""Polynomial camera path with fixed ends (eqs 25-27, docs/design.md §7), about a pivot rotation.
 
 In the planning frame F° the camera pose at path parameter w in [0, 1] is
 
@@ -119,7 +119,7 @@ def pose_at(shape: PathShape, w, x, q_f, t_f, length, q_0=None, pivot=None):
 
 
 def length_objective(shape: PathShape, x, q_f, t_f, length, q_0=None):
-    """Integral over [0, 1] of |q'|^2 + |t'|^2 / L^2 (DESIGN.md §7), exact Gauss-Legendre."""
+    """Integral over [0, 1] of |q'|^2 + |t'|^2 / L^2 (docs/design.md §7), exact Gauss-Legendre."""
     n = shape.degree_rotation + shape.degree_translation  # exact for the squared derivatives
     nodes, weights = np.polynomial.legendre.leggauss(n)
     w, xs, qf, q0, tf, L = (ca.SX.sym(k, m) for k, m in

@@ -1,29 +1,16 @@
 """The whole job as one function: validate -> estimate -> plan -> track -> baseline -> write.
 
 ``solve(scenario, out_dir, seed, progress)`` is what `vsplan solve` runs; each stage is also a
-public function that takes the previous stage's output, so a Python user can stop, inspect or
-replace any of them:
+public function that takes the previous stage's output (``validate``, ``estimate``,
+``plan_path``, ``goal``, ``track``, ``baseline``), so a Python user can stop, inspect or
+replace any of them. Each stage draws from its own random stream derived from ``seed``, so
+every stage is reproducible on its own.
 
-    scenario, info = validate("scenarios/paper_three_spheres.yaml")
-    est = estimate(scenario, seed)                  # estimation.Estimate
-    plan = plan_path(scenario, est)                 # planner.Plan
-    s_star = goal(scenario, est, seed)              # the servo's s* (desired image)
-    run = track(scenario, plan, s_star, seed)       # servo.Execution
-    base = baseline(scenario, est, s_star, seed)    # servo.Execution
-
-Random streams: the estimation draws from ``seed`` exactly as ``estimate_relative_pose(
-scenario, seed)`` does alone; the goal frames, the tracking and the baseline draw from their
-own streams (``default_rng([seed, k])``), so every stage is reproducible on its own and adding
-steps to one run changes no other.
-
-Status: ``estimation_failed`` (the pose estimate did not converge), ``infeasible`` /
-``plan_failed`` (the planner's own status), ``tracking_failed`` (features lost, no settling,
-or the executed trajectory violates a constraint of the true scene), else ``success``. The
-baseline runs whenever an estimate exists, even if planning failed (it shows what plain IBVS
-would do); its outcome never changes the status. An unexpected exception inside a stage is
-caught, recorded (``errors``) and turned into that stage's failure status, so a job always
-ends with a result.json that says what happened. Only invalid input raises
-(``scenario.ScenarioError``).
+Status: ``estimation_failed``, ``infeasible`` / ``plan_failed``, ``tracking_failed``, else
+``success``; the baseline never changes it. An unexpected exception inside a stage is recorded
+(``errors``) as that stage's failure, so a job always ends with a result.json that says what
+happened; only invalid input raises (``scenario.ScenarioError``).
+Data flow, streams and status rules: docs/design.md §1, §13; files: docs/design.md §5.
 """
 
 from __future__ import annotations
@@ -65,11 +52,26 @@ def estimate(scenario: Scenario, seed: int | None = None):
     return estimate_relative_pose(scenario, scenario.seed if seed is None else int(seed))
 
 
+def believed_scenario(scenario: Scenario, est) -> Scenario:
+    """The scenario with K_estimated := est.K (the refined K of estimation.intrinsics: refine).
+
+    Planning (FOV margins in px, the frame the obstacles are placed in) and the servo's feature
+    normalisation then use what the estimate believes; unchanged when K was kept fixed.
+    """
+    from dataclasses import replace
+
+    K = getattr(est, "K", None)
+    if K is None or np.array_equal(K, scenario.camera.K_estimated):
+        return scenario
+    return replace(scenario, camera=replace(scenario.camera, K_estimated=np.array(K, float)))
+
+
 def plan_path(scenario: Scenario, est):
-    """Plan in the estimated F° towards the estimated F* (planner.plan_scenario)."""
+    """Plan in the estimated F° towards the estimated F*, with the estimate's K (planner)."""
     from .planner import plan_scenario
 
-    return plan_scenario(scenario, initial=est.initial, desired=est.desired)
+    return plan_scenario(believed_scenario(scenario, est), initial=est.initial,
+                         desired=est.desired)
 
 
 def goal(scenario: Scenario, est, seed: int | None = None) -> np.ndarray:
@@ -115,10 +117,13 @@ def tracking_status(run) -> tuple[str, str]:
 # --- progress lines ------------------------------------------------------------------------------
 
 def _estimate_line(est, units: str) -> str:
+    from .estimation import intrinsics_line
+
+    tail = f"; intrinsics {intrinsics_line(est.intrinsics)}" if est.intrinsics else ""
     if not est.converged:
-        return f"NOT converged: {est.reason}"
+        return f"NOT converged: {est.reason}{tail}"
     return (f"converged; F* in F° off by {est.rotation_error_deg:.3g} deg, "
-            f"{est.translation_error:.3g} {units}; residual {est.residual_px:.3g} px")
+            f"{est.translation_error:.3g} {units}; residual {est.residual_px:.3g} px{tail}")
 
 
 def _plan_line(plan) -> str:
@@ -142,14 +147,15 @@ def _run_line(run) -> str:
 
 def solve(scenario, out_dir=None, seed: int | None = None,
           progress: Callable[[str], None] | None = print, *, stop_after: str = "baseline",
-          figures: str | None = None, animate: bool = False) -> Result:
+          figures: str | None = None, animate: bool = False, report: bool = False) -> Result:
     """Run the whole job on a scenario (path or Scenario); write OUT if out_dir is given.
 
     seed: None for the scenario's seed. progress: called with one line per stage (None for
     silence). stop_after: 'plan' runs estimation and planning only (`vsplan plan`).
     figures: None, or png | pdf | svg to draw OUT/figures/ from the written files
     (vsplan.plots.write_figures; animate adds the GIFs); figures of an earlier run in OUT are
-    removed either way. A plotting error is printed, never changes the result.
+    removed either way. report: also write OUT/report.html (vsplan.report; an earlier one is
+    removed either way). A plotting error is printed, never changes the result.
     Returns the Result (also when the job failed); raises ScenarioError for invalid input.
     """
     if stop_after not in ("plan", "baseline"):
@@ -165,7 +171,7 @@ def solve(scenario, out_dir=None, seed: int | None = None,
             out = fn()
         except ScenarioError:
             raise
-        except Exception as exc:  # recorded in result.json, never a traceback (DESIGN.md §5)
+        except Exception as exc:  # recorded in result.json, never a traceback (docs/design.md §5)
             timings[f"{name}_s"] = time.perf_counter() - t0
             errors[name] = f"{type(exc).__name__}: {exc}"
             say(f"{name:<9}{timings[f'{name}_s']:8.2f} s  error: {errors[name]}")
@@ -184,12 +190,13 @@ def solve(scenario, out_dir=None, seed: int | None = None,
 
     est = stage("estimate", lambda: estimate(sc, seed), lambda e: _estimate_line(e, sc.units))
     parts["estimate"] = est
+    down = sc if est is None else believed_scenario(sc, est)  # every later stage believes est.K
     if est is None or not est.converged:
         status = "estimation_failed"
         reason = (f"estimation: {est.reason}" if est is not None
                   else f"estimation raised {errors['estimate']}")
     else:
-        plan = stage("plan", lambda: plan_path(sc, est), _plan_line)
+        plan = stage("plan", lambda: plan_path(down, est), _plan_line)
         parts["plan"] = plan
         if plan is None:
             status, reason = "plan_failed", f"planning raised {errors['plan']}"
@@ -198,20 +205,20 @@ def solve(scenario, out_dir=None, seed: int | None = None,
         else:
             status, reason = "success", plan.message
         if stop_after == "baseline":
-            s_star = stage("goal", lambda: goal(sc, est, seed),
+            s_star = stage("goal", lambda: goal(down, est, seed),
                            lambda s: f"s* = mean of {sc.control.desired_frames} images at F*")
             parts["s_desired"] = s_star
             if s_star is None:
                 status, reason = "tracking_failed", f"measuring s* raised {errors['goal']}"
             elif plan is not None and plan.success:
-                run = stage("track", lambda: track(sc, plan, s_star, seed), _run_line)
+                run = stage("track", lambda: track(down, plan, s_star, seed), _run_line)
                 parts["tracking"] = run
                 if run is None:
                     status, reason = "tracking_failed", f"tracking raised {errors['track']}"
                 else:
                     status, reason = tracking_status(run)
             if s_star is not None:
-                parts["baseline"] = stage("baseline", lambda: baseline(sc, est, s_star, seed),
+                parts["baseline"] = stage("baseline", lambda: baseline(down, est, s_star, seed),
                                           _run_line)
     result = Result(status=status, reason=reason, scenario=sc, scenario_file=info["file"],
                     scenario_sha256=info["sha256"], seed=seed, command=command,
@@ -231,6 +238,12 @@ def solve(scenario, out_dir=None, seed: int | None = None,
             # a plotting error is printed and kept in result.errors (result.json is written)
             stage("figures", lambda: write_figures(out_dir, figures, animate),
                   lambda paths: f"{Path(out_dir) / 'figures'}/: {len(paths)} files")
+        from .report import REPORT_NAME, write_report
+
+        (Path(out_dir) / REPORT_NAME).unlink(missing_ok=True)  # it would show an earlier run
+        if report:
+            stage("report", lambda: write_report(out_dir),
+                  lambda path: f"{path} ({path.stat().st_size / 1e6:.1f} MB)")
         timings["total_s"] = time.perf_counter() - t_all
     else:
         timings["total_s"] = time.perf_counter() - t_all
