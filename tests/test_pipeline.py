@@ -154,13 +154,14 @@ def test_plan_csv(case, request, record_error):
     w = np.array([float(r["w"]) for r in rows])
     np.testing.assert_allclose(w, np.linspace(0, 1, len(rows)), atol=1e-12)
     worst = 0.0
+    R_p = np.array(d["json"]["plan"]["pivot"]["R"])  # q is relative to the path's pivot
     for r in rows:
         R, t = _pose(r)
         q = np.array([float(r[k]) for k in ("qx", "qy", "qz")])
-        # Cayley (docs/math.md §6), written here independently: R = (I - [q]x)^-1 (I + [q]x).
+        # Cayley (docs/math.md §6), written here independently: R = R_p (I - [q]x)^-1 (I + [q]x).
         Q = np.array([[0, -q[2], q[1]], [q[2], 0, -q[0]], [-q[1], q[0], 0]])
-        worst = max(worst, np.abs(np.linalg.solve(np.eye(3) - Q, np.eye(3) + Q) - R).max())
-    record_error("plan.csv: R vs Cayley q", worst)
+        worst = max(worst, np.abs(R_p @ np.linalg.solve(np.eye(3) - Q, np.eye(3) + Q) - R).max())
+    record_error("plan.csv: R vs pivot and Cayley q", worst)
     assert worst < 1e-9
     R0, t0 = _pose(rows[0])
     np.testing.assert_allclose(R0, np.eye(3), atol=1e-12)
