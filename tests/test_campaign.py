@@ -362,3 +362,25 @@ def test_real_pipeline_campaign(tmp_path):
         assert est.translation_error == pytest.approx(r["est_translation_error"], rel=1e-6)
     v = res.summary["overall"]["violations"]
     assert v["baseline"]["n"] == 1
+
+
+# --- --runs: a quick look; a resume must keep it -------------------------------------------------
+
+def test_runs_override_and_resume_mismatch(tmp_path, capsys):
+    """--runs 3 records 3 runs of the 10-run spec; --resume with --runs 4 is refused (exit 2,
+    one line naming both counts); --runs 0 and an unknown flag exit 2 with one line."""
+    spec, out = _spec(tmp_path), tmp_path / "quick"
+    assert main(["campaign", str(spec), "-o", str(out), "--runs", "3", "--workers", "1",
+                 "--run", FAKE]) == 0
+    _, rows = cp.read_runs(out / "runs.csv")
+    assert sorted(r["index"] for r in rows) == [0, 1, 2]
+    capsys.readouterr()
+    assert main(["campaign", str(spec), "-o", str(out), "--runs", "4", "--resume",
+                 "--run", FAKE]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "recorded with 3 runs per scene" in err[0] and "asks for 4" in err[0]
+    assert len(cp.read_runs(out / "runs.csv")[1]) == 3  # nothing written
+    for bad in (["--runs", "0"], ["--runs", "x"], ["--bogus-flag"]):
+        assert main(["campaign", str(spec), "-o", str(tmp_path / "bad"), *bad]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "Traceback" not in err[0]

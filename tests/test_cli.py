@@ -295,8 +295,8 @@ def test_validate_verbose_and_quiet(capsys):
 def test_validate_empty_directory_and_no_files(tmp_path, capsys):
     code, _, err = run(capsys, "validate", str(tmp_path))
     assert code == 2 and "no *.yaml" in err
-    code, _, err = run(capsys, "validate")
-    assert code == 2 and "usage:" in err
+    code, _, err = run(capsys, "validate")  # a usage error is one line, like any input error
+    assert code == 2 and err.count("\n") == 1 and "required: FILE" in err and "--help" in err
 
 
 def test_schema_command(tmp_path, capsys):

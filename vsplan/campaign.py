@@ -240,6 +240,27 @@ class Campaign:
         }
 
 
+def with_runs(c: Campaign, runs: int) -> Campaign:
+    """The campaign with `runs` runs of every scene (``vsplan campaign --runs``: a first look)."""
+    if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
+        raise CampaignError(f"--runs must be an integer >= 1, got {runs!r}")
+    return replace(c, scenes=tuple(replace(sc, runs=runs) for sc in c.scenes))
+
+
+def _runs_differ(old: dict, new: dict) -> str | None:
+    """A message when two identities differ only in the runs per scene, else None."""
+    def without_runs(ident):
+        return dict(ident, scenes=[dict(sc, runs=None) for sc in ident.get("scenes", [])])
+
+    if old == new or without_runs(old) != without_runs(new):
+        return None
+    before = sorted({sc["runs"] for sc in old["scenes"]})
+    now = sorted({sc["runs"] for sc in new["scenes"]})
+    return (f"was recorded with {'/'.join(map(str, before))} runs per scene, this call asks for "
+            f"{'/'.join(map(str, now))}: resume with the same --runs (or none, if it came from "
+            "the spec), or use another output directory")
+
+
 def _data_sha256(data: dict) -> str:
     text = json.dumps(data, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
@@ -1073,6 +1094,9 @@ def run_campaign(c: Campaign, out_dir, *, workers: int | None = None, dask: str 
         except (OSError, ValueError):
             raise CampaignError(f"{man_path} is missing or unreadable: cannot check that "
                                 f"{runs_csv} belongs to this campaign") from None
+        runs_msg = _runs_differ(old.get("identity") or {}, json.loads(json.dumps(manifest["identity"])))
+        if runs_msg:
+            raise CampaignError(f"{out} {runs_msg}")
         for key in ("identity", "run_function", "columns"):
             if old.get(key) != json.loads(json.dumps(manifest[key])):
                 raise CampaignError(f"{out} holds another campaign ({key} differs from this "

@@ -246,11 +246,13 @@ def _cmd_generate(args) -> int:
 
 def _cmd_campaign(args) -> int:
     from .campaign import (
-        PIPELINE_RUN, CampaignError, load_campaign, parse_dask, resolve, run_campaign,
+        PIPELINE_RUN, CampaignError, load_campaign, parse_dask, resolve, run_campaign, with_runs,
     )
 
     try:
         c = load_campaign(args.spec)
+        if args.runs is not None:
+            c = with_runs(c, args.runs)
         if args.dask:
             parse_dask(args.dask)
         if args.workers is not None and args.workers < 1:
@@ -291,8 +293,15 @@ def _cmd_campaign(args) -> int:
 
 # --- the parser --------------------------------------------------------------------------------
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with a usage error on one line (exit 2), as every other input error."""
+
+    def error(self, message: str):
+        self.exit(EXIT_INPUT, f"{self.prog}: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="vsplan",
         description="Visual-servoing path planning for targets made of spheres and points.",
         epilog="Exit codes: 0 success, 1 the job failed (infeasible, solver or tracking "
@@ -451,6 +460,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dask", metavar="ADDRESS", default=None,
                    help="run on Dask: tcp://HOST:PORT of a scheduler, or local:N for a "
                    "LocalCluster of N workers on 127.0.0.1")
+    p.add_argument("--runs", type=int, default=None, metavar="N",
+                   help="N runs of every scene instead of the spec's (a quick first look; "
+                   "--resume must then give the same N)")
     p.add_argument("--resume", action="store_true",
                    help="continue the campaign in OUT, skipping the runs already recorded")
     p.add_argument("--timeout", type=float, default=None, metavar="S",

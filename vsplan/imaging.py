@@ -27,6 +27,8 @@ Noise: ``Noise(std_px, clip_px)``, each pixel coordinate offset is N(0, std_px^2
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from . import features
@@ -109,6 +111,21 @@ def ellipse_boundary(center, N, n: int) -> np.ndarray:
 def clipped_normal(rng: np.random.Generator, noise: Noise, size) -> np.ndarray:
     """Gaussian offsets N(0, std_px^2) clipped to [-clip_px, clip_px] (pixels)."""
     return np.clip(rng.normal(0.0, noise.std_px, size), -noise.clip_px, noise.clip_px)
+
+
+def clipped_normal_std(noise: Noise) -> float:
+    """Standard deviation (px) of one clipped_normal offset, in closed form.
+
+    With a = clip/std: var = std^2 (erf(a/sqrt2) - 2 a phi(a)) + clip^2 erfc(a/sqrt2), the
+    unclipped core plus the mass piled up at +-clip.
+    """
+    sd, c = float(noise.std_px), float(noise.clip_px)
+    if sd == 0.0:
+        return 0.0
+    a = c / sd
+    phi = math.exp(-0.5 * a * a) / math.sqrt(2.0 * math.pi)
+    var = sd * sd * (math.erf(a / math.sqrt(2.0)) - 2.0 * a * phi) + c * c * math.erfc(a / math.sqrt(2.0))
+    return math.sqrt(max(var, 0.0))
 
 
 def pixel_error_matrix(target: Target, K_estimated, s) -> np.ndarray:

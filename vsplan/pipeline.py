@@ -72,13 +72,14 @@ def plan_path(scenario: Scenario, est):
     return plan_scenario(scenario, initial=est.initial, desired=est.desired)
 
 
-def goal(scenario: Scenario, est, seed: int | None = None) -> np.ndarray:
-    """s*: the mean of control.desired_frames images at F*, the estimation's image first."""
-    from .servo import desired_features
+def goal(scenario: Scenario, est, seed: int | None = None):
+    """The goal image (servo.GoalImage): s*, the mean of control.desired_frames images at F*
+    (the estimation's image first), and its noise per feature."""
+    from .servo import desired_image
 
     seed = scenario.seed if seed is None else int(seed)
-    return desired_features(scenario, est.s_desired, scenario.control.desired_frames,
-                            _stream(seed, GOAL_STREAM))
+    return desired_image(scenario, est.s_desired, scenario.control.desired_frames,
+                         _stream(seed, GOAL_STREAM), estimate=(est.initial, est.desired))
 
 
 def track(scenario: Scenario, plan, s_star, seed: int | None = None, **options):
@@ -129,12 +130,21 @@ def _plan_line(plan) -> str:
     return f"{head} ({plan.solver}, {plan.iterations} iterations; min margins {mm})"
 
 
+def _goal_line(g) -> str:
+    line = f"s* = mean of {g.frames} images at F*"
+    if g.pose_std is not None:
+        line += (f"; it fixes F* to {g.pose_std[0]:.3g} (1 sigma, length) and "
+                 f"{g.pose_std[1]:.3g} deg")
+    return line
+
+
 def _run_line(run) -> str:
-    rel = run.final_translation_error / run.initial_distance if run.initial_distance > 0 else np.nan
+    rel, basis = run.relative_translation_error()
     nv = len(run.violations)
     tail = "no violation" if nv == 0 else f"{nv} violation{'s' if nv > 1 else ''}: " + ", ".join(
         v["constraint"] for v in run.violations[:3])
-    return (f"{run.reason}; final error {100 * rel:.3g} % / {run.final_rotation_error_deg:.3g} deg"
+    return (f"{run.reason}; final error {100 * rel:.3g} % (of the {basis}) / "
+            f"{run.final_rotation_error_deg:.3g} deg"
             f"; {tail}")
 
 
@@ -199,7 +209,7 @@ def solve(scenario, out_dir=None, seed: int | None = None,
             status, reason = "success", plan.message
         if stop_after == "baseline":
             s_star = stage("goal", lambda: goal(sc, est, seed),
-                           lambda s: f"s* = mean of {sc.control.desired_frames} images at F*")
+                           _goal_line)
             parts["s_desired"] = s_star
             if s_star is None:
                 status, reason = "tracking_failed", f"measuring s* raised {errors['goal']}"

@@ -97,7 +97,7 @@ class Result:
     plan: object = field(default=None, repr=False)  # planner.Plan
     tracking: object = field(default=None, repr=False)  # servo.Execution
     baseline: object = field(default=None, repr=False)  # servo.Execution
-    s_desired: np.ndarray | None = field(default=None, repr=False)  # s* used by the servo
+    s_desired: object = field(default=None, repr=False)  # servo.GoalImage: s* used by the servo
     errors: dict = field(default_factory=dict)  # stage -> unexpected exception text
     timings: dict = field(default_factory=dict)  # stage -> seconds
     out_dir: str | None = None
@@ -116,7 +116,7 @@ class Result:
         est, plan = self.estimate, self.plan
         goal = None
         if self.s_desired is not None:
-            goal = {"frames": sc.control.desired_frames, "s": np.asarray(self.s_desired).tolist()}
+            goal = dict(self.s_desired.to_dict(), s=np.asarray(self.s_desired.s).tolist())
         return plain({
             "status": self.status,
             "reason": self.reason,
@@ -248,16 +248,20 @@ def summary_table(result: Result) -> str:
     row_t, row_r, row_v = "final translation", "final rotation (deg)", "violations"
     cells_t, cells_r, cells_v = ["-"], ["-"], [str(len(result.plan.violations))
                                                if result.plan is not None else "-"]
+    bases = set()
     for _, ex in execs:
         if ex is None:
             cells_t.append("-"); cells_r.append("-"); cells_v.append("-")
             continue
-        rel = ex.final_translation_error / ex.initial_distance if ex.initial_distance > 0 else None
-        cells_t.append(f"{_num(100 * rel if rel is not None else None)} %")
+        rel, basis = ex.relative_translation_error()
+        cells_t.append(f"{_num(100 * rel)} %")
+        bases.add(basis)
         cells_r.append(_num(ex.final_rotation_error_deg))
         cells_v.append(str(len(ex.violations)) + ("" if ex.success else " (failed)"))
     for label, cells in ((row_t, cells_t), (row_r, cells_r), (row_v, cells_v)):
         lines.append(f"{label:<{width}}" + "".join(f"{c:>12}" for c in cells))
+    if bases:
+        lines.append(f"  final translation in % of the {' / '.join(sorted(bases))}")
     for name, ex in execs:
         if ex is not None:
             from .servo import describe_event

@@ -171,10 +171,18 @@ class ControlConfig:
     regulation_gain: float = param(1.0, "feedback gain of the final regulation (1/s); below "
                                    "lambda1 so that image noise shakes the settled camera less",
                                    exclusive_minimum=0)
-    tol_px: float = param(0.15, "stop regulating when max |s - s*|, averaged over 1 s, is "
-                          "below tol_px (px)", exclusive_minimum=0)
-    desired_frames: int = param(25, "s* is the mean of this many images taken at F* (the goal "
-                                "of IBVS is no more accurate than its image)", minimum=1)
+    tol_px: float = param(0.15, "settling floor of noise-free images (px); with noise each "
+                          "feature's floor comes from camera.noise, desired_frames and the "
+                          "loop gain (docs/design.md, Settling)", exclusive_minimum=0)
+    desired_frames: int = param(100, "s* is the mean of at least this many images taken at F* "
+                                "(the goal of IBVS is no more accurate than its image)", minimum=1)
+    goal_accuracy_pct: float = param(0.1, "more images are averaged into s* until it fixes F* "
+                                     "to this 1-sigma accuracy (% of the distance travelled)",
+                                     exclusive_minimum=0)
+    goal_accuracy_deg: float = param(0.1, "... and its rotation to this 1-sigma accuracy (deg)",
+                                     exclusive_minimum=0)
+    max_desired_frames: int = param(2000, "at most this many images are averaged into s*",
+                                    minimum=1, maximum=100000)
     feedforward: bool = param(True, "add the planned feature velocity ds_p/dt")
     interaction: str = param("current", "interaction matrix: current (measured features, planned "
                              "depth) or planned", choices=("current", "planned"))

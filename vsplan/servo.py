@@ -73,7 +73,9 @@ feature function (docs/performance.md has the measured rates).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
+from statistics import NormalDist
 
 import numpy as np
 
@@ -81,12 +83,14 @@ from . import fastpath
 from .camera import check_intrinsics, frustum_planes
 from .constraints import image_margins_px
 from .geometry import Pose, camera_from_parent, integrate_twist, pose_error
-from .imaging import measure_scenario, pixel_error_matrix
+from .imaging import clipped_normal_std, measure_scenario, pixel_error_matrix
 from .scenario import ControlConfig, Scenario
-from .target import Target, interaction_from_centers
+from .target import Target, interaction_at, interaction_from_centers
 
 INTERACTIONS = ("current", "planned")
 SETTLE_WINDOW_S = 1.0  # averaging window of the settling test (s)
+SETTLE_P = 0.01  # chance that a camera at rest exceeds the settling floor in one window
+SETTLE_TIME_CONSTANTS = 3.0  # the floor must hold this many loop time constants 1/gain
 PHASES = ("track", "regulate", "ibvs")
 
 
@@ -134,21 +138,134 @@ def centers_from_depths(target: Target, s, depths) -> np.ndarray:
     return np.array(out, dtype=float).reshape(-1, 3)
 
 
-def desired_features(scenario: Scenario, first=None, frames: int = 1, rng_or_seed=None) -> np.ndarray:
-    """s*: the mean of `frames` measured images at the true F* (normalized, K_estimated).
+@dataclass(frozen=True)
+class GoalImage:
+    """s*, the mean of `frames` measured images at the true F* (normalized, K_estimated), and
+    std_px (m,): the noise of one image per feature in pixels of ``pixel_error_matrix`` (the
+    frames' sample std; the model's clipped std on every row when there is one frame).
+    pose_std: predicted 1-sigma (translation length, rotation deg) of the pose that fits s*
+    best, or None when no estimate of F* was given."""
+
+    s: np.ndarray
+    std_px: np.ndarray
+    frames: int
+    pose_std: tuple[float, float] | None = None
+
+    def to_dict(self) -> dict:
+        return {"frames": self.frames, "std_px_min": float(self.std_px.min()),
+                "std_px_max": float(self.std_px.max()),
+                "pose_std_translation": None if self.pose_std is None else self.pose_std[0],
+                "pose_std_rotation_deg": None if self.pose_std is None else self.pose_std[1]}
+
+
+def _goal_noise(scenario: Scenario, shots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(s*, std_px per feature) of the images `shots` (k, m)."""
+    mean = shots.mean(axis=0)
+    sigma = clipped_normal_std(scenario.camera.noise)
+    if len(shots) > 1 and sigma > 0:
+        W = pixel_error_matrix(scenario.target, scenario.camera.K_estimated, mean)
+        # A floor on each row's std: a row that happened not to vary must not get all the weight.
+        return mean, np.maximum(((shots - mean) @ W.T).std(axis=0, ddof=1), 1e-2 * sigma)
+    return mean, np.full(mean.size, sigma)
+
+
+def goal_pose_std(scenario: Scenario, desired: Pose, s, std_px) -> tuple[float, float]:
+    """Predicted 1-sigma (length, deg) of the pose fitted to ONE image of noise std_px at the
+    (estimated) desired pose: the weighted least-squares covariance (J^T J)^-1 of J = L in
+    units of the noise; an average of k images divides both by sqrt(k)."""
+    W = pixel_error_matrix(scenario.target, scenario.camera.K_estimated, s)
+    J = (W @ interaction_at(scenario.target, desired)) / np.asarray(std_px)[:, None]
+    C = np.linalg.pinv(J.T @ J)
+    return float(np.sqrt(np.trace(C[:3, :3]))), float(np.degrees(np.sqrt(np.trace(C[3:, 3:]))))
+
+
+def desired_image(scenario: Scenario, first=None, frames: int = 1, rng_or_seed=None, *,
+                  estimate: tuple[Pose, Pose] | None = None) -> GoalImage:
+    """The goal image of IBVS: measured images at the true F*, averaged.
 
     first: (m,) an image already taken there (e.g. Estimate.s_desired), counted as one frame;
-    the others are drawn with rng_or_seed. Averaging a still camera's frames divides the noise
-    of the goal by sqrt(frames); the final pose of IBVS can be no better than its goal image.
+    the others are drawn with rng_or_seed. frames: how many at least. estimate: (F°, F*) as
+    estimated; with it, images are added until s* fixes F* to control.goal_accuracy_pct of the
+    distance travelled and goal_accuracy_deg (1 sigma, ``goal_pose_std``), at most
+    control.max_desired_frames. The final pose of IBVS is no better than its goal image.
     """
     frames = int(frames)
     if frames < 1:
         raise ValueError(f"control.desired_frames must be >= 1, got {frames}")
     rng = _rng(rng_or_seed)
     shots = [np.asarray(first, dtype=float)] if first is not None else []
-    while len(shots) < frames:
-        shots.append(measure_scenario(scenario, scenario.desired, rng))
-    return np.mean(shots[:frames], axis=0)
+    kernel = _FastStep(scenario)  # the numbers of measure_scenario, faster (tests/test_fastpath.py)
+
+    def take(k: int) -> np.ndarray:
+        while len(shots) < k:
+            why, s = kernel.observe(scenario.desired.R, scenario.desired.t, rng)
+            if why is not None:
+                raise ValueError(f"the goal image at F*: {why}")
+            shots.append(s)
+        return np.array(shots[:k])
+
+    mean, std = _goal_noise(scenario, take(frames))
+    if estimate is None or not np.all(std > 0):
+        return GoalImage(mean, std, frames)
+    cfg = scenario.control
+    sd_t, sd_r = goal_pose_std(scenario, estimate[1], mean, std)
+    travel = float(np.linalg.norm(estimate[1].t - estimate[0].t))
+    need = max((sd_t / (cfg.goal_accuracy_pct / 100.0 * travel)) ** 2 if travel > 0 else 0.0,
+               (sd_r / cfg.goal_accuracy_deg) ** 2)
+    n = int(min(max(frames, math.ceil(need)), max(frames, cfg.max_desired_frames)))
+    if n > frames:
+        mean, std = _goal_noise(scenario, take(n))
+    return GoalImage(mean, std, n, (sd_t / math.sqrt(n), sd_r / math.sqrt(n)))
+
+
+def desired_features(scenario: Scenario, first=None, frames: int = 1, rng_or_seed=None) -> np.ndarray:
+    """s* of ``desired_image`` alone (m,)."""
+    return desired_image(scenario, first, frames, rng_or_seed).s
+
+
+# --- settling ------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class SettleTest:
+    """When a regulated camera counts as settled (docs/design.md, "Settling"), pixels and steps.
+
+    Settled: every feature's |mean of W (s - s*)| over the last window_steps stays below its
+    noise floor floor_px[i] for hold_steps in a row. The floors come from the noise model
+    (tol_px, the scenario's, is the floor of a feature measured without noise);
+    the hold of three loop time constants means the error is no longer decreasing: what was
+    left of it when it first reached the floor has decayed to exp(-3) = 5 %.
+    """
+
+    floor_px: np.ndarray  # (m,)
+    window_steps: int
+    hold_steps: int
+
+    def to_dict(self) -> dict:
+        return {"floor_px_min": float(self.floor_px.min()), "floor_px_max": float(self.floor_px.max()),
+                "window_s": SETTLE_WINDOW_S, "window_steps": self.window_steps,
+                "hold_steps": self.hold_steps, "p": SETTLE_P}
+
+
+def _floors(test: SettleTest) -> str:
+    lo, hi = float(test.floor_px.min()), float(test.floor_px.max())
+    return f"floor {hi:.3g} px" if hi - lo <= 1e-3 * hi else f"floors {lo:.3g}-{hi:.3g} px"
+
+
+def settle_test(std_px, frames: int, dt: float, gain: float, tol_px: float) -> SettleTest:
+    """The settling test for features of one-image noise std_px (m,), s* averaged over `frames`.
+
+    gain (1/s) and dt (s) are the loop's. At rest the window mean of one pixel error carries
+    the s* noise (std^2 / frames), the window's own measurement noise (std^2 / n) and the
+    camera's noise-driven jitter (a first-order loop x' = (1 - g dt) x - g dt n has variance
+    g dt std^2 / 2): independent, so their variances add. The max over m features stays below
+    z times its std with probability 1 - SETTLE_P for z = Phi^-1(1 - SETTLE_P / 2m).
+    """
+    std = np.asarray(std_px, dtype=float)
+    n = max(1, int(round(SETTLE_WINDOW_S / dt)))
+    z = NormalDist().inv_cdf(1.0 - SETTLE_P / (2.0 * max(std.size, 1)))
+    floor = z * std * math.sqrt(1.0 / max(int(frames), 1) + 1.0 / n + gain * dt / 2.0)
+    hold = max(n, int(math.ceil(SETTLE_TIME_CONSTANTS / (gain * dt))))
+    return SettleTest(np.where(floor > 0, floor, tol_px), n, hold)
 
 
 # --- execution check -----------------------------------------------------------------------------
@@ -272,6 +389,7 @@ class Execution:
     final_feature_error_px: float  # settling-window mean, the stopping test's value
     final_feature_error_px_last: float  # the last measurement alone
     initial_distance: float  # |t(F°) - t(F*)|, true, length
+    target_distance: float  # |mean entity centre - t(F*)|, true, length
     settle_time_s: float | None
     check: ExecutionCheck | None
     options: dict
@@ -288,6 +406,13 @@ class Execution:
     @property
     def violations(self) -> list:
         return self.check.violations if self.check else []
+
+    def relative_translation_error(self) -> tuple[float, str]:
+        """(final translation error / basis, basis name): the distance travelled, or the
+        target's distance from F* when the camera only turns (travel < 1e-3 of it)."""
+        if self.initial_distance > 1e-3 * self.target_distance:
+            return self.final_translation_error / self.initial_distance, "distance travelled"
+        return self.final_translation_error / self.target_distance, "target distance"
 
     def min_margin(self) -> dict:
         return self.check.min_margin() if self.check else {}
@@ -311,10 +436,10 @@ class Execution:
             "steps": self.steps, "duration_s": float(self.t[-1]) if self.steps else 0.0,
             "settle_time_s": self.settle_time_s,
             "final_translation_error": self.final_translation_error,
-            "final_translation_error_relative": (
-                self.final_translation_error / self.initial_distance
-                if self.initial_distance > 0 else None),
+            "final_translation_error_relative": self.relative_translation_error()[0],
+            "final_translation_error_relative_to": self.relative_translation_error()[1],
             "initial_distance": self.initial_distance,
+            "target_distance": self.target_distance,
             "final_rotation_error_deg": self.final_rotation_error_deg,
             "final_feature_error_px": self.final_feature_error_px,
             "final_feature_error_px_last": self.final_feature_error_px_last,
@@ -333,7 +458,7 @@ class _Phase:
     duration: float
     reference: object  # (k, t): step index, time (s, global) -> (w, s_ref, ds_ref_dt or None)
     centers: object  # (k, s, from_depths) -> camera-frame centres (n, 3) for L^
-    settle: bool  # stop when settled (else run for the full duration)
+    settle: bool  # stop when settled (else run for the full duration); weighs rows by noise
     gain: float  # feedback gain of this phase (1/s)
 
 
@@ -377,10 +502,12 @@ class _FormulaStep:
     def centers_from_depths(self, s, depths):
         return centers_from_depths(self.scenario.target, s, depths)
 
-    def twist(self, s, s_ref, C, gain, ds_dt):
+    def twist(self, s, s_ref, C, gain, ds_dt, row_weight=None):
         tgt = self.scenario.target
         L = interaction_from_centers(tgt, C)
         G = pixel_error_matrix(tgt, self.scenario.camera.K_estimated, s_ref)
+        if row_weight is not None:
+            G = row_weight[:, None] * G
         return control_twist(s, s_ref, L, gain, ds_dt, G)
 
     def step(self, R, t, twist, dt):
@@ -428,11 +555,13 @@ class _FastStep(_FormulaStep):
         scale = np.where(self.is_sphere, (z * z - self.radii**2) / z, z)
         return np.column_stack([x * scale, y * scale, z])
 
-    def twist(self, s, s_ref, C, gain, ds_dt):
+    def twist(self, s, s_ref, C, gain, ds_dt, row_weight=None):
         last, G = self._G
         if last is not s_ref:  # s* is one object while regulating; s_p(w) new each step
             G = fastpath.pixel_weights(self.G0, self.size_rows, self.f, s_ref)
             self._G = (s_ref, G)
+        if row_weight is not None:
+            G = row_weight[:, None] * G
         L = fastpath.interaction_matrix(self.radii, self.n_spheres, C)
         return fastpath.weighted_twist(s - s_ref, L, G, gain, ds_dt)
 
@@ -448,22 +577,25 @@ class _PoseView:
     t: np.ndarray
 
 
-def _simulate(scenario: Scenario, phases: list, s_star: np.ndarray, rng, cfg: ControlConfig,
+def _simulate(scenario: Scenario, phases: list, goal: GoalImage, rng, cfg: ControlConfig,
               kind: str, options: dict, fast: bool = True) -> Execution:
-    """Run the phases from the true F°; record every step; check against the true scene."""
+    """Run the phases from the true F°; record every step; check against the true scene.
+
+    A settling phase solves its control law in units of the goal's noise (rows weighted by
+    1 / goal.std_px): at rest the loop then fits the pose to the noisy s* by weighted least
+    squares, which on small targets halves the final pose error of a fit in pixels.
+    """
+    s_star = goal.s
     tgt, cam = scenario.target, scenario.camera
     K_est = cam.K_estimated
     kernel = _FastStep(scenario) if fast else _FormulaStep(scenario)
     W_star = pixel_error_matrix(tgt, K_est, s_star)
-    n_win = max(1, int(round(SETTLE_WINDOW_S / cfg.dt)))
+    m = tgt.feature_size
     rec = {k: [] for k in ("t", "w", "R", "tvec", "twist", "s_meas", "s_ref", "phase", "err")}
     R, tv = scenario.initial.R, scenario.initial.t
     t, k = 0.0, 0
     success, settled, reason, settle_time, lost = False, False, "", None, None
-    # Settling window: a ring buffer of the last n_win pixel errors and their running sum
-    # (re-summed exactly at each wrap, so rounding cannot drift).
-    ring = np.zeros((n_win, tgt.feature_size))
-    final_filtered = np.nan
+    final_filtered, final_ratio, test = np.nan, np.nan, None
     zero_twist = np.zeros(6)
 
     def record(w, s, s_ref, twist, phase_idx, err):
@@ -474,8 +606,16 @@ def _simulate(scenario: Scenario, phases: list, s_star: np.ndarray, rng, cfg: Co
     done = False
     for p_i, ph in enumerate(phases):
         n_steps = int(round(ph.duration / cfg.dt))
-        filled, head, total = 0, 0, np.zeros(tgt.feature_size)
-        ring[:] = 0.0
+        row_weight = None
+        if ph.settle:
+            test = settle_test(goal.std_px, goal.frames, cfg.dt, ph.gain, cfg.tol_px)
+            row_weight = 1.0 / goal.std_px if np.all(goal.std_px > 0) else None
+            n = test.window_steps
+            # The last window of pixel errors in a ring with its running sum (re-summed
+            # exactly at each wrap: no rounding drift); `below` counts steps under the floor.
+            ring = np.zeros((n, m))
+            total = np.zeros(m)
+            filled = head = below = 0
         last = p_i == len(phases) - 1
         phase_idx = PHASES.index(ph.name)
         for step in range(n_steps + (1 if last else 0)):
@@ -484,32 +624,38 @@ def _simulate(scenario: Scenario, phases: list, s_star: np.ndarray, rng, cfg: Co
             if why is not None:  # record the pose where it happened, with no measurement
                 lost = {"time_s": t, "reason": why}
                 reason = f"features lost at t = {t:.2f} s: {why}"
-                record(w, np.full(tgt.feature_size, np.nan), s_ref, zero_twist, phase_idx, np.nan)
+                record(w, np.full(m, np.nan), s_ref, zero_twist, phase_idx, np.nan)
                 done = True
                 break
             e_px = W_star @ (s - s_star)
             err = float(np.max(np.abs(e_px)))
-            total += e_px - ring[head]
-            ring[head] = e_px
-            head = (head + 1) % n_win
-            filled = min(filled + 1, n_win)
-            if head == 0:
-                total = ring.sum(axis=0)
-            if ph.settle and filled == n_win:
-                final_filtered = float(np.max(np.abs(total / n_win)))
-                if final_filtered < cfg.tol_px:
-                    settled, success, settle_time = True, True, t
-                    reason = (f"settled at t = {t:.2f} s: mean feature error over "
-                              f"{SETTLE_WINDOW_S:g} s {final_filtered:.3g} px < {cfg.tol_px:g} px")
-                    record(w, s, s_ref, zero_twist, phase_idx, err)
-                    done = True
-                    break
+            if ph.settle:
+                total += e_px - ring[head]
+                ring[head] = e_px
+                head = (head + 1) % n
+                filled = min(filled + 1, n)
+                if head == 0:
+                    total = ring.sum(axis=0)
+                if filled == n:
+                    mean_px = np.abs(total / n)
+                    final_filtered = float(np.max(mean_px))
+                    final_ratio = float(np.max(mean_px / test.floor_px))
+                    below = below + 1 if final_ratio < 1.0 else 0
+                    if below >= test.hold_steps:
+                        settled, success, settle_time = True, True, t
+                        reason = (f"settled at t = {t:.2f} s: mean feature error over "
+                                  f"{SETTLE_WINDOW_S:g} s {final_filtered:.3g} px, every feature "
+                                  f"below its noise floor ({_floors(test)}) for "
+                                  f"{test.hold_steps * cfg.dt:.3g} s")
+                        record(w, s, s_ref, zero_twist, phase_idx, err)
+                        done = True
+                        break
             if last and step == n_steps:  # time is up: record the final state, no command
                 record(w, s, s_ref, zero_twist, phase_idx, err)
                 break
             try:
                 twist = kernel.twist(s, s_ref, ph.centers(k, s, kernel.centers_from_depths),
-                                     ph.gain, ds_dt)
+                                     ph.gain, ds_dt, row_weight)
             except (ValueError, np.linalg.LinAlgError) as exc:
                 reason = f"control failed at t = {t:.2f} s: {exc}"
                 done = True
@@ -526,7 +672,9 @@ def _simulate(scenario: Scenario, phases: list, s_star: np.ndarray, rng, cfg: Co
             break
     if not done:
         reason = (f"did not settle within {phases[-1].duration:g} s: mean feature error "
-                  f"{final_filtered:.3g} px >= {cfg.tol_px:g} px")
+                  f"{final_filtered:.3g} px, {final_ratio:.3g} x its noise floor ({_floors(test)}, "
+                  f"to hold for {test.hold_steps * cfg.dt:.3g} s)")
+    options = dict(options, settle=test.to_dict())
     arr = {key: np.array(v, dtype=float) for key, v in rec.items()}
     final = Pose(arr["R"][-1], arr["tvec"][-1])
     rot_err, trans_err = pose_error(scenario.desired, final)
@@ -540,6 +688,7 @@ def _simulate(scenario: Scenario, phases: list, s_star: np.ndarray, rng, cfg: Co
         final_feature_error_px=final_filtered,
         final_feature_error_px_last=float(arr["err"][-1]),
         initial_distance=float(np.linalg.norm(scenario.initial.t - scenario.desired.t)),
+        target_distance=float(np.linalg.norm(tgt.centers.mean(axis=0) - scenario.desired.t)),
         settle_time_s=settle_time, check=check, options=options, lost=lost,
     )
 
@@ -548,6 +697,16 @@ def _rng(rng_or_seed) -> np.random.Generator:
     if isinstance(rng_or_seed, np.random.Generator):
         return rng_or_seed
     return np.random.default_rng(rng_or_seed)
+
+
+def _as_goal(scenario: Scenario, s_desired, cfg: ControlConfig) -> GoalImage:
+    """A GoalImage as given, or for a bare s* (m,): the model's noise on every row and
+    control.desired_frames images averaged."""
+    if isinstance(s_desired, GoalImage):
+        return s_desired
+    s = np.asarray(s_desired, dtype=float)
+    return GoalImage(s, np.full(s.size, clipped_normal_std(scenario.camera.noise)),
+                     int(cfg.desired_frames))
 
 
 def _planned_table(ff, ws: np.ndarray):
@@ -565,8 +724,8 @@ def track_plan(scenario: Scenario, plan, s_desired, rng_or_seed=None, *,
                control: ControlConfig | None = None, fast: bool = True) -> Execution:
     """Follow plan's image trajectory from the true F°, then regulate to s_desired (s*).
 
-    plan: a successful planner.Plan; s_desired: (m,) measured desired features (normalized,
-    K_estimated), e.g. Estimate.s_desired. feedforward / interaction override
+    plan: a successful planner.Plan; s_desired: the goal, a GoalImage (``desired_image``) or
+    (m,) measured desired features (normalized, K_estimated), e.g. Estimate.s_desired. feedforward / interaction override
     scenario.control; control replaces it. fast: per-step numbers by the numpy twins of
     ``vsplan.fastpath`` (default; ~20-50x faster) or, False, by the library's CasADi formulas
     (the reference the twins are tested against). Returns the recorded, checked Execution.
@@ -579,7 +738,8 @@ def track_plan(scenario: Scenario, plan, s_desired, rng_or_seed=None, *,
         raise ValueError(f"control.interaction must be one of {INTERACTIONS}, got {cfg.interaction!r}")
     if not (cfg.dt > 0 and cfg.duration >= 0 and cfg.regulation_time > 0):
         raise ValueError("control: need dt > 0, duration >= 0 and regulation_time > 0")
-    s_star = np.asarray(s_desired, dtype=float)
+    goal = _as_goal(scenario, s_desired, cfg)
+    s_star = goal.s
     tgt = scenario.target
     l1, l2 = cfg.lambda1, cfg.lambda2
     # The reference of every tracking step (k = 0 .. n_track) and the plan's end, by one
@@ -616,7 +776,7 @@ def track_plan(scenario: Scenario, plan, s_desired, rng_or_seed=None, *,
                "feedforward": cfg.feedforward, "interaction": cfg.interaction,
                "settle_window_s": SETTLE_WINDOW_S,
                "measurement": scenario.estimation.measurement}
-    return _simulate(scenario, phases, s_star, _rng(rng_or_seed), cfg, "tracking", options, fast)
+    return _simulate(scenario, phases, goal, _rng(rng_or_seed), cfg, "tracking", options, fast)
 
 
 def plain_ibvs(scenario: Scenario, s_desired, desired_depths, rng_or_seed=None, *,
@@ -628,7 +788,8 @@ def plain_ibvs(scenario: Scenario, s_desired, desired_depths, rng_or_seed=None, 
     regulation_time, the same settling test as the tracking. fast: as in track_plan.
     """
     cfg = control or scenario.control
-    s_star = np.asarray(s_desired, dtype=float)
+    goal = _as_goal(scenario, s_desired, cfg)
+    s_star = goal.s
     tgt = scenario.target
     depths = np.asarray(desired_depths, dtype=float).reshape(-1)
     if depths.shape != (len(tgt.entities),) or not np.all(depths > 0):
@@ -640,4 +801,4 @@ def plain_ibvs(scenario: Scenario, s_desired, desired_depths, rng_or_seed=None, 
                "interaction": "current measured features, desired depths",
                "settle_window_s": SETTLE_WINDOW_S,
                "measurement": scenario.estimation.measurement}
-    return _simulate(scenario, phases, s_star, _rng(rng_or_seed), cfg, "baseline", options, fast)
+    return _simulate(scenario, phases, goal, _rng(rng_or_seed), cfg, "baseline", options, fast)
