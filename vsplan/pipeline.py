@@ -1,29 +1,16 @@
 """The whole job as one function: validate -> estimate -> plan -> track -> baseline -> write.
 
 ``solve(scenario, out_dir, seed, progress)`` is what `vsplan solve` runs; each stage is also a
-public function that takes the previous stage's output, so a Python user can stop, inspect or
-replace any of them:
+public function that takes the previous stage's output (``validate``, ``estimate``,
+``plan_path``, ``goal``, ``track``, ``baseline``), so a Python user can stop, inspect or
+replace any of them. Each stage draws from its own random stream derived from ``seed``, so
+every stage is reproducible on its own.
 
-    scenario, info = validate("scenarios/paper_three_spheres.yaml")
-    est = estimate(scenario, seed)                  # estimation.Estimate
-    plan = plan_path(scenario, est)                 # planner.Plan
-    s_star = goal(scenario, est, seed)              # the servo's s* (desired image)
-    run = track(scenario, plan, s_star, seed)       # servo.Execution
-    base = baseline(scenario, est, s_star, seed)    # servo.Execution
-
-Random streams: the estimation draws from ``seed`` exactly as ``estimate_relative_pose(
-scenario, seed)`` does alone; the goal frames, the tracking and the baseline draw from their
-own streams (``default_rng([seed, k])``), so every stage is reproducible on its own and adding
-steps to one run changes no other.
-
-Status: ``estimation_failed`` (the pose estimate did not converge), ``infeasible`` /
-``plan_failed`` (the planner's own status), ``tracking_failed`` (features lost, no settling,
-or the executed trajectory violates a constraint of the true scene), else ``success``. The
-baseline runs whenever an estimate exists, even if planning failed (it shows what plain IBVS
-would do); its outcome never changes the status. An unexpected exception inside a stage is
-caught, recorded (``errors``) and turned into that stage's failure status, so a job always
-ends with a result.json that says what happened. Only invalid input raises
-(``scenario.ScenarioError``).
+Status: ``estimation_failed``, ``infeasible`` / ``plan_failed``, ``tracking_failed``, else
+``success``; the baseline never changes it. An unexpected exception inside a stage is recorded
+(``errors``) as that stage's failure, so a job always ends with a result.json that says what
+happened; only invalid input raises (``scenario.ScenarioError``).
+Data flow, streams and status rules: docs/design.md §1, §13; files: docs/design.md §5.
 """
 
 from __future__ import annotations
@@ -65,11 +52,26 @@ def estimate(scenario: Scenario, seed: int | None = None):
     return estimate_relative_pose(scenario, scenario.seed if seed is None else int(seed))
 
 
+def believed_scenario(scenario: Scenario, est) -> Scenario:
+    """The scenario with K_estimated := est.K (the refined K of estimation.intrinsics: refine).
+
+    Planning (FOV margins in px, the frame the obstacles are placed in) and the servo's feature
+    normalisation then use what the estimate believes; unchanged when K was kept fixed.
+    """
+    from dataclasses import replace
+
+    K = getattr(est, "K", None)
+    if K is None or np.array_equal(K, scenario.camera.K_estimated):
+        return scenario
+    return replace(scenario, camera=replace(scenario.camera, K_estimated=np.array(K, float)))
+
+
 def plan_path(scenario: Scenario, est):
-    """Plan in the estimated F° towards the estimated F* (planner.plan_scenario)."""
+    """Plan in the estimated F° towards the estimated F*, with the estimate's K (planner)."""
     from .planner import plan_scenario
 
-    return plan_scenario(scenario, initial=est.initial, desired=est.desired)
+    return plan_scenario(believed_scenario(scenario, est), initial=est.initial,
+                         desired=est.desired)
 
 
 def goal(scenario: Scenario, est, seed: int | None = None):
@@ -116,10 +118,13 @@ def tracking_status(run) -> tuple[str, str]:
 # --- progress lines ------------------------------------------------------------------------------
 
 def _estimate_line(est, units: str) -> str:
+    from .estimation import intrinsics_line
+
+    tail = f"; intrinsics {intrinsics_line(est.intrinsics)}" if est.intrinsics else ""
     if not est.converged:
-        return f"NOT converged: {est.reason}"
+        return f"NOT converged: {est.reason}{tail}"
     return (f"converged; F* in F° off by {est.rotation_error_deg:.3g} deg, "
-            f"{est.translation_error:.3g} {units}; residual {est.residual_px:.3g} px")
+            f"{est.translation_error:.3g} {units}; residual {est.residual_px:.3g} px{tail}")
 
 
 def _plan_line(plan) -> str:
@@ -175,7 +180,7 @@ def solve(scenario, out_dir=None, seed: int | None = None,
             out = fn()
         except ScenarioError:
             raise
-        except Exception as exc:  # recorded in result.json, never a traceback (DESIGN.md §5)
+        except Exception as exc:  # recorded in result.json, never a traceback (docs/design.md §5)
             timings[f"{name}_s"] = time.perf_counter() - t0
             errors[name] = f"{type(exc).__name__}: {exc}"
             say(f"{name:<9}{timings[f'{name}_s']:8.2f} s  error: {errors[name]}")
@@ -194,12 +199,13 @@ def solve(scenario, out_dir=None, seed: int | None = None,
 
     est = stage("estimate", lambda: estimate(sc, seed), lambda e: _estimate_line(e, sc.units))
     parts["estimate"] = est
+    down = sc if est is None else believed_scenario(sc, est)  # every later stage believes est.K
     if est is None or not est.converged:
         status = "estimation_failed"
         reason = (f"estimation: {est.reason}" if est is not None
                   else f"estimation raised {errors['estimate']}")
     else:
-        plan = stage("plan", lambda: plan_path(sc, est), _plan_line)
+        plan = stage("plan", lambda: plan_path(down, est), _plan_line)
         parts["plan"] = plan
         if plan is None:
             status, reason = "plan_failed", f"planning raised {errors['plan']}"
@@ -208,20 +214,19 @@ def solve(scenario, out_dir=None, seed: int | None = None,
         else:
             status, reason = "success", plan.message
         if stop_after == "baseline":
-            s_star = stage("goal", lambda: goal(sc, est, seed),
-                           _goal_line)
+            s_star = stage("goal", lambda: goal(down, est, seed), _goal_line)
             parts["s_desired"] = s_star
             if s_star is None:
                 status, reason = "tracking_failed", f"measuring s* raised {errors['goal']}"
             elif plan is not None and plan.success:
-                run = stage("track", lambda: track(sc, plan, s_star, seed), _run_line)
+                run = stage("track", lambda: track(down, plan, s_star, seed), _run_line)
                 parts["tracking"] = run
                 if run is None:
                     status, reason = "tracking_failed", f"tracking raised {errors['track']}"
                 else:
                     status, reason = tracking_status(run)
             if s_star is not None:
-                parts["baseline"] = stage("baseline", lambda: baseline(sc, est, s_star, seed),
+                parts["baseline"] = stage("baseline", lambda: baseline(down, est, s_star, seed),
                                           _run_line)
     result = Result(status=status, reason=reason, scenario=sc, scenario_file=info["file"],
                     scenario_sha256=info["sha256"], seed=seed, command=command,
