@@ -87,8 +87,9 @@ def _drift(sc, ex):
 
 
 def test_settled_iff_at_rest_at_the_goal(record_error):
-    """Regulation (gain control.regulation_gain, s* from control.desired_frames images, noise
-    0.5 px) from F° on 42 scenes: the verdict agrees with the true final pose."""
+    """The tracking's final regulation (noise-weighted law, gain control.regulation_gain, s*
+    as pipeline.goal averages it, noise 0.5 px), run from F° on 42 scenes: the verdict agrees
+    with the true final pose."""
     counts = {"settled_within": 0, "false_success": 0, "false_failure": 0, "other_failure": 0}
     for sc in _scenes():
         cfg = dataclasses.replace(sc.control, lambda1=sc.control.regulation_gain)
@@ -96,7 +97,7 @@ def test_settled_iff_at_rest_at_the_goal(record_error):
         goal = servo.desired_image(sc, None, cfg.desired_frames, rng,
                                    estimate=(sc.initial, sc.desired))
         depths = camera_from_parent(sc.desired, sc.target.centers)[:, 2]
-        ex = servo.plain_ibvs(sc, goal, depths, rng, control=cfg)
+        ex = servo.plain_ibvs(sc, goal, depths, rng, control=cfg, noise_weighted=True)
         deg, pct = _true_pose_error(sc, ex.R[-1], ex.tvec[-1])
         within = deg <= POSE_TOL_DEG and pct <= POSE_TOL_PCT
         if ex.settled:

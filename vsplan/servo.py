@@ -402,8 +402,9 @@ class _Phase:
     duration: float
     reference: object  # (k, t): step index, time (s, global) -> (w, s_ref, ds_ref_dt or None)
     centers: object  # (k, s, from_depths) -> camera-frame centres (n, 3) for L^
-    settle: bool  # stop when settled (else run for the full duration); weighs rows by noise
+    settle: bool  # stop when settled (else run for the full duration)
     gain: float  # feedback gain of this phase (1/s)
+    noise_weighted: bool = False  # control law and settling floors in units of the goal's noise
 
 
 def _lost(scenario: Scenario, pose: Pose, planes: np.ndarray) -> str | None:
@@ -525,9 +526,10 @@ def _simulate(scenario: Scenario, phases: list, goal: GoalImage, rng, cfg: Contr
               kind: str, options: dict, fast: bool = True) -> Execution:
     """Run the phases from the true F°; record every step; check against the true scene.
 
-    A settling phase solves its control law in units of the goal's noise (rows weighted by
-    1 / goal.std_px): at rest the loop then fits the pose to the noisy s* by weighted least
-    squares, which on small targets halves the final pose error of a fit in pixels.
+    A noise-weighted phase solves its control law in units of the goal's noise (rows weighted
+    by 1 / goal.std_px): at rest the loop then fits the pose to the noisy s* by weighted least
+    squares, which on small targets halves the final pose error of a fit in pixels. Other
+    phases fit in pixels, and their settling floors take the model's noise on every row.
     """
     s_star = goal.s
     tgt, cam = scenario.target, scenario.camera
@@ -552,8 +554,10 @@ def _simulate(scenario: Scenario, phases: list, goal: GoalImage, rng, cfg: Contr
         n_steps = int(round(ph.duration / cfg.dt))
         row_weight = None
         if ph.settle:
-            test = settle_test(goal.std_px, goal.frames, cfg.dt, ph.gain, cfg.tol_px)
-            row_weight = 1.0 / goal.std_px if np.all(goal.std_px > 0) else None
+            std = goal.std_px if ph.noise_weighted else np.full(m, goal.std_px.max())
+            test = settle_test(std, goal.frames, cfg.dt, ph.gain, cfg.tol_px)
+            if ph.noise_weighted and np.all(goal.std_px > 0):
+                row_weight = 1.0 / goal.std_px
             n = test.window_steps
             # The last window of pixel errors in a ring with its running sum (re-summed
             # exactly at each wrap: no rounding drift); `below` counts steps under the floor.
@@ -712,24 +716,28 @@ def track_plan(scenario: Scenario, plan, s_desired, rng_or_seed=None, *,
     phases = [
         _Phase("track", cfg.duration, track_ref, track_centers, False, l1),
         _Phase("regulate", cfg.regulation_time, lambda k, t: (1.0, s_star, None), regulate_centers,
-               True, cfg.regulation_gain),
+               True, cfg.regulation_gain, noise_weighted=True),
     ]
     options = {"lambda1": l1, "lambda2": l2, "dt": cfg.dt, "duration": cfg.duration,
                "regulation_time": cfg.regulation_time, "regulation_gain": cfg.regulation_gain,
                "tol_px": cfg.tol_px, "desired_frames": cfg.desired_frames,
                "feedforward": cfg.feedforward, "interaction": cfg.interaction,
+               "regulation_noise_weighted": True,
                "settle_window_s": SETTLE_WINDOW_S,
                "measurement": scenario.estimation.measurement}
     return _simulate(scenario, phases, goal, _rng(rng_or_seed), cfg, "tracking", options, fast)
 
 
 def plain_ibvs(scenario: Scenario, s_desired, desired_depths, rng_or_seed=None, *,
-               control: ControlConfig | None = None, fast: bool = True) -> Execution:
+               control: ControlConfig | None = None, fast: bool = True,
+               noise_weighted: bool = False) -> Execution:
     """The baseline: IBVS from the true F° straight to s_desired, no plan (same gains).
 
     desired_depths: (n,) depth z0* of each entity at the (estimated) desired pose, length;
     L^ is at the current measured features with these depths. Time budget duration +
     regulation_time, the same settling test as the tracking. fast: as in track_plan.
+    noise_weighted: the law in units of the goal's noise, as the tracking's final regulation
+    (default: the textbook law, a least-squares fit in pixels).
     """
     cfg = control or scenario.control
     goal = _as_goal(scenario, s_desired, cfg)
@@ -739,10 +747,12 @@ def plain_ibvs(scenario: Scenario, s_desired, desired_depths, rng_or_seed=None, 
     if depths.shape != (len(tgt.entities),) or not np.all(depths > 0):
         raise ValueError(f"desired_depths must be {len(tgt.entities)} positive depths, got {depths}")
     phases = [_Phase("ibvs", cfg.duration + cfg.regulation_time, lambda k, t: (np.nan, s_star, None),
-                     lambda k, s, from_depths: from_depths(s, depths), True, cfg.lambda1)]
+                     lambda k, s, from_depths: from_depths(s, depths), True, cfg.lambda1,
+                     noise_weighted)]
     options = {"lambda1": cfg.lambda1, "dt": cfg.dt,
                "time_budget": cfg.duration + cfg.regulation_time, "tol_px": cfg.tol_px,
                "interaction": "current measured features, desired depths",
+               "noise_weighted": noise_weighted,
                "settle_window_s": SETTLE_WINDOW_S,
                "measurement": scenario.estimation.measurement}
     return _simulate(scenario, phases, goal, _rng(rng_or_seed), cfg, "baseline", options, fast)
