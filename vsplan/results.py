@@ -87,7 +87,7 @@ class Result:
     plan: object = field(default=None, repr=False)  # planner.Plan
     tracking: object = field(default=None, repr=False)  # servo.Execution
     baseline: object = field(default=None, repr=False)  # servo.Execution
-    s_desired: np.ndarray | None = field(default=None, repr=False)  # s* used by the servo
+    s_desired: object = field(default=None, repr=False)  # servo.GoalImage: s* used by the servo
     errors: dict = field(default_factory=dict)  # stage -> unexpected exception text
     timings: dict = field(default_factory=dict)  # stage -> seconds
     out_dir: str | None = None
@@ -106,7 +106,7 @@ class Result:
         est, plan = self.estimate, self.plan
         goal = None
         if self.s_desired is not None:
-            goal = {"frames": sc.control.desired_frames, "s": np.asarray(self.s_desired).tolist()}
+            goal = dict(self.s_desired.to_dict(), s=np.asarray(self.s_desired.s).tolist())
         return plain({
             "status": self.status,
             "reason": self.reason,
@@ -239,18 +239,21 @@ def summary_rows(d: dict) -> tuple[list[str], list[list[str]], list[str]]:
                     + [_num(mm.get(kind)) if mm else "-" for _, mm in mins])
     row_t, row_r = ["final translation", "-"], ["final rotation (deg)", "-"]
     row_v = ["violations", str(len(plan.get("violations") or [])) if plan is not None else "-"]
+    bases = set()
     for _, ex in execs:
         if ex is None:
             row_t.append("-"); row_r.append("-"); row_v.append("-")
             continue
         rel = ex.get("final_translation_error_relative")
         row_t.append(f"{_num(100 * rel if rel is not None else None)} %")
+        bases.add(ex.get("final_translation_error_relative_to") or "distance travelled")
         row_r.append(_num(ex.get("final_rotation_error_deg")))
         row_v.append(str(len(ex.get("violations") or [])) + ("" if ex.get("success") else
                                                              " (failed)"))
     rows += [row_t, row_r, row_v]
-    notes = [f"{name} violation: {describe_event(v, u)}"
-             for name, ex in execs if ex is not None for v in (ex.get("violations") or [])[:5]]
+    notes = [f"final translation in % of the {' / '.join(sorted(bases))}"] if bases else []
+    notes += [f"{name} violation: {describe_event(v, u)}"
+              for name, ex in execs if ex is not None for v in (ex.get("violations") or [])[:5]]
     return head, rows, notes
 
 
