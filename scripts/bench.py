@@ -20,6 +20,10 @@ a wall-clock limit, so one slow or stuck case costs at most its limit and the pe
 * sim: closed-loop steps per second of ``servo.track_plan`` (fast path and formula path).
 * cli: ``vsplan solve`` wall time end to end (a fresh interpreter, imports included).
 * options: IPOPT options on the same NLP (iterations and time each).
+* transcription: ``plan_path`` (the whole plan stage: route search, every solve, dense
+  checks) with ``planner.transcription: adaptive`` and ``uniform`` side by side on the issue
+  #16 goal scenes (paper scenes, 24 spheres with the same dense guarantee, 176-180 deg turns
+  with and without offset, the infeasible ring); rows and pairs held, rounds, times.
 
 Timings are wall time (``perf_counter``) and CPU time of the process (``process_time``);
 on a shared machine the CPU time is the steadier of the two.
@@ -44,7 +48,7 @@ SCENES = ROOT / "scenarios"
 PAPER = {"three_spheres": "paper_three_spheres.yaml",
          "sphere_points_obstacle": "paper_sphere_points_obstacle.yaml"}
 MARK = "BENCH_JSON "
-SECTIONS = ("planner", "scaling", "sim", "cli", "options")
+SECTIONS = ("planner", "scaling", "sim", "cli", "options", "transcription")
 
 
 # --- scenes ------------------------------------------------------------------------------------
@@ -493,8 +497,62 @@ def case_options(spec: dict) -> dict:
     return out
 
 
+
+
+def case_transcription(spec: dict) -> dict:
+    """plan_path with one transcription, repeated: wall time of the whole plan stage, the
+    plan's own solve / build / dense-check times, status, pairs held and rounds."""
+    from dataclasses import replace
+
+    from vsplan import planner as pl
+
+    scene = load_scene(spec["scene"])
+    if spec.get("turn_deg") is not None:  # rotate F° about its optical axis, keep the rest
+        import numpy as np
+
+        from vsplan.geometry import Pose, matrix_from_rotvec
+
+        R0 = scene.desired.R @ matrix_from_rotvec([0, 0, np.radians(spec["turn_deg"])])
+        scene = replace(scene, initial=Pose(R0, scene.desired.t + np.asarray(spec.get("offset", [0, 0, 0]), float)))
+    scene = replace(scene, planner=replace(scene.planner, transcription=spec["mode"]))
+    problem = pl.problem_from_scenario(scene, scene.initial, scene.desired)
+    walls, plans = [], []
+    for _ in range(spec["repeats"]):
+        pl.build.cache_clear()
+        pl._point_functions.cache_clear()
+        with Timer() as t:
+            plan = pl.plan_path(problem)
+        walls.append(t.wall)
+        plans.append(plan)
+    p = plans[-1]
+    tr = p.transcription
+    return {"mode": spec["mode"], "status": p.status, "message": p.message[:160],
+            "objective": p.objective, "wall_s": stats(walls),
+            "solve_s": stats([q.solve_time_s for q in plans]),
+            "build_s": stats([q.build_time_s for q in plans]),
+            "check_s": stats([q.dense_check_time_s for q in plans]),
+            "pairs": tr.get("pairs"), "points": tr.get("points"), "rounds": tr.get("rounds"),
+            "rows_per_point": len(p.margins), "dense_satisfied": bool(p.dense_check and p.dense_check.satisfied)}
+
+
+def print_transcription(rows: list) -> None:
+    print("\n## Plan stage, adaptive vs uniform transcription (plan_path wall time, medians)\n")
+    print("| scene | mode | status | plan stage | solves | build | dense checks | rounds | pairs held | objective |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for row in rows:
+        for mode in ("adaptive", "uniform"):
+            r = row[mode]
+            if "error" in r:
+                print(f"| {row['label']} | {mode} | error: {r['error'][:60]} | | | | | | | |")
+                continue
+            print(f"| {row['label']} | {mode} | {r['status']} | {sec(r['wall_s']['median'])} | "
+                  f"{sec(r['solve_s']['median'])} | {sec(r['build_s']['median'])} | "
+                  f"{sec(r['check_s']['median'])} | {r['rounds'] or '-'} | {r['pairs']} | "
+                  f"{r['objective']:.6g} |")
+
+
 CASES = {"planner": case_planner, "scipy": case_scipy, "scaling": case_scaling, "sim": case_sim,
-         "options": case_options}
+         "options": case_options, "transcription": case_transcription}
 
 
 def child_main(kind: str, spec_json: str) -> None:
@@ -739,6 +797,27 @@ def main(argv=None) -> int:
     m = results["machine"]
     print(f"machine: {m['nproc']} cores, {m['cpu']}, load average at start {m['load_avg_start']}, "
           f"python {m['python']}, casadi {m['casadi']}, numpy {m['numpy']}, scipy {m['scipy']}")
+
+    if "transcription" in sections:
+        turn = {"file": "turn_180_optical_axis.yaml"}
+        scenes = [("§4.2 three spheres", {"scene": {"file": PAPER["three_spheres"]}}),
+                  ("§4.1 sphere+points+box", {"scene": {"file": PAPER["sphere_points_obstacle"]}}),
+                  ("24 spheres", {"scene": {"spheres": 24}}),
+                  ("180 deg optical axis", {"scene": turn}),
+                  ("176 deg optical axis + offset", {"scene": turn, "turn_deg": 176.0, "offset": [3.0, -2.0, -4.0]}),
+                  ("178 deg optical axis + offset", {"scene": turn, "turn_deg": 178.0, "offset": [-2.0, 3.0, -5.0]}),
+                  ("180 deg fly-around", {"scene": {"file": "fly_around_180.yaml"}}),
+                  ("infeasible ring", {"scene": {"file": "infeasible_ring.yaml"}})]
+        rows = []
+        for label, spec in scenes:
+            row = {"label": label}
+            for mode in ("adaptive", "uniform"):
+                print(f"... transcription {label} {mode}", file=sys.stderr, flush=True)
+                row[mode] = run_case("transcription", {**spec, "mode": mode, "repeats": 1 if quick else 3},
+                                     limit)
+            rows.append(row)
+        results["transcription"] = rows
+        print_transcription(rows)
 
     if "planner" in sections:
         scenes = [("paper three spheres", {"file": PAPER["three_spheres"]}),

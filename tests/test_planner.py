@@ -279,13 +279,18 @@ def test_separating_planes_certify_the_box_clearance(obstacle, record_error):
     sc, plan, problem = obstacle.scenario, obstacle.plan, obstacle.problem
     box = [ob for ob in sc.obstacles if ob.kind == "box"][0]
     V = in_frame(sc.initial.R, sc.initial.t, box_corners(box.center, box.size, box.R))  # F°
-    N = plan.collocation
+    sel = plan.selection  # adaptive: the points and the rows held at each
+    grid = np.asarray(sel.w) if sel is not None else np.arange(1, plan.collocation + 1) / (plan.collocation + 1)
+    N = len(grid)
     size = 3 * (plan.degree[0] - 1 + plan.degree[1] - 1)
     S = np.asarray(plan.x[size:], float)
     assert S.size % (4 * N) == 0
     n_sep = S.size // (4 * N)
     S = S.reshape(N, n_sep, 4)  # planner layout: point j, plane k -> X[size + 4 (j n_sep + k) ...]
-    grid = np.arange(1, N + 1) / (N + 1)
+    box_row = list(plan.margins).index("collision camera/obstacle box[0]")
+    held = [sel is None or box_row in sel.rows[j] for j in range(N)]
+    assert sum(held) >= 3
+    grid, S = grid[held], S[held]
     cert, exact = [], []
     need = planner.NLP_MARGIN_INFLATION * sc.planner.margins.clearance
     for j, w in enumerate(grid):
@@ -575,19 +580,22 @@ def test_sqpmethod_falls_back_to_an_ipopt_warm_start(monkeypatch, three):
             return replace(out, solver_success=False, solver_status="forced failure")
         return out
 
+    reference = real(planner.build(replace(st, solver="ipopt")), pvec, values, np.zeros(st.shape.size))
     monkeypatch.setattr(planner, "_solve_once", failing_first)
     a = planner._solve_start(built, pvec, values, np.zeros(st.shape.size))
     assert calls == ["sqpmethod", "ipopt", "sqpmethod"]
-    assert a.solver_success and a.objective == pytest.approx(three.plan.objective, rel=1e-6)
+    assert a.solver_success and a.objective == pytest.approx(reference.objective, rel=1e-6)
 
 
 def test_warm_started_replan_reaches_the_cold_optimum_in_fewer_iterations(three):
     """A re-plan with the goal moved by 1 %, warm-started from the previous plan (path,
-    multipliers), ends at the optimum an independent cold solve finds, in fewer iterations."""
+    multipliers), ends at the optimum an independent cold solve finds, in fewer iterations
+    (uniform transcription: the same NLP structure, so the multipliers carry over)."""
+    uniform = replace(three.problem, config=replace(three.problem.config, transcription="uniform"))
     end = three.problem.end
-    moved = replace(three.problem, end=Pose(end.R, end.t * 1.01))
+    moved = replace(uniform, end=Pose(end.R, end.t * 1.01))
     cold = planner.plan_path(moved)
-    warm = planner.plan_path(moved, warm_start=three.plan)
+    warm = planner.plan_path(moved, warm_start=planner.plan_path(uniform))
     assert cold.success and warm.success, (cold.message, warm.message)
     assert warm.starts["warm_start"] is True and warm.dense_check.satisfied
     assert warm.objective == pytest.approx(cold.objective, rel=1e-6)

@@ -153,9 +153,12 @@ def test_default_plan_without_visibility(plans):
 def test_relaxing_visibility_does_not_worsen_the_route(plans):
     """Dropping constraints cannot make the best plan worse: the visibility-on plan is a
     feasible point of the visibility-off problem, so a route search keeping the best feasible
-    plan must return an objective at most as large."""
+    plan must return an objective at most as large. Exactly so for one fixed NLP (uniform);
+    the adaptive transcription holds different (w, row) pairs for the two problems and solves
+    the semi-infinite problem to rel 1e-4 (tests/test_transcription.py), hence that slack."""
     on, off = plans["on"][0], plans["off"][0]
-    assert off.objective <= on.objective + 1e-6, (off.objective, on.objective)
+    rel = 1e-4 if on.transcription.get("mode") == "adaptive" else 1e-6 / abs(on.objective)
+    assert off.objective <= on.objective * (1 + rel), (off.objective, on.objective)
 
 
 def test_executed_path_keeps_every_line_of_sight_clear(plans, scene):
@@ -342,8 +345,9 @@ def _random_start(rng, shape: PathShape, t_f) -> np.ndarray:
 def test_multistart_is_as_good_as_20_random_starts(scene):
     """Multi-start (default starts, full pipeline) vs 20 random routes, each solved alone by the
     same NLP on the same grid (planner._solve_start, collocation 25). A random start counts
-    when it converges, whether or not it would pass the dense check: a stricter comparison."""
-    sc = _with(scene, collocation=25)
+    when it converges, whether or not it would pass the dense check: a stricter comparison.
+    Uniform transcription, so that the multi-start and the random starts solve the same NLP."""
+    sc = _with(scene, collocation=25, transcription="uniform")
     t0 = time.perf_counter()
     best = planner.plan_scenario(sc)
     t_multi = time.perf_counter() - t0

@@ -42,6 +42,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from . import __version__
+from .geometry import rotvec_from_matrix
 from .spec import Ctx, Field, FieldError, ListOf, Number, Object, String, check, load_yaml, show
 
 PIPELINE_RUN = "vsplan.campaign:pipeline_run"
@@ -51,7 +52,7 @@ MARGIN_KINDS = ("depth", "fov", "occlusion", "collision", "visibility")
 RUN_COLUMNS = [
     "index", "scene", "run", "seed", "scene_seed", "tries",
     "noise_std_px", "calib_fx_pct", "calib_fy_pct", "calib_cx_pct", "calib_cy_pct",
-    "calib_error_pct", "initial_rotation_deg", "initial_translation",
+    "calib_error_pct", "initial_rotation_deg", "initial_translation", "turn_deg",
     "status", "reason", "elapsed_s",
 ]
 # Columns that measure time (they differ between executions; everything else must not).
@@ -107,6 +108,9 @@ _GENERATOR = Object(
                                  "generated scene (%, before the perturbation)", default=2.0),
         "noise_std_px": Field(Number(minimum=0), "image noise std of the generated scene (px)",
                               default=0.5),
+        "rotation_deg": Field(RangeNode(maximum=180), "rotation of the generated initial pose "
+                              "from the desired one (deg): a value or [lo, hi]",
+                              default=[20.0, 70.0]),
     },
     "vsplan.generate.generate_scenario parameters; every run draws a new scene",
 )
@@ -404,7 +408,8 @@ def prepare_run(task: dict):
             g = scene["generator"]
             base = generate_scenario(g["spheres"], g["points"], g["obstacles"], gen_seed,
                                      calibration_pct=g["calibration_pct"],
-                                     noise_std_px=g["noise_std_px"])
+                                     noise_std_px=g["noise_std_px"],
+                                     rotation_deg=tuple(g["rotation_deg"]))
         else:
             base = scenario_from_dict(scene["data"], source=scene["source"])
     except ValueError as exc:
@@ -432,7 +437,10 @@ def _perturbation_columns(s, p: dict, tries: int) -> dict:
             "calib_fx_pct": calib[0], "calib_fy_pct": calib[1], "calib_cx_pct": calib[2],
             "calib_cy_pct": calib[3], "calib_error_pct": float(np.max(np.abs(calib))),
             "initial_rotation_deg": float(np.degrees(np.linalg.norm(p["rotvec"]))),
-            "initial_translation": float(np.linalg.norm(p["displacement"]))}
+            "initial_translation": float(np.linalg.norm(p["displacement"])),
+            # The rotation the plan must make (initial to desired, true poses).
+            "turn_deg": float(np.degrees(np.linalg.norm(
+                rotvec_from_matrix(s.initial.R.T @ s.desired.R))))}
 
 
 def resolve(run: str) -> Callable:
@@ -1292,6 +1300,32 @@ def write_figures(rows: list[dict], fig_dir) -> list[Path]:
             ax.legend(fontsize=8)
         fig.tight_layout()
         save(fig, name)
+
+    turns = _numbers(rows, "turn_deg")
+    if turns.size and float(turns.max() - turns.min()) > 1.0:
+        # Rotation sweep (scenarios/campaigns/rotation_sweep.yaml): success rate and plan time
+        # against the rotation the plan must make, all scenes pooled.
+        fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+        got = _binned_success(rows, "turn_deg", bins=6)
+        if got is not None:
+            x, rate, err, counts = got
+            a1.errorbar(x, 100 * rate, yerr=100 * err, marker="o", capsize=3)
+        a1.set_xlabel("rotation from the initial to the desired pose (deg)")
+        a1.set_ylabel("success rate (%), Wilson 95 % interval")
+        a1.set_ylim(-5, 105)
+        a1.grid(alpha=0.3)
+        tx = np.array([float(r["turn_deg"]) if isinstance(r.get("turn_deg"), (int, float)) else np.nan
+                       for r in rows])
+        ty = np.array([float(r["plan_solve_time_s"]) if isinstance(r.get("plan_solve_time_s"), (int, float))
+                       else np.nan for r in rows])
+        keep = np.isfinite(tx) & np.isfinite(ty)
+        a2.plot(tx[keep], ty[keep], "o", alpha=0.5)
+        a2.set_xlabel("rotation from the initial to the desired pose (deg)")
+        a2.set_ylabel("plan solve time (s), every solve")
+        a2.set_yscale("log")
+        a2.grid(alpha=0.3)
+        fig.tight_layout()
+        save(fig, "success_vs_rotation.png")
 
     panels = {
         "hist_estimation_errors.png": [

@@ -282,7 +282,8 @@ def _cmd_generate(args) -> int:
 
     try:
         data = generate_data(args.spheres, args.points, args.obstacles, args.seed,
-                             calibration_pct=args.calibration_pct, noise_std_px=args.noise)
+                             calibration_pct=args.calibration_pct, noise_std_px=args.noise,
+                             rotation_deg=tuple(args.rotation_deg))
     except ValueError as exc:
         _error(f"vsplan generate: {exc}")
         return EXIT_INPUT
@@ -522,6 +523,7 @@ def build_parser() -> argparse.ArgumentParser:
         "generate", help="write a random valid scenario (reproducible from --seed)",
         description="Write a random scenario that validates: a target of spheres and points "
         "seen with margin from both poses (both K), an initial pose rotated by 20-70 deg "
+        "(--rotation-deg) "
         "looking at the target, and obstacles across the straight path between the two "
         "camera centres (both end poses clear). The same arguments write the same file.",
         epilog="Exit codes: 0 written, 2 impossible request (the reason is printed).",
@@ -534,6 +536,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="K_estimated off by up to P %% per intrinsic (default 2)")
     p.add_argument("--noise", type=float, default=0.5, metavar="PX",
                    help="image noise std in px (default 0.5)")
+    p.add_argument("--rotation-deg", type=float, nargs=2, default=[20.0, 70.0],
+                   metavar=("LO", "HI"), help="range of the initial pose's rotation from the "
+                   "desired one, 0 <= LO <= HI <= 180 (default 20 70)")
     p.add_argument("-o", "--output", metavar="FILE", required=True,
                    help="output scenario file ('-' for stdout)")
     p.add_argument("--no-comments", action="store_true", help="omit the per-key comments")

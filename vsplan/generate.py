@@ -122,9 +122,14 @@ def _target(rng: np.random.Generator, ns: int, npnt: int, centroid: np.ndarray, 
             "points": [_r(C[i]) for i in range(ns, ns + npnt)]}
 
 
-def _initial_pose(rng: np.random.Generator, centroid: np.ndarray) -> dict:
-    """A random rotation of 20-70 deg, the camera on its optical axis through the centroid."""
-    angle = np.radians(rng.uniform(20.0, 70.0))
+ROTATION_DEG = (20.0, 70.0)  # default range of the initial pose's rotation
+
+
+def _initial_pose(rng: np.random.Generator, centroid: np.ndarray,
+                  rotation_deg: tuple = ROTATION_DEG) -> dict:
+    """A random rotation in rotation_deg (deg), the camera on its optical axis through the
+    centroid (near 180 deg about an axis across the view it looks back from behind)."""
+    angle = np.radians(rng.uniform(*rotation_deg))
     rotvec = np.array(_r(angle * _unit(rng), 6))
     R = matrix_from_rotvec(rotvec)
     distance = np.linalg.norm(centroid) * rng.uniform(0.8, 1.25)
@@ -237,8 +242,12 @@ def _fail(stage: str, tries: int, rejections: list[_Rejection], hint: str) -> Va
 
 
 def _generate(n_spheres: int, n_points: int, n_obstacles: int, seed: int,
-              calibration_pct: float, noise_std_px: float, max_tries: int) -> tuple[dict, Scenario]:
+              calibration_pct: float, noise_std_px: float, max_tries: int,
+              rotation_deg: tuple = ROTATION_DEG) -> tuple[dict, Scenario]:
     check_counts(n_spheres, n_points, n_obstacles, max_tries)
+    lo, hi = (float(v) for v in rotation_deg)
+    if not 0 <= lo <= hi <= 180:
+        raise ValueError(f"rotation_deg: must be 0 <= LO <= HI <= 180, got {lo:g} {hi:g}")
     if not 0 <= calibration_pct < 50:
         raise ValueError(f"calibration_pct: must be in [0, 50), got {calibration_pct!r}")
     if not noise_std_px >= 0:
@@ -261,7 +270,7 @@ def _generate(n_spheres: int, n_points: int, n_obstacles: int, seed: int,
     for _ in range(max_tries):
         depth = rng.uniform(19.0, 24.0)
         centroid = np.array([rng.uniform(-2.0, 2.0), rng.uniform(-1.5, 1.5), depth])
-        initial = _initial_pose(rng, centroid)
+        initial = _initial_pose(rng, centroid, (lo, hi))
         if n_obstacles and np.linalg.norm(initial["t"]) < MIN_PATH_WITH_OBSTACLES:
             rejections.append(_Rejection("poses.initial.t", "too close to the desired camera "
                                          "for an obstacle to fit between them"))
@@ -306,23 +315,24 @@ def _generate(n_spheres: int, n_points: int, n_obstacles: int, seed: int,
 
 def generate_data(n_spheres: int, n_points: int, n_obstacles: int, seed: int, *,
                   calibration_pct: float = 2.0, noise_std_px: float = 0.5,
-                  max_tries: int = 200) -> dict:
+                  max_tries: int = 200, rotation_deg: tuple = ROTATION_DEG) -> dict:
     """Plain scenario data (as in a YAML file) of a random valid scene; see generate_scenario."""
     return _generate(n_spheres, n_points, n_obstacles, seed, calibration_pct, noise_std_px,
-                     max_tries)[0]
+                     max_tries, rotation_deg)[0]
 
 
 def generate_scenario(n_spheres: int, n_points: int, n_obstacles: int, seed: int, *,
                       calibration_pct: float = 2.0, noise_std_px: float = 0.5,
-                      max_tries: int = 200) -> Scenario:
+                      max_tries: int = 200, rotation_deg: tuple = ROTATION_DEG) -> Scenario:
     """A random valid Scenario (world frame = F*, lengths in mm), reproducible from seed.
 
     calibration_pct: K_estimated differs from the true K by up to this much per intrinsic (%);
-    noise_std_px: image noise std (px, clipped at twice that). ValueError for impossible
+    noise_std_px: image noise std (px, clipped at twice that); rotation_deg: (lo, hi) range of
+    the initial pose's rotation from the desired one (deg, within [0, 180]). ValueError for impossible
     counts or when max_tries candidates in a row are rejected.
     """
     return _generate(n_spheres, n_points, n_obstacles, seed, calibration_pct, noise_std_px,
-                     max_tries)[1]
+                     max_tries, rotation_deg)[1]
 
 
 def generated_yaml(data: dict, comments: bool = True) -> str:

@@ -27,6 +27,8 @@ from .geometry import Pose, camera_from_parent, relative, rotation_angle
 from .path import PathShape, Pivot, cayley_at, geodesic_pivot, length_objective, pose_at
 from .scenario import BoxObstacle, PlannerConfig, Scenario, SphereObstacle
 from .target import Point, Sphere, Target, stacked_feature_expr
+from . import transcription
+from .transcription import Selection
 
 # The NLP asks for this much more than each required margin so that the dense check can ask
 # for the margin itself: a plan feasible at collocation points dips between them (docs/design.md §7).
@@ -219,11 +221,12 @@ def _labels(st: Structure) -> list[str]:
     return [f"sphere[{i}]" for i in range(st.n_spheres)] + [f"point[{j}]" for j in range(st.n_points)]
 
 
-def _margins(st: Structure, R, t, P: dict, S=None, req=None):
+def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None = None):
     """(nlp margins, report margins, rows) of the camera pose (R, t) in F°.
 
     S: separating-plane variables (4, boxes) [normal; offset] of this collocation point.
     req: the NLP's requirement of each report row (default P["req"]), in the row's unit.
+    layout: if a list, gets (first, stop, separator column or -1) of each report row's NLP rows.
     Report margins are in the units of docs/design.md §5 and aligned with ``rows``; each NLP
     margin is >= 0 iff its report margin is >= its requirement in req.
     """
@@ -234,13 +237,18 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None):
     r = [P["radii"][i] for i in range(n)]
     g, rep, rows = [], [], []
 
-    def add(row, report, nlp=None):
+    size = [0]  # NLP rows so far
+
+    def add(row, report, nlp=None, sep=-1):
         """One report row and the NLP rows nlp(requirement) that enforce it."""
         k = len(rows)
         rows.append(row)
         rep.append(report)
         if nlp is not None:
             g.append(nlp(req[k]))
+            if layout is not None:
+                layout.append((size[0], size[0] + int(g[-1].numel()), sep))
+            size[0] += int(g[-1].numel())
 
     for i, lab in enumerate(labels):
         d = cons.depth_margin(C[i], r[i])
@@ -248,10 +256,10 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None):
     for i, lab in enumerate(labels):
         k = len(rows)
         normals = frustum_planes_expr(P["K"], P["image"][0], P["image"][1], req[k:k + 4])
-        g.append(cons.fov_margins_nlp(C[i], r[i], normals))
+        fov = cons.fov_margins_nlp(C[i], r[i], normals)
         px = cons.image_margins_px_expr(P["K"], P["image"][0], P["image"][1], C[i], r[i])
         for b, side in enumerate(BORDERS):
-            add(Row("fov", f"fov {lab} {side}", "px"), px[b])
+            add(Row("fov", f"fov {lab} {side}", "px"), px[b], lambda q, b=b, fov=fov: fov[b])
     for i in range(n):
         for j in range(i + 1, n):
             mixed = (i < st.n_spheres) != (j < st.n_spheres)
@@ -281,7 +289,7 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None):
             return ca.vertcat(ca.dot(nrm, t) - b - q, (b - ca.mtimes(nrm.T, V)).T,
                               1 - ca.dot(nrm, nrm))
         add(Row("collision", f"collision camera/obstacle box[{k}]", "length"), dist(t),
-            plane if S is not None else None)
+            plane if S is not None else None, k)
     if st.visibility:
         # Obstacles must not meet a viewing cone (hull of the camera centre and the entity's
         # ball; a segment for a point). NLP: a separating plane per pair, camera centre and
@@ -301,7 +309,7 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None):
                     return ca.vertcat(ca.dot(nrm, t) - b - q, ca.dot(nrm, ci) - b - ri - q,
                                       (b - ca.mtimes(nrm.T, V) - rb).T, 1 - ca.dot(nrm, nrm))
                 add(Row("visibility", f"visibility {lab}/{name}", "length"),
-                    cons.sight_clearance(t, ci, r[i], dist), plane if S is not None else None)
+                    cons.sight_clearance(t, ci, r[i], dist), plane if S is not None else None, col)
                 col += 1
     assert len(rows) == st.n_rows
     return ca.vertcat(*g), ca.vertcat(*rep), rows
@@ -360,6 +368,9 @@ class Built:
     grid: np.ndarray
     build_time_s: float
     rows: tuple
+    selection: Selection | None = None  # adaptive: the (w, row) pairs held
+    fixed: np.ndarray | None = None  # variables fixed at their start value (unused separators)
+    rows_index: np.ndarray | None = None  # adaptive: NLP rows held, into the point-major vec(G)
 
     def solver(self, warm: bool = False) -> ca.Function:
         """A fresh solver instance (~2 ms over the cached derivative functions); `warm`: IPOPT
@@ -405,31 +416,25 @@ def _point_derivatives(nlp_fn: ca.Function, n_path: int, full: bool) -> tuple[ca
     return jac, hess
 
 
-@lru_cache(maxsize=32)
-def build(st: Structure) -> Built:
-    """Build (once per structure) the NLP solver and the margin functions.
-
-    The constraint Jacobian and the Lagrangian Hessian are assembled from per-point blocks
-    (dense in the path coefficients, block-diagonal in the separators) instead of letting
-    CasADi expand and differentiate the whole N-point graph: same values, a fraction of the
-    build time and memory."""
-    t0 = time.perf_counter()
+@lru_cache(maxsize=16)
+def _point_functions(st: Structure) -> tuple:
+    """Per-point functions of a structure (any collocation): params, NLP margins, report
+    margins, their derivative blocks, the objective, rows and the NLP-row layout."""
     params = _Params(st)
     shape = st.shape
-    n_path, n_sep, N = shape.size, n_separators(st), st.collocation
+    n_path, n_sep = shape.size, n_separators(st)
     w, x = ca.SX.sym("w"), ca.SX.sym("x", n_path)
     s = ca.SX.sym("s", 4, n_sep)
     p = ca.SX.sym("p", params.size)
     P = params.unpack(p)
     R, t = pose_at(shape, w, x, P["q_f"], P["t_f"], P["length"], P["q_0"], P["pivot"])
     req = ramped_requirement(P["req"], P["req_start"], P["req_end"], w)
-    g_nlp, g_rep, rows = _margins(st, R, t, P, S=s, req=req)
+    layout: list = []
+    g_nlp, g_rep, rows = _margins(st, R, t, P, S=s, req=req, layout=layout)
     nlp_fn = ca.Function("nlp_margins", [w, x, s, p], [g_nlp])
     margins_fn = ca.Function("margins", [w, x, p], [g_rep])
-    m = int(g_nlp.numel())
     full = st.solver == "sqpmethod"  # its QPs take the whole Hessian; IPOPT the upper triangle
     point_jac, point_hess = _point_derivatives(nlp_fn, n_path, full)
-
     if st.objective == "length":
         obj = length_objective(shape, x, P["q_f"], P["t_f"], P["length"], P["q_0"])
     elif st.objective == "none":
@@ -439,20 +444,48 @@ def build(st: Structure) -> Built:
     H_obj = ca.hessian(obj, x)[0]
     objective = ca.Function("objective", [x, p], [obj, ca.gradient(obj, x),
                                                   H_obj if full else ca.triu(H_obj)])
+    return (params, nlp_fn, margins_fn, point_jac, point_hess, objective, tuple(rows),
+            tuple(layout), int(g_nlp.numel()))
 
-    grid = np.arange(1, N + 1) / (N + 1)  # interior points; the ends are checked separately
+
+@lru_cache(maxsize=32)
+def build(st: Structure, sel: Selection | None = None) -> Built:
+    """Build the NLP solver and the margin functions: every row at st.collocation evenly
+    spaced interior points, or (sel) the (w, row) pairs of a transcription.Selection.
+
+    The constraint Jacobian and the Lagrangian Hessian are assembled from per-point blocks
+    (dense in the path coefficients, block-diagonal in the separators) instead of letting
+    CasADi expand and differentiate the whole N-point graph: same values, a fraction of the
+    build time and memory. The per-point functions are shared by every N and selection."""
+    t0 = time.perf_counter()
+    params, nlp_fn, margins_fn, point_jac, point_hess, objective, rows, layout, m = \
+        _point_functions(replace(st, collocation=1))
+    n_path, n_sep = st.shape.size, n_separators(st)
+    full = st.solver == "sqpmethod"
+    if sel is None:
+        grid = np.arange(1, st.collocation + 1) / (st.collocation + 1)  # ends checked apart
+        idx, fixed = None, None
+    else:
+        grid = np.asarray(sel.w, float)
+        idx, fixed = _selected(sel, layout, m, n_path, n_sep)
+    N = len(grid)
     W = ca.DM(grid).T
     X = ca.MX.sym("x", n_path + 4 * n_sep * N)
     Pm = ca.MX.sym("p", params.size)
-    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", m * N)
+    n_g = m * N if idx is None else len(idx)
+    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", n_g)
     Xpath = X[:n_path]
     Svars = ca.reshape(X[n_path:], 4, n_sep * N)  # point j: columns j n_sep .. (j+1) n_sep
     f, grad_f, hess_f = objective(Xpath, Pm)
-    G = nlp_fn.map(N, "serial")(W, Xpath, Svars, Pm)
     # Stack the per-point blocks: rows are point-major, as in vec(G).
     Gj, Jx, Js = point_jac.map(N, "serial")(W, Xpath, Svars, Pm)
+    if idx is None:
+        lam_all = lam_g
+    else:
+        pick = ca.DM(ca.Sparsity.triplet(n_g, m * N, list(range(n_g)), idx.tolist()), 1.0)
+        lam_all = ca.mtimes(pick.T, lam_g)  # unselected rows: multiplier 0
     Hxx, Hxs, Hss = point_hess.map("point_hess_map", "serial", N, [1, 3], [0])(
-        W, Xpath, Svars, Pm, ca.reshape(lam_g, m, N))
+        W, Xpath, Svars, Pm, ca.reshape(lam_all, m, N))
     H_top = lam_f * hess_f + Hxx
     jac_g = ca.vertcat(*ca.horzsplit(Jx, n_path))
     if n_sep:
@@ -464,16 +497,19 @@ def build(st: Structure) -> Built:
         grad_f = ca.vertcat(grad_f, ca.MX(4 * n_sep * N, 1))
     else:
         H = H_top
+    g_all = ca.vec(Gj)
+    if idx is not None:
+        g_all, jac_g = ca.mtimes(pick, g_all), ca.mtimes(pick, jac_g)
     # Dense, for any structure: IPOPT's interface reads the gradient as a dense vector
     # (structural zeros for the separators made it diverge on §4.1: 374 iterations, infeasible).
     grad_f = ca.densify(grad_f)
     derivatives = {
-        "jac_g": ca.Function("nlp_jac_g", [X, Pm], [ca.vec(Gj), jac_g], ["x", "p"], ["g", "jac_g_x"]),
+        "jac_g": ca.Function("nlp_jac_g", [X, Pm], [g_all, jac_g], ["x", "p"], ["g", "jac_g_x"]),
         "grad_f": ca.Function("nlp_grad_f", [X, Pm], [f, grad_f], ["x", "p"], ["f", "grad_f_x"]),
         "hess_lag": ca.Function("nlp_hess_l", [X, Pm, lam_f, lam_g], [H],
                                 ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"]),
     }
-    nlp = {"x": X, "p": Pm, "f": f, "g": ca.vec(G)}
+    nlp = {"x": X, "p": Pm, "f": f, "g": g_all}
     if st.solver == "ipopt":
         opts = {
             "expand": False, "print_time": False, **derivatives,
@@ -485,7 +521,7 @@ def build(st: Structure) -> Built:
                       "alpha_for_y": "safer-min-dual-infeas"},
         }
     elif st.solver == "sqpmethod":
-        jac_fg = ca.Function("nlp_jac_fg", [X, Pm], [f, grad_f, ca.vec(Gj), jac_g],
+        jac_fg = ca.Function("nlp_jac_fg", [X, Pm], [f, grad_f, g_all, jac_g],
                              ["x", "p"], ["f", "grad_f_x", "g", "jac_g_x"])
         opts = {
             "expand": False, "print_time": False, "print_header": False,
@@ -496,10 +532,27 @@ def build(st: Structure) -> Built:
         }
     else:
         raise ValueError(f"planner.solver: unknown solver {st.solver!r} (ipopt | sqpmethod)")
-    built = Built(st, params, st.solver, nlp, opts, margins_fn, nlp_fn, X.numel(), m * N, grid,
-                  0.0, tuple(rows))
+    built = Built(st, params, st.solver, nlp, opts, margins_fn, nlp_fn, X.numel(), n_g, grid,
+                  0.0, rows, sel, fixed, idx)
     built.solver()  # fail here, not in the first solve, if CasADi rejects the problem
     return replace(built, build_time_s=time.perf_counter() - t0)
+
+
+def _selected(sel: Selection, layout, m: int, n_path: int, n_sep: int):
+    """(NLP row indices into the point-major vec(G), mask of fixed variables) of a selection:
+    a separator whose rows are not selected at its point is fixed at its initial value."""
+    idx, fixed = [], np.zeros(n_path + 4 * n_sep * len(sel.w), bool)
+    for j, held in enumerate(sel.rows):
+        used = set()
+        for r in held:
+            a, b, sep = layout[r]
+            idx.extend(range(j * m + a, j * m + b))
+            used.add(sep)
+        for c in range(n_sep):
+            if c not in used:
+                k = n_path + 4 * (j * n_sep + c)
+                fixed[k:k + 4] = True
+    return np.array(idx, int), fixed
 
 
 # --- solving ------------------------------------------------------------------------------------
@@ -517,6 +570,8 @@ class Attempt:
     min_slack: float  # min over the NLP rows at the collocation points (>= 0 feasible)
     duals: tuple = ()  # (lam_g, lam_x) at the solution, for warm starts
     route: int = 0  # index of the pivot (direction of the turn) it was solved with
+    transcription: dict | None = None  # adaptive: rounds, pairs held, dense check
+    selection: Selection | None = None  # adaptive: the (w, row) pairs x was solved with
 
 
 def _initial_separators(built: Built, values: dict, xpath: np.ndarray) -> np.ndarray:
@@ -612,6 +667,8 @@ def _solve_once(built: Built, pvec: np.ndarray, values: dict, xpath0: np.ndarray
     x0 = np.concatenate([xpath0, _initial_separators(built, values, xpath0) if s0 is None else s0])
     solver = built.solver(warm=bool(duals))
     start = {"x0": x0, "p": pvec, "lbg": 0.0, "ubg": np.inf}
+    if built.fixed is not None and built.fixed.any():
+        start.update(lbx=np.where(built.fixed, x0, -np.inf), ubx=np.where(built.fixed, x0, np.inf))
     if duals:
         start.update(lam_g0=duals[0], lam_x0=duals[1])
     # qpOASES prints its licence banner from C, ignoring printLevel.
@@ -757,6 +814,8 @@ class Plan:
     pivot: Pivot | None = None  # of the path; None: halfway along the short turn
     end_margins: dict = field(default_factory=dict)  # mode, ramp, rows relaxed near an end
     dense_check_time_s: float = 0.0
+    transcription: dict = field(default_factory=dict)  # mode; adaptive: rounds, pairs held
+    selection: Selection | None = field(default=None, repr=False)  # adaptive: (w, row) pairs of x
 
     # -- sampling the solution on any grid ------------------------------------------------------
     def _path(self):
@@ -807,7 +866,7 @@ class Plan:
             "dense_check_time_s": self.dense_check_time_s,
             "violations": self.violations, "starts": self.starts,
             "pivot": (self.pivot or geodesic_pivot(self.problem.end.R)).to_dict(),
-            "end_margins": self.end_margins,
+            "end_margins": self.end_margins, "transcription": self.transcription,
         }
 
 
@@ -819,6 +878,65 @@ def _feature_functions(plan: Plan) -> ca.Function:
     C = ca.horzcat(*[ca.mtimes(R.T, ca.DM(c) - t) for c in tgt.centers])
     s = stacked_feature_expr(tgt, [C[:, i] for i in range(C.shape[1])], tgt.radii)
     return ca.Function("planned_features", [w], [s, ca.jacobian(s, w), C])
+
+
+def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required, req_dense,
+              dense_w, warm: Plan | None = None) -> Attempt:
+    """The adaptive transcription (vsplan.transcription.exchange) from path guess x0: each
+    round's NLP holds the selected (w, row) pairs and is re-solved from the previous solution
+    (primal, separators and multipliers; cold from the same point if that fails). warm: an
+    adaptive plan of a nearby problem, whose pairs, separators and multipliers start round 0."""
+    st = built.structure
+    n_path, n_sep = st.shape.size, n_separators(st)
+    m = None
+    current = {}
+
+    def solve_sel(sel: Selection, previous):
+        nonlocal m
+        t0 = time.perf_counter()
+        b = clock.built(replace(st, collocation=len(sel.w)), sel)
+        build_s = time.perf_counter() - t0
+        m = m or _point_functions(replace(st, collocation=1))[-1]
+        if previous is None and warm is not None:
+            a = solve(b, route, x0, warm.x[n_path:], warm.duals)
+        elif previous is None:
+            a = solve(b, route, x0)
+        else:
+            pa, psel = previous
+            pb = current["built"]
+            xp = pa.x[:n_path]
+            S = _initial_separators(b, values, xp).reshape(len(sel.w), 4 * n_sep) if n_sep else None
+            lam_x = np.zeros(b.n_x)
+            lam_x[:n_path] = pa.duals[1][:n_path]
+            where = {w: j for j, w in enumerate(psel.w)}
+            for j, w in enumerate(sel.w):
+                if n_sep and w in where:
+                    i = where[w]
+                    S[j] = pa.x[n_path + 4 * n_sep * i:n_path + 4 * n_sep * (i + 1)]
+                    lam_x[n_path + 4 * n_sep * j:n_path + 4 * n_sep * (j + 1)] = \
+                        pa.duals[1][n_path + 4 * n_sep * i:n_path + 4 * n_sep * (i + 1)]
+            old = {(psel.w[k // m], k % m): lam for k, lam in zip(pb.rows_index, pa.duals[0])}
+            lam_g = np.array([old.get((sel.w[k // m], k % m), 0.0) for k in b.rows_index])
+            s0 = S.reshape(-1) if n_sep else np.zeros(0)
+            a = solve(b, route, xp, s0, (lam_g, lam_x))
+            if not _converged(a):
+                a = solve(b, route, xp, s0)
+        current["built"] = b
+        return a, _converged(a), build_s
+
+    # Against the NLP's own requirement (inflated, capped near the ends), see transcription.
+    req_nlp = ramped_requirement(values["req"], values["req_start"], values["req_end"], dense_w)
+
+    def check(a: Attempt) -> np.ndarray:
+        return _slack(clock.margins(built, pvec, a.x[:n_path], dense_w), req_nlp)
+
+    gap = np.asarray(values["req"], float).reshape(-1) - required
+    start = warm.selection if warm is not None else transcription.cover(len(built.rows))
+    a, sel, slack, rounds = transcription.exchange(start, solve_sel, check, gap, dense_w)
+    info = {"mode": "adaptive", "rounds": len(rounds), "points": len(sel.w), "pairs": sel.pairs,
+            "uniform_pairs": st.collocation * len(built.rows),
+            "round_log": [r.to_dict() for r in rounds]}
+    return replace(a, transcription=info, selection=sel)
 
 
 def route_pivots(R_end) -> list[Pivot]:
@@ -836,9 +954,9 @@ class _Clock:
     def __init__(self):
         self.build = self.solve = self.check = 0.0
 
-    def built(self, st: Structure) -> Built:
+    def built(self, st: Structure, sel: Selection | None = None) -> Built:
         t0 = time.perf_counter()
-        out = build(st)
+        out = build(st, sel)
         self.build += time.perf_counter() - t0
         return out
 
@@ -921,6 +1039,13 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         solves.append(clock.solved(a))
         return a
 
+    def polish(route: int, x0, warm: Plan | None = None) -> Attempt:
+        """A solve on the full transcription: N uniform points, or the exchange loop."""
+        if cfg.transcription == "uniform":
+            return solve(built, route, x0)
+        return _exchange(built, route, x0, solve, clock, pvecs[route], values[route],
+                         required, req_dense, dense_w, warm)
+
     def make(success, status, message, best: Attempt | None, M, dense, viol, starts, N):
         x = best.x if best is not None else zero
         mins = M.min(axis=1) if M is not None else np.full(len(rows), np.nan)
@@ -937,8 +1062,11 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             min_margin=by_kind, margins={r.name: float(v) for r, v in zip(rows, mins)},
             dense_check=dense, violations=viol, starts=starts,
             problem=problem, x=x, length=float(values[route]["length"]),
-            duals=best.duals if best is not None and len(best.x) == built.n_x else (),
+            duals=best.duals if best is not None and (best.selection is not None or len(best.x) == built.n_x) else (),
             pivot=pivots[route], end_margins=end_report, dense_check_time_s=clock.check,
+            transcription=(best.transcription if best is not None and best.transcription
+                           else {"mode": "uniform", "points": N, "pairs": N * len(rows)}),
+            selection=best.selection if best is not None else None,
         )
 
     hard = required if strict else np.zeros(len(rows))
@@ -967,7 +1095,8 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             length_cost = float(dq @ dq + t_f @ t_f / float(v["length"]) ** 2)
             line = Attempt(zero.copy(), length_cost if st.objective == "length" else 0.0,
                            "not_run: straight line feasible (optimal)", True, 0, 0.0, float("nan"),
-                           route=route)
+                           route=route, transcription={"mode": cfg.transcription, "rounds": 0,
+                                                       "points": 0, "pairs": 0})
             return make(True, "success", "straight line verified densely (optimal, no solve needed)",
                         line, M, dense, [], {"tried": 0, "straight_line": True}, st.collocation)
 
@@ -987,8 +1116,14 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         # The warm plan's direction of turn, if this problem offers it.
         way = warm_start.pivot.long_way if warm_start.pivot is not None else False
         k = next((k for k, pv in enumerate(pivots) if pv.long_way == way), 0)
-        warm = solve(built, k, xw[: st.shape.size], xw[st.shape.size:] if same else None,
-                     warm_start.duals if same else ())
+        if cfg.transcription == "adaptive":
+            # The warm plan's pairs, separators and multipliers start the exchange (when it
+            # was adaptive too and had duals), else its path alone.
+            ok = warm_start.selection is not None and bool(warm_start.duals)
+            warm = polish(k, xw[: st.shape.size], warm_start if ok else None)
+        else:
+            warm = solve(built, k, xw[: st.shape.size], xw[st.shape.size:] if same else None,
+                         warm_start.duals if same else ())
     if warm is not None and _converged(warm):
         attempts, routes = [warm], [(warm.route, xw[: st.shape.size])]
     else:
@@ -1014,9 +1149,9 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             if attempts and time.perf_counter() > deadline:
                 break
             first, second = (x0, xc) if problem.obstacles or xc is None else (xc, x0)
-            attempts.append(solve(built, k, first))
+            attempts.append(polish(k, first))
             if not _converged(attempts[-1]) and second is not None:
-                attempts[-1] = solve(built, k, second)
+                attempts[-1] = polish(k, second)
     feasible = [a for a in attempts if _converged(a)]
     objectives = [a.objective for a in screen if _converged(a)] or [a.objective for a in feasible]
     starts = {"tried": max(len(screen), len(attempts)),
@@ -1046,7 +1181,8 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         dense = _dense_check(rows, req_dense, M, dense_w)
         if dense.satisfied or refinement == cfg.max_refinements:
             break
-        # Dips between collocation points: double the grid and re-solve from the plan found.
+        # Dips between collocation points: double the grid and re-solve from the plan found
+        # (for the adaptive transcription, the uniform fallback).
         N *= 2
         st = _structure(problem, collocation=N, solver=solver)
         built = clock.built(st)

@@ -1,0 +1,125 @@
+"""Which margin rows the NLP holds at which path parameters w (docs/design.md §7).
+
+The margins are semi-infinite constraints (every w in [0, 1]); the NLP holds finitely many.
+
+* ``uniform``: every row at N evenly spaced interior points; when the dense check fails, N is
+  doubled (``planner.plan_path``).
+* ``adaptive`` (an exchange method): round 0 holds every row at a coarse cover of ``COVER``
+  points; after each solve every margin is evaluated on the dense grid (one mapped call), and
+  the local minima of each row that fall below its requirement plus a band become new
+  (w, row) inequalities, row by row, so a slack pair of entities costs nothing; the NLP is
+  re-solved from the previous solution until the dense check holds.
+
+A ``Selection`` is the set of (w, row) pairs, grouped by w into points; the planner builds the
+NLP of a selection and solves it. This module holds no solver: ``exchange`` takes the build,
+solve and margin functions as arguments.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+COVER = 6  # round 0: every row at this many evenly spaced interior points
+# The loop works against the NLP's own (inflated) requirement, so that it converges to the
+# same semi-infinite problem as the uniform grid as N grows: a dense local minimum below
+# inflated + BAND * (inflated - required) is added, and the loop stops when no row is below
+# inflated - TOLERANCE * (inflated - required) anywhere on the dense grid.
+BAND = 0.25
+TOLERANCE = 0.02
+MAX_ROUNDS = 12
+
+
+@dataclass(frozen=True)
+class Selection:
+    """Points w (n,) in (0, 1) and, per point, the report rows held there (sorted indices)."""
+
+    w: tuple
+    rows: tuple  # tuple of tuples of row indices, aligned with w
+
+    @property
+    def pairs(self) -> int:
+        """Number of (w, row) pairs."""
+        return sum(len(r) for r in self.rows)
+
+
+def cover(n_rows: int, n_points: int = COVER) -> Selection:
+    """Every row at n_points evenly spaced interior points."""
+    w = tuple(float(v) for v in np.arange(1, n_points + 1) / (n_points + 1))
+    return Selection(w, tuple(tuple(range(n_rows)) for _ in w))
+
+
+def uniform(n_rows: int, n_points: int) -> Selection:
+    """The uniform transcription as a selection (every row at every point)."""
+    return cover(n_rows, n_points)
+
+
+def local_minima(slack: np.ndarray, threshold: np.ndarray) -> list[tuple[int, int]]:
+    """(row, sample) of every interior local minimum of each row of slack (n_rows, n_w) that
+    lies below its threshold (n_rows,); a flat minimum counts once (its first sample)."""
+    s = slack[:, 1:-1]
+    left, right = slack[:, :-2], slack[:, 2:]
+    is_min = (s < left) & (s <= right) & (s < threshold[:, None])
+    i, j = np.nonzero(is_min)
+    return list(zip(i.tolist(), (j + 1).tolist()))
+
+
+def add_pairs(sel: Selection, pairs: list[tuple[int, float]]) -> Selection:
+    """The selection with (row, w) pairs added (a w already present gains the row)."""
+    by_w = {w: set(r) for w, r in zip(sel.w, sel.rows)}
+    for row, w in pairs:
+        by_w.setdefault(float(w), set()).add(int(row))
+    ws = sorted(by_w)
+    return Selection(tuple(ws), tuple(tuple(sorted(by_w[w])) for w in ws))
+
+
+def new_pairs(sel: Selection, slack: np.ndarray, threshold: np.ndarray,
+              dense_w: np.ndarray) -> list[tuple[int, float]]:
+    """Dense local minima below the threshold that the selection does not hold yet."""
+    held = {(r, w) for w, rows in zip(sel.w, sel.rows) for r in rows}
+    out = []
+    for i, j in local_minima(slack, threshold):
+        w = float(dense_w[j])
+        if (i, w) not in held:
+            out.append((i, w))
+    return out
+
+
+@dataclass(frozen=True)
+class Round:
+    """One exchange round: the pairs held, what the solve and the dense check gave."""
+
+    pairs: int
+    points: int
+    solver_status: str
+    iterations: int
+    solve_time_s: float
+    build_time_s: float
+    dense_worst: float  # worst dense slack after the solve (>= 0 satisfied)
+    added: int  # pairs added for the next round
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+def exchange(start: Selection, solve, check, gap: np.ndarray, dense_w: np.ndarray,
+             max_rounds: int = MAX_ROUNDS):
+    """Exchange loop. solve(selection, previous) -> (attempt, converged, build_s);
+    check(attempt) -> dense slack (n_rows, n_w) against the NLP's requirement; gap (n_rows,):
+    inflated minus required margin. Returns (attempt, selection, slack, rounds) of the last
+    solve; it ends when every row is within TOLERANCE * gap of its requirement on the dense
+    grid, a solve fails, no new pair is found, or after max_rounds."""
+    sel, previous, rounds = start, None, []
+    tol = TOLERANCE * gap + 1e-9
+    while True:
+        attempt, ok, build_s = solve(sel, previous)
+        slack = check(attempt) if ok else None
+        worst = float(slack.min()) if slack is not None else float("nan")
+        short = ok and bool(np.any(slack.min(axis=1) < -tol))
+        add = new_pairs(sel, slack, BAND * gap, dense_w) if short else []
+        rounds.append(Round(sel.pairs, len(sel.w), attempt.solver_status, attempt.iterations,
+                            attempt.solve_time_s, build_s, worst, len(add)))
+        if not ok or not add or len(rounds) >= max_rounds:
+            return attempt, sel, slack, rounds
+        sel, previous = add_pairs(sel, add), (attempt, sel)
