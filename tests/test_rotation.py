@@ -228,3 +228,32 @@ def test_plan_solve_time_counts_every_solve():
     assert plan.solve_time_s == pytest.approx(sum(calls), rel=1e-9)
     d = plan.to_dict()
     assert d["build_time_s"] > 0 and d["dense_check_time_s"] > 0
+
+
+# --- the 180 deg fly-around ------------------------------------------------------------------------
+
+def test_fly_around_plans_tracks_and_rechecks_clean():
+    """The camera starts behind the target looking back and ends in front of it: planned
+    from the true poses (the estimate's own error is estimation's business), tracked in the
+    true scene, both re-checked by ray casting; the straight line is blocked, so a detour."""
+    from vsplan.servo import desired_features, track_plan
+
+    sc = load_scenario(ROOT / "scenarios" / "fly_around_180.yaml")
+    problem = planner.problem_from_scenario(sc, sc.initial, sc.desired)
+    plan = planner.plan_path(problem)
+    assert plan.success and plan.dense_check.satisfied, plan.message
+    assert plan.starts.get("straight_line") is None and len(plan.starts["turns_deg"]) == 2
+    m = sc.planner.margins
+    planned = [compose(sc.initial.R, sc.initial.t, plan.pose(w).R, plan.pose(w).t) for w in W_ORACLE]
+    got = _image_margins(sc, sc.camera.K_estimated, planned)
+    assert got["fov"] >= m.image_px - 0.05 and got["fov_raster"] >= m.image_px
+    assert got["occlusion"] >= m.occlusion_deg - 1e-3 and got["shared_pixels"] == 0
+    # The camera goes round: its centre stays clear of every sphere by the clearance.
+    centres = np.array([t for _, t in planned])
+    d = np.linalg.norm(centres[:, None, :] - sc.target.centers[None], axis=2) - sc.target.radii
+    assert d.min() >= m.clearance - 1e-3
+    run = track_plan(sc, plan, desired_features(sc, rng_or_seed=0), rng_or_seed=1)
+    assert run.success and not run.violations, run.reason
+    ex = _image_margins(sc, sc.camera.K, [(run.pose(k).R, run.pose(k).t)
+                                          for k in range(0, run.steps, 10)])
+    assert ex["fov_raster"] > 0 and ex["occlusion"] > 0 and ex["shared_pixels"] == 0
