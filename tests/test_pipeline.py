@@ -379,8 +379,8 @@ def test_injected_stage_failure_is_recorded(monkeypatch, tmp_path):
 
 
 def test_write_failure_leaves_no_partial_file(monkeypatch, tmp_path, obstacle):
-    """A disk that fills up while baseline.csv is written: no result.json, no temporary file,
-    and every file that is there is complete."""
+    """A disk that fills up while baseline.csv is written: OUT keeps the earlier run as it
+    was (the new files are staged and moved in together), and no temporary file is left."""
     import os
 
     result = obstacle["result"]
@@ -398,10 +398,8 @@ def test_write_failure_leaves_no_partial_file(monkeypatch, tmp_path, obstacle):
     with pytest.raises(OSError, match="No space"):
         results.write_result(result, tmp_path)
     monkeypatch.setattr(os, "fsync", real_fsync)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["plan.csv", "tracking.csv"]
-    for name in ("plan.csv", "tracking.csv"):
-        header, rows = _read_csv(tmp_path / name)
-        assert rows and all(None not in r and len(r) == len(header) for r in rows)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["result.json"]
+    assert (tmp_path / "result.json").read_text() == "{}"
     # Writing again succeeds and is whole.
     results.write_result(result, tmp_path)
     js = _strict_json(tmp_path / "result.json")

@@ -10,9 +10,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import re
 import sys
 import traceback
+from contextlib import nullcontext
 from pathlib import Path
 
 from . import __version__
@@ -22,6 +25,36 @@ EXIT_OK, EXIT_FAILED, EXIT_INPUT = 0, 1, 2
 
 def _error(message: str) -> None:
     print(message, file=sys.stderr)
+
+
+DEFAULT_TIME_LIMIT_S = 600.0
+_MAX_SEED = 2**63 - 1
+
+
+def _seed_arg(text: str) -> int:
+    """argparse type of a seed: an integer in [0, 2^63 - 1]."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+    if not 0 <= value <= _MAX_SEED:
+        raise argparse.ArgumentTypeError(f"must be in [0, 2^63 - 1], got {text}")
+    return value
+
+
+def _number_arg(minimum: float, inclusive: bool = True):
+    """argparse type of a finite number >= minimum (> minimum when not inclusive)."""
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+        ok = value >= minimum if inclusive else value > minimum
+        if not (math.isfinite(value) and ok):
+            raise argparse.ArgumentTypeError(
+                f"must be a finite number {'>=' if inclusive else '>'} {minimum:g}, got {text}")
+        return value
+    return parse
 
 
 def _scenario_files(paths: list[str]) -> list[str]:
@@ -83,8 +116,12 @@ def _cmd_schema(args) -> int:
     text = reference_markdown() if args.markdown else json.dumps(json_schema(), indent=2) + "\n"
     if args.output in (None, "-"):
         sys.stdout.write(text)
-    else:
+        return EXIT_OK
+    try:
         write_text_atomic(args.output, text)
+    except OSError as exc:
+        _error(f"vsplan schema: cannot write {args.output}: {exc.strerror or exc}")
+        return EXIT_INPUT
     return EXIT_OK
 
 
@@ -130,23 +167,21 @@ def _cmd_estimate(args) -> int:
 
 def _job(args, stop_after: str) -> int:
     """Shared by solve and plan: load, make OUT, run the pipeline, print, exit 0/1/2."""
-    from .pipeline import default_out_dir, solve
-    from .scenario import load_scenario
+    from .pipeline import default_out_dir, solve, validate
+    from .results import discard_stage, open_stage
 
-    if args.seed is not None and args.seed < 0:
-        _error(f"vsplan {args.command}: --seed must be >= 0, got {args.seed}")
-        return EXIT_INPUT
-    scenario = load_scenario(args.file)  # a ScenarioError exits 2 in main
-    out = Path(args.output) if args.output else default_out_dir(scenario.name)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
+    loaded = validate(args.file)  # read once; a ScenarioError exits 2 in main
+    out = Path(args.output) if args.output else default_out_dir(loaded[0].name)
+    try:  # before any work: an output directory that cannot be written is invalid input
+        discard_stage(open_stage(out))
     except OSError as exc:
-        _error(f"vsplan {args.command}: cannot create the output directory {out}: {exc}")
+        _error(f"vsplan {args.command}: cannot write to the output directory {out}: {exc}")
         return EXIT_INPUT
     figures = None if stop_after != "baseline" or args.no_figures else args.figures
     try:
-        result = solve(args.file, out, seed=args.seed, progress=print, stop_after=stop_after,
-                       figures=figures, animate=stop_after == "baseline" and args.animate)
+        result = solve(loaded, out, seed=args.seed, progress=print, stop_after=stop_after,
+                       figures=figures, animate=stop_after == "baseline" and args.animate,
+                       time_limit=args.time_limit)
     except OSError as exc:
         _error(f"vsplan {args.command}: cannot write the results to {out}: {exc}")
         return EXIT_FAILED
@@ -205,6 +240,16 @@ def _cmd_plot(args) -> int:
         return EXIT_FAILED
     print(f"{Path(args.out) / 'figures'}/: {', '.join(p.name for p in paths)}")
     return EXIT_OK
+
+
+def _add_job_options(p) -> None:
+    p.add_argument("--seed", type=_seed_arg, default=None,
+                   help="noise seed (default: the scenario's)")
+    p.add_argument("--time-limit", type=_number_arg(0.0, inclusive=False),
+                   default=DEFAULT_TIME_LIMIT_S, metavar="S",
+                   help="wall-clock limit of estimation, planning and tracking in seconds "
+                   f"(default {DEFAULT_TIME_LIMIT_S:g}); when it runs out the job ends with "
+                   "status timeout, its result.json, and exit 1")
 
 
 def _add_figure_options(p, solve: bool) -> None:
@@ -352,12 +397,14 @@ def build_parser() -> argparse.ArgumentParser:
         "iteration limit), 2 invalid input.",
     )
     p.add_argument("file", metavar="FILE", help="scenario YAML file")
-    p.add_argument("--seed", type=int, default=None, help="noise seed (default: the scenario's)")
+    p.add_argument("--seed", type=_seed_arg, default=None,
+                   help="noise seed (default: the scenario's)")
     p.add_argument("--method", choices=("se3", "rotvec", "rotvec_printed"), default=None,
                    help="pose update (default: the scenario's estimation.method)")
     p.add_argument("--measurement", choices=("analytic", "rendered"), default=None,
                    help="measurement model (default: the scenario's estimation.measurement)")
-    p.add_argument("--accept-px", type=float, default=None, metavar="PX",
+    p.add_argument("--accept-px", type=_number_arg(0.0, inclusive=False), default=None,
+                   metavar="PX",
                    help="largest residual (px) accepted at a least-squares minimum "
                    "(default 3 clip_px + 2)")
     p.add_argument("--json", action="store_true", help="print the result.json section instead")
@@ -378,7 +425,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", metavar="FILE", help="scenario YAML file")
     p.add_argument("-o", "--output", metavar="OUT",
                    help="output directory (default: ./out/<scenario name>)")
-    p.add_argument("--seed", type=int, default=None, help="noise seed (default: the scenario's)")
+    _add_job_options(p)
     _add_figure_options(p, solve=True)
     p.set_defaults(run=_cmd_solve)
 
@@ -407,7 +454,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", metavar="FILE", help="scenario YAML file")
     p.add_argument("-o", "--output", metavar="OUT",
                    help="output directory (default: ./out/<scenario name>)")
-    p.add_argument("--seed", type=int, default=None, help="noise seed (default: the scenario's)")
+    _add_job_options(p)
     p.set_defaults(run=_cmd_plan)
 
     # vsplan generate
@@ -422,7 +469,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--spheres", type=int, default=3, metavar="N", help="target spheres (default 3)")
     p.add_argument("--points", type=int, default=0, metavar="M", help="target points (default 0)")
     p.add_argument("--obstacles", type=int, default=1, metavar="K", help="obstacles (default 1)")
-    p.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default 0)")
+    p.add_argument("--seed", type=_seed_arg, default=0, metavar="S",
+                   help="random seed (default 0)")
     p.add_argument("--calibration-pct", type=float, default=2.0, metavar="P",
                    help="K_estimated off by up to P %% per intrinsic (default 2)")
     p.add_argument("--noise", type=float, default=0.5, metavar="PX",
@@ -473,23 +521,58 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return EXIT_INPUT
     from .scenario import ScenarioError
+    from .stopping import Interrupted, stop_guard
 
     try:
-        return args.run(args)
+        # campaign stops its workers itself on KeyboardInterrupt
+        guard = nullcontext() if args.command == "campaign" else stop_guard()
+        with guard, np_quiet():
+            code = args.run(args)
+            sys.stdout.flush()  # a full disk or a closed pipe shows here, not at exit
+        return code
     except ScenarioError as exc:
         _error(f"{exc.source + ': ' if exc.source else ''}{exc}")
         return EXIT_INPUT
-    except KeyboardInterrupt:
-        _error("vsplan: interrupted")
-        return 130
+    except (KeyboardInterrupt, Interrupted) as exc:
+        what = exc if isinstance(exc, Interrupted) else "interrupted"
+        _error(f"vsplan {args.command}: {what}; the outputs of an earlier run are unchanged")
+        return getattr(exc, "exit_code", 130)
     except BrokenPipeError:
+        _detach_stdout()
         return EXIT_OK
+    except OSError as exc:
+        if exc.errno is not None and getattr(exc, "filename", None) is None:
+            _detach_stdout()  # writing stdout failed (e.g. > /dev/full)
+            _error(f"vsplan {args.command}: cannot write the output: {exc.strerror}")
+            return EXIT_FAILED
+        return _internal_error(args, exc)
     except Exception as exc:  # never a bare traceback for users (DESIGN.md §5)
-        if args.traceback:
-            traceback.print_exc()
-        _error(f"vsplan {args.command}: internal error: {type(exc).__name__}: {exc} "
-               "(rerun with --traceback and report it)")
-        return EXIT_FAILED
+        return _internal_error(args, exc)
+
+
+def _internal_error(args, exc: BaseException) -> int:
+    if args.traceback:
+        traceback.print_exception(exc)
+    _error(f"vsplan {args.command}: internal error: {type(exc).__name__}: {exc} "
+           "(rerun with --traceback and report it)")
+    return EXIT_FAILED
+
+
+def np_quiet():
+    """numpy floating-point warnings off: non-finite numbers are checked where they arise."""
+    import numpy as np
+
+    return np.errstate(all="ignore")
+
+
+def _detach_stdout() -> None:
+    """Point stdout at /dev/null so that the interpreter's final flush cannot fail again."""
+    try:
+        fd = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(fd, sys.stdout.fileno())
+        os.close(fd)
+    except (OSError, ValueError):
+        pass
 
 
 if __name__ == "__main__":

@@ -64,6 +64,7 @@ from .scenario import EstimationConfig, Scenario
 from .target import Target
 
 METHODS = ("se3", "rotvec", "rotvec_printed")
+_MAX_DAMPING_TRIES = 40  # per step; > the 21 a finite mu_max needs (fit_view)
 
 
 # --- rotation-vector update (MATH.md §5) -------------------------------------------------------
@@ -294,6 +295,9 @@ def fit_view(
                        "start pose does not see every entity in front of the camera", start_label)
     e, J = out
     cost = float(e @ e)
+    if not np.isfinite(cost):
+        return ViewFit(start, False, 0, float("inf"), float("inf"),
+                       "non-finite feature residual at the start pose", start_label)
     history, costs = [float(np.max(np.abs(e)))], [cost]
     mu, n, status = config.damping, 0, ""
     while True:
@@ -305,8 +309,14 @@ def fit_view(
             break
         JtJ, g = J.T @ J, J.T @ e
         mu_max = 1e8 * max(float(np.max(np.diag(JtJ))), 1e-300)
+        if not (np.isfinite(mu_max) and np.all(np.isfinite(g))):
+            status = "non-finite Jacobian (the pose is degenerate for the image model)"
+            break
         kept = False
-        while mu <= mu_max:
+        # mu grows tenfold from at least 1e-12 mu_max: at most 21 tries reach mu_max.
+        for _ in range(_MAX_DAMPING_TRIES):
+            if not mu <= mu_max:
+                break
             try:
                 xi = -config.gain * np.linalg.solve(JtJ + mu * np.eye(6), g)
                 cand = _update(pose, xi, method)

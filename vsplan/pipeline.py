@@ -18,16 +18,18 @@ steps to one run changes no other.
 
 Status: ``estimation_failed`` (the pose estimate did not converge), ``infeasible`` /
 ``plan_failed`` (the planner's own status), ``tracking_failed`` (features lost, no settling,
-or the executed trajectory violates a constraint of the true scene), else ``success``. The
+or the executed trajectory violates a constraint of the true scene), ``timeout`` (the job's
+time limit ran out; the stages done so far are kept), else ``success``. The
 baseline runs whenever an estimate exists, even if planning failed (it shows what plain IBVS
 would do); its outcome never changes the status. An unexpected exception inside a stage is
 caught, recorded (``errors``) and turned into that stage's failure status, so a job always
-ends with a result.json that says what happened. Only invalid input raises
-(``scenario.ScenarioError``).
+ends with a result.json that says what happened. Only invalid input (``scenario.ScenarioError``),
+an unwritable OUT (OSError) and Ctrl-C / SIGTERM (``stopping.Interrupted``, OUT unchanged) raise.
 """
 
 from __future__ import annotations
 
+import hashlib
 import time
 from pathlib import Path
 from typing import Callable
@@ -36,7 +38,7 @@ import numpy as np
 
 from .geometry import camera_from_parent
 from .results import Result, file_sha256, write_result
-from .scenario import Scenario, ScenarioError, load_scenario, validate_scenario
+from .scenario import Scenario, ScenarioError, read_source, scenario_from_bytes, validate_scenario
 
 TRACKING_STREAM, BASELINE_STREAM, GOAL_STREAM = 1, 2, 3
 
@@ -48,14 +50,19 @@ def _stream(seed: int, k: int) -> np.random.Generator:
 # --- stages ------------------------------------------------------------------------------------
 
 def validate(scenario) -> tuple[Scenario, dict]:
-    """Load (a path) or check (a Scenario) and return it with {file, sha256}; ScenarioError."""
+    """Load (a path, read once) or check (a Scenario) and return it with {file, sha256,
+    time_s}; ScenarioError. solve() also takes this pair."""
+    t0 = time.perf_counter()
     if isinstance(scenario, Scenario):
         validate_scenario(scenario)
         src = scenario.source or None
-        return scenario, {"file": src, "sha256": file_sha256(src) if src else None}
-    path = str(scenario)
-    digest = file_sha256(path)  # of the bytes that are about to be loaded
-    return load_scenario(path), {"file": path, "sha256": digest}
+        info = {"file": src, "sha256": file_sha256(src) if src else None}
+    else:
+        path = str(scenario)
+        raw = read_source(path)
+        info = {"file": path, "sha256": hashlib.sha256(raw).hexdigest()}  # of the bytes loaded
+        scenario = scenario_from_bytes(raw, path)
+    return scenario, {**info, "time_s": time.perf_counter() - t0}
 
 
 def estimate(scenario: Scenario, seed: int | None = None):
@@ -142,99 +149,126 @@ def _run_line(run) -> str:
 
 def solve(scenario, out_dir=None, seed: int | None = None,
           progress: Callable[[str], None] | None = print, *, stop_after: str = "baseline",
-          figures: str | None = None, animate: bool = False) -> Result:
-    """Run the whole job on a scenario (path or Scenario); write OUT if out_dir is given.
+          figures: str | None = None, animate: bool = False,
+          time_limit: float | None = None) -> Result:
+    """Run the whole job on a scenario (path, Scenario, or validate()'s pair); write OUT if
+    out_dir is given.
 
     seed: None for the scenario's seed. progress: called with one line per stage (None for
     silence). stop_after: 'plan' runs estimation and planning only (`vsplan plan`).
     figures: None, or png | pdf | svg to draw OUT/figures/ from the written files
     (vsplan.plots.write_figures; animate adds the GIFs); figures of an earlier run in OUT are
     removed either way. A plotting error is printed, never changes the result.
-    Returns the Result (also when the job failed); raises ScenarioError for invalid input.
+    time_limit: seconds (wall clock, main thread) for estimation, planning and tracking; when
+    they run out the job ends with status 'timeout' and what was done so far.
+    OUT is made and checked writable before any work; the outputs are staged and moved in
+    together (results.commit_stage), so an interrupted job leaves OUT as it was.
+    Returns the Result (also when the job failed); raises ScenarioError for invalid input,
+    OSError when OUT cannot be written, stopping.Interrupted on SIGINT / SIGTERM.
     """
+    from . import stopping
+    from .results import commit_stage, discard_stage, open_stage, write_stage
+
     if stop_after not in ("plan", "baseline"):
         raise ValueError(f"stop_after must be 'plan' or 'baseline', got {stop_after!r}")
     say = progress or (lambda line: None)
     timings: dict = {}
     errors: dict = {}
     t_all = time.perf_counter()
+    running = [""]  # the stage under way, for the timeout message
 
     def stage(name, fn, describe):
         t0 = time.perf_counter()
+        running[0] = name
+        failure = None
         try:
             out = fn()
         except ScenarioError:
             raise
         except Exception as exc:  # recorded in result.json, never a traceback (DESIGN.md §5)
+            stopping.reraise()  # a stop that a library turned into an ordinary error
+            out, failure = None, f"{type(exc).__name__}: {exc}"
+            errors[name] = failure
+        finally:
             timings[f"{name}_s"] = time.perf_counter() - t0
-            errors[name] = f"{type(exc).__name__}: {exc}"
-            say(f"{name:<9}{timings[f'{name}_s']:8.2f} s  error: {errors[name]}")
-            return None
-        timings[f"{name}_s"] = time.perf_counter() - t0
-        say(f"{name:<9}{timings[f'{name}_s']:8.2f} s  {describe(out)}")
+        say(f"{name:<9}{timings[f'{name}_s']:8.2f} s  "
+            + (f"error: {failure}" if failure else describe(out)))
         return out
 
-    t0 = time.perf_counter()
-    sc, info = validate(scenario)
-    timings["validate_s"] = time.perf_counter() - t0
+    sc, info = scenario if isinstance(scenario, tuple) else validate(scenario)
+    timings["validate_s"] = info["time_s"]
     say(f"{'validate':<9}{timings['validate_s']:8.2f} s  {sc.name}: {sc.summary()}")
     seed = sc.seed if seed is None else int(seed)
     command = "plan" if stop_after == "plan" else "solve"
     parts: dict = {}
+    staged = open_stage(out_dir) if out_dir is not None else None  # OUT writable, before work
+    try:
+        try:
+            with stopping.time_limit(time_limit):
+                status, reason = _run_stages(sc, seed, stop_after, stage, parts, errors)
+        except stopping.TimeLimitReached as exc:
+            status, reason = "timeout", f"{exc} during {running[0] or 'the job'}"
+            say(f"{running[0]:<9}{timings.get(f'{running[0]}_s', 0.0):8.2f} s  stopped: {exc}")
+        result = Result(status=status, reason=reason, scenario=sc, scenario_file=info["file"],
+                        scenario_sha256=info["sha256"], seed=seed, command=command,
+                        estimate=parts.get("estimate"), plan=parts.get("plan"),
+                        tracking=parts.get("tracking"), baseline=parts.get("baseline"),
+                        s_desired=parts.get("s_desired"), errors=errors, timings=timings)
+        if staged is not None:
+            t0 = time.perf_counter()
+            timings["total_s"] = time.perf_counter() - t_all  # the file's: all but writing it
+            result = write_stage(result, staged, out_dir)
+            if figures is not None:
+                from .plots import write_figures
 
+                # a plotting error is printed and kept in result.errors (result.json is written)
+                stage("figures", lambda: write_figures(staged, figures, animate),
+                      lambda paths: f"{Path(out_dir) / 'figures'}/: {len(paths)} files")
+            commit_stage(staged, out_dir)
+            timings["write_s"] = time.perf_counter() - t0
+            say(f"{'write':<9}{timings['write_s']:8.2f} s  {Path(out_dir)}/: "
+                f"{', '.join(result.files)}")
+    finally:
+        if staged is not None:
+            discard_stage(staged)
+    timings["total_s"] = time.perf_counter() - t_all
+    return result
+
+
+def _run_stages(sc: Scenario, seed: int, stop_after: str, stage, parts: dict,
+                errors: dict) -> tuple[str, str]:
+    """Estimate, plan, and (stop_after 'baseline') measure s*, track and run the baseline;
+    fills parts and returns (status, reason)."""
     est = stage("estimate", lambda: estimate(sc, seed), lambda e: _estimate_line(e, sc.units))
     parts["estimate"] = est
     if est is None or not est.converged:
-        status = "estimation_failed"
-        reason = (f"estimation: {est.reason}" if est is not None
-                  else f"estimation raised {errors['estimate']}")
+        return "estimation_failed", (f"estimation: {est.reason}" if est is not None
+                                     else f"estimation raised {errors['estimate']}")
+    plan = stage("plan", lambda: plan_path(sc, est), _plan_line)
+    parts["plan"] = plan
+    if plan is None:
+        status, reason = "plan_failed", f"planning raised {errors['plan']}"
+    elif not plan.success:
+        status, reason = plan.status, plan.message
     else:
-        plan = stage("plan", lambda: plan_path(sc, est), _plan_line)
-        parts["plan"] = plan
-        if plan is None:
-            status, reason = "plan_failed", f"planning raised {errors['plan']}"
-        elif not plan.success:
-            status, reason = plan.status, plan.message
-        else:
-            status, reason = "success", plan.message
-        if stop_after == "baseline":
-            s_star = stage("goal", lambda: goal(sc, est, seed),
-                           lambda s: f"s* = mean of {sc.control.desired_frames} images at F*")
-            parts["s_desired"] = s_star
-            if s_star is None:
-                status, reason = "tracking_failed", f"measuring s* raised {errors['goal']}"
-            elif plan is not None and plan.success:
-                run = stage("track", lambda: track(sc, plan, s_star, seed), _run_line)
-                parts["tracking"] = run
-                if run is None:
-                    status, reason = "tracking_failed", f"tracking raised {errors['track']}"
-                else:
-                    status, reason = tracking_status(run)
-            if s_star is not None:
-                parts["baseline"] = stage("baseline", lambda: baseline(sc, est, s_star, seed),
-                                          _run_line)
-    result = Result(status=status, reason=reason, scenario=sc, scenario_file=info["file"],
-                    scenario_sha256=info["sha256"], seed=seed, command=command,
-                    estimate=parts.get("estimate"), plan=parts.get("plan"),
-                    tracking=parts.get("tracking"), baseline=parts.get("baseline"),
-                    s_desired=parts.get("s_desired"), errors=errors, timings=timings)
-    if out_dir is not None:
-        t0 = time.perf_counter()
-        timings["total_s"] = time.perf_counter() - t_all  # the file's: everything but writing it
-        result = write_result(result, out_dir)
-        timings["write_s"] = time.perf_counter() - t0
-        say(f"{'write':<9}{timings['write_s']:8.2f} s  {Path(out_dir)}/: {', '.join(result.files)}")
-        from .plots import remove_figures, write_figures
-
-        remove_figures(Path(out_dir) / "figures")  # they would show an earlier run
-        if figures is not None:
-            # a plotting error is printed and kept in result.errors (result.json is written)
-            stage("figures", lambda: write_figures(out_dir, figures, animate),
-                  lambda paths: f"{Path(out_dir) / 'figures'}/: {len(paths)} files")
-        timings["total_s"] = time.perf_counter() - t_all
-    else:
-        timings["total_s"] = time.perf_counter() - t_all
-    return result
+        status, reason = "success", plan.message
+    if stop_after == "baseline":
+        s_star = stage("goal", lambda: goal(sc, est, seed),
+                       lambda s: f"s* = mean of {sc.control.desired_frames} images at F*")
+        parts["s_desired"] = s_star
+        if s_star is None:
+            status, reason = "tracking_failed", f"measuring s* raised {errors['goal']}"
+        elif plan is not None and plan.success:
+            run = stage("track", lambda: track(sc, plan, s_star, seed), _run_line)
+            parts["tracking"] = run
+            if run is None:
+                status, reason = "tracking_failed", f"tracking raised {errors['track']}"
+            else:
+                status, reason = tracking_status(run)
+        if s_star is not None:
+            parts["baseline"] = stage("baseline", lambda: baseline(sc, est, s_star, seed),
+                                      _run_line)
+    return status, reason
 
 
 def default_out_dir(name: str) -> Path:

@@ -21,7 +21,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from . import constraints as cons
+from . import constraints as cons, stopping
 from .camera import frustum_planes
 from .geometry import Pose, cayley_from_matrix, camera_from_parent, relative
 from .path import PathShape, cayley_at, length_objective, pose_at
@@ -540,6 +540,7 @@ def _solve_once(built: Built, pvec: np.ndarray, values: dict, xpath0: np.ndarray
     t0 = time.perf_counter()
     with quiet:
         sol = solver(**start)
+    stopping.reraise()  # CasADi ends the solve at Ctrl-C / the time limit and drops the exception
     elapsed = time.perf_counter() - t0
     stats = solver.stats()
     g = np.array(sol["g"]).reshape(-1)
@@ -746,6 +747,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                          "variables fail); use solver: ipopt")
     dense_w = np.linspace(0.0, 1.0, int(dense_samples or cfg.dense_samples))
     t_build = time.perf_counter()
+    deadline = t_build + cfg.max_cpu_time  # checked between solves; covers build and refinement
     built = build(st)
     build_time = time.perf_counter() - t_build
     values = _param_values(problem, st)
@@ -795,7 +797,6 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
 
     n_starts = int(n_starts if n_starts is not None else (cfg.starts if problem.obstacles else 1))
     attempts: list[Attempt] = []
-    deadline = time.perf_counter() + cfg.max_cpu_time
     guesses = initial_guesses(st, values, n_starts)
     screen = []
     warm = None
@@ -851,7 +852,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     for refinement in range(cfg.max_refinements + 1):
         M = evaluate_margins(built, pvec, best.x[: st.shape.size], dense_w)
         dense = _dense_check(rows, required, M, dense_w)
-        if dense.satisfied or refinement == cfg.max_refinements:
+        if dense.satisfied or refinement == cfg.max_refinements or time.perf_counter() > deadline:
             break
         # Dips between collocation points: double the grid and re-solve from the plan found.
         N *= 2

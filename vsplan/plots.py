@@ -44,8 +44,9 @@ from .constraints import box_vertices
 from .features import sphere_ellipse
 from .geometry import Pose, camera_from_parent, compose
 from .imaging import ellipse_boundary, pixel_ellipse_from_normalized, pixel_error_matrix
-from .results import FIGURE_FORMATS as FORMATS
+from .results import FIGURE_FORMATS as FORMATS, replace_dir
 from .scenario import Scenario, ScenarioError, scenario_from_dict
+from .stopping import register_scratch, release_scratch
 from .target import features_from_centers
 
 DPI = 110
@@ -1142,16 +1143,30 @@ def make_figure(o: Outputs, name: str):
     return makers[name](o)
 
 
+def is_figure_file(name: str) -> bool:
+    """True for a file name vsplan writes in OUT/figures/ (any format); others are the user's."""
+    stem, _, ext = name.rpartition(".")
+    return stem in (*FIGURES, *ANIMATIONS) and ext in (*FORMATS, "gif", "mp4")
+
+
 def remove_figures(fig_dir) -> None:
     """Delete the figure and animation files vsplan writes (any format) from fig_dir."""
     d = Path(fig_dir)
-    if not d.is_dir():
-        return
-    for stem in (*FIGURES, *ANIMATIONS):
-        for ext in (*FORMATS, "gif", "mp4"):
-            p = d / f"{stem}.{ext}"
-            if p.is_file():
+    if d.is_dir():
+        for p in d.iterdir():
+            if p.is_file() and is_figure_file(p.name):
                 p.unlink()
+
+
+def install_figures(new_dir, fig_dir) -> None:
+    """Put the figures drawn in new_dir in place of fig_dir's whole (results.replace_dir);
+    files in fig_dir that vsplan did not write are carried over."""
+    new_dir, fig_dir = Path(new_dir), Path(fig_dir)
+    if fig_dir.is_dir():
+        for p in fig_dir.iterdir():
+            if not is_figure_file(p.name) and not (new_dir / p.name).exists():
+                os.replace(p, new_dir / p.name)
+    replace_dir(new_dir, fig_dir)
 
 
 def write_figures(out_dir, fmt: str = "png", animate: bool = False,
@@ -1165,13 +1180,21 @@ def write_figures(out_dir, fmt: str = "png", animate: bool = False,
         raise ValueError(f"figure format must be one of {', '.join(FORMATS)}, got {fmt!r}")
     o = outputs if outputs is not None else load_outputs(out_dir)
     fig_dir = Path(out_dir) / "figures"
-    fig_dir.mkdir(parents=True, exist_ok=True)
-    written = []
-    for name in figure_names(o):
-        fig = make_figure(o, name)
-        written.append(save_figure(fig, fig_dir / f"{name}.{fmt}", fmt))
-    if animate:
-        for stem, run in zip(ANIMATIONS, ("tracking", "baseline")):
-            if getattr(o, run) is not None and len(getattr(o, run).t):
-                written += write_animation(o, fig_dir / stem, run)
-    return written
+    # Drawn in a temporary directory that then replaces OUT/figures/ whole: an interrupted or
+    # failed run leaves the earlier figures as they were, never a partial set.
+    tmp = Path(tempfile.mkdtemp(prefix=".figures-", suffix=".tmp", dir=out_dir))
+    register_scratch(tmp)
+    os.chmod(tmp, 0o755)  # mkdtemp makes it 0700; OUT/figures/ is an ordinary directory
+    try:
+        written = []
+        for name in figure_names(o):
+            fig = make_figure(o, name)
+            written.append(save_figure(fig, tmp / f"{name}.{fmt}", fmt))
+        if animate:
+            for stem, run in zip(ANIMATIONS, ("tracking", "baseline")):
+                if getattr(o, run) is not None and len(getattr(o, run).t):
+                    written += write_animation(o, tmp / stem, run)
+        install_figures(tmp, fig_dir)
+    finally:
+        release_scratch(tmp)
+    return [fig_dir / p.name for p in written]

@@ -28,6 +28,8 @@ import hashlib
 import json
 import math
 import os
+import shutil
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,7 +38,8 @@ import numpy as np
 from . import __version__
 from .scenario import Scenario, scenario_to_dict, write_text_atomic
 
-STATUSES = ("success", "infeasible", "plan_failed", "estimation_failed", "tracking_failed")
+STATUSES = ("success", "infeasible", "plan_failed", "estimation_failed", "tracking_failed",
+            "timeout")
 PLAN_ROWS = 201
 OUTPUT_FILES = ("result.json", "plan.csv", "tracking.csv", "baseline.csv")
 FIGURE_FORMATS = ("png", "pdf", "svg")  # here, not in plots.py: the CLI parser needs no matplotlib
@@ -187,16 +190,36 @@ def tracking_csv(execution) -> str:
 
 
 def write_result(result: Result, out_dir) -> Result:
-    """Write OUT/result.json and the CSV files the result has; returns it with files set.
+    """Write OUT/result.json and the CSV files the result has, as one set; returns it with
+    files set. The files are written in a staging directory and moved in by commit_stage, so
+    OUT holds the earlier run or this one, never a mix (write_stage and commit_stage)."""
+    stage = open_stage(out_dir)
+    try:
+        result = write_stage(result, stage, out_dir)
+        commit_stage(stage, out_dir)
+    finally:
+        discard_stage(stage)
+    return result
 
-    Every text is made before any file is touched (an error there changes nothing). Then the
-    old result.json and any output file this result does not have are removed, the CSVs are
-    written, and result.json last, each atomically: after a failure half-way (a full disk)
-    there is no result.json, never one that describes files that are not there.
-    """
-    from dataclasses import replace
+
+def open_stage(out_dir) -> Path:
+    """Make OUT (and parents) and a fresh staging directory in it: OUT/.vsplan-*.tmp/.
+
+    Called before any work, so an unwritable OUT is found at once (OSError)."""
+    from .stopping import register_scratch
 
     out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=".vsplan-", suffix=".tmp", dir=out))
+    register_scratch(stage)
+    return stage
+
+
+def write_stage(result: Result, stage, out_dir) -> Result:
+    """Write result.json and the result's CSV files into the staging directory (every text
+    is made before any file is written); returns the result with out_dir and files set."""
+    from dataclasses import replace
+
     texts = {}
     if result.plan is not None and getattr(result.plan, "success", False):
         texts["plan.csv"] = plan_csv(result.plan)
@@ -204,16 +227,65 @@ def write_result(result: Result, out_dir) -> Result:
         texts["tracking.csv"] = tracking_csv(result.tracking)
     if result.baseline is not None:
         texts["baseline.csv"] = tracking_csv(result.baseline)
-    result = replace(result, out_dir=str(out), files=tuple(texts) + ("result.json",))
-    summary = json_text(result.to_dict())
-    out.mkdir(parents=True, exist_ok=True)
-    for name in OUTPUT_FILES:
-        if (name == "result.json" or name not in texts) and (out / name).exists():
-            os.unlink(out / name)
+    result = replace(result, out_dir=str(Path(out_dir)), files=tuple(texts) + ("result.json",))
+    texts["result.json"] = json_text(result.to_dict())
     for name, text in texts.items():
-        write_text_atomic(out / name, text)
-    write_text_atomic(out / "result.json", summary)
+        write_text_atomic(Path(stage) / name, text)
     return result
+
+
+def commit_stage(stage, out_dir) -> None:
+    """Move the staged outputs into OUT with signals held back (stopping.deferred).
+
+    The old result.json goes first and the new one comes last, and output files of an
+    earlier run that the stage does not have are removed: even a SIGKILL half-way leaves no
+    result.json that describes files which are not its own. OUT/figures/ is replaced whole
+    (plots.install_figures; without new figures the old ones are removed: they would show an
+    earlier run)."""
+    from .plots import install_figures, remove_figures
+    from .stopping import deferred
+
+    stage, out = Path(stage), Path(out_dir)
+    with deferred():
+        if (out / "result.json").exists():
+            os.unlink(out / "result.json")
+        for name in OUTPUT_FILES:
+            if not (stage / name).exists() and (out / name).exists():
+                os.unlink(out / name)
+        for name in OUTPUT_FILES[1:]:
+            if (stage / name).exists():
+                os.replace(stage / name, out / name)
+        if (stage / "figures").is_dir():
+            install_figures(stage / "figures", out / "figures")
+        else:
+            remove_figures(out / "figures")
+        os.replace(stage / "result.json", out / "result.json")
+
+
+def discard_stage(stage) -> None:
+    """Remove a staging directory and whatever is left in it (after a commit: nothing)."""
+    from .stopping import release_scratch
+
+    release_scratch(stage)
+
+
+def replace_dir(new, target) -> None:
+    """Put directory `new` in place of `target` (which may not exist); the old one is removed.
+
+    Two renames in the same directory, with signals held back: a reader finds the old
+    directory or the new one, whole."""
+    from .stopping import deferred
+
+    new, target = Path(new), Path(target)
+    with deferred():
+        old = None
+        if target.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{target.name}-old-", suffix=".tmp",
+                                        dir=target.parent))
+            os.replace(target, old / target.name)
+        os.replace(new, target)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
 
 
 # --- human-readable summary ----------------------------------------------------------------------

@@ -614,18 +614,42 @@ def scenario_from_dict(data, source: str = "") -> Scenario:
     return scenario
 
 
-def load_scenario(path) -> Scenario:
-    """Read, validate and build a scenario from a YAML file; ScenarioError on any problem."""
+MAX_FILE_BYTES = 2**21  # 2 MiB: a scenario at the count limits is ~ 50 KB (docs/scenario.md)
+
+
+def read_source(path) -> bytes:
+    """The bytes of a scenario file, read once (so pipes and /dev/stdin work) and at most
+    MAX_FILE_BYTES of them; ScenarioError when it cannot be read or is larger."""
     path = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError("", f"cannot read the file: {exc}", source=path) from None
+        with open(path, "rb") as f:
+            raw = f.read(MAX_FILE_BYTES + 1)
+    except OSError as exc:
+        raise ScenarioError("", f"cannot read the file: {exc.strerror or exc}", source=path) from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise ScenarioError("", f"the file is larger than {MAX_FILE_BYTES} bytes, the limit "
+                            "of a scenario file", source=path)
+    return raw
+
+
+def scenario_from_bytes(raw: bytes, source: str = "") -> Scenario:
+    """Parse (UTF-8 YAML), validate and build a scenario from a file's bytes; ScenarioError."""
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError("", f"cannot read the file: not UTF-8 text ({exc.reason} at byte "
+                            f"{exc.start})",
+                            source=source) from None
     try:
         data = load_yaml(text)
     except FieldError as exc:
-        raise ScenarioError(exc.path, exc.problem, exc.line, path, exc.column) from None
-    return scenario_from_dict(data, source=path)
+        raise ScenarioError(exc.path, exc.problem, exc.line, source, exc.column) from None
+    return scenario_from_dict(data, source=source)
+
+
+def load_scenario(path) -> Scenario:
+    """Read, validate and build a scenario from a YAML file; ScenarioError on any problem."""
+    return scenario_from_bytes(read_source(path), str(path))
 
 
 def validate_scenario(s: Scenario) -> Scenario:

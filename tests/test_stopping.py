@@ -1,0 +1,111 @@
+"""Ctrl-C, SIGTERM and --time-limit against a real `vsplan solve` subprocess.
+
+OUT starts with an earlier run's files (marker contents). After a signal the job must exit
+130 / 143 with OUT either exactly as it was or holding the new run complete (result.json and
+every file it lists), never a mix, and no temporary file left. A time limit ends the job with
+status 'timeout', a result.json and exit 1. The stop time is printed (scripts/fuzz.py measures
+it); the assertion only bounds it loosely, as the machine may be loaded.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+THREE = ROOT / "scenarios" / "paper_three_spheres.yaml"
+COURSE = ROOT / "scenarios" / "obstacle_course.yaml"
+ENV = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
+EARLIER = {"result.json": '{"earlier": true}\n', "plan.csv": "earlier\n",
+           "figures/scene.png": "earlier\n", "figures/notes.txt": "mine\n"}
+
+
+def _snapshot(out: Path) -> dict:
+    return {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+
+
+def _earlier_out(tmp_path: Path) -> Path:
+    out = tmp_path / "out"
+    for name, text in EARLIER.items():
+        (out / name).parent.mkdir(parents=True, exist_ok=True)
+        (out / name).write_text(text)
+    return out
+
+
+def _assert_intact_or_complete(out: Path, before: dict) -> str:
+    now = _snapshot(out)
+    assert not [n for n in now if n.endswith(".tmp") or ".tmp" in Path(n).parts[0]], now.keys()
+    assert [p.name for p in out.iterdir() if p.name.startswith(".")] == []
+    if now == before:
+        return "intact"
+    js = json.loads(now["result.json"])
+    assert "earlier" not in js, "result.json changed but is not a new one"
+    assert all(name in now for name in js["files"])
+    stale = [n for n in now if n in EARLIER and now[n] == EARLIER[n].encode()
+             and n not in ("figures/notes.txt",)]
+    assert not stale, f"files of the earlier run left beside the new one: {stale}"
+    return "complete"
+
+
+def _signal_during(scene: Path, out: Path, after_line: str, delay_s: float, signum: int):
+    """Start `vsplan solve`, wait for the progress line starting with after_line, wait
+    delay_s, send signum; return (exit code, stop time s, stderr)."""
+    proc = subprocess.Popen([sys.executable, "-m", "vsplan", "solve", str(scene), "-o", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    for line in proc.stdout:
+        if line.startswith(after_line):
+            break
+    time.sleep(delay_s)
+    t0 = time.perf_counter()
+    proc.send_signal(signum)
+    try:
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    return proc.returncode, time.perf_counter() - t0, err
+
+
+@pytest.mark.parametrize("signum, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_signal_during_planning_leaves_out_intact(tmp_path, signum, code):
+    out = _earlier_out(tmp_path)
+    before = _snapshot(out)
+    rc, stop_s, err = _signal_during(COURSE, out, "estimate", 0.3, signum)
+    print(f"{signal.Signals(signum).name} during planning: stopped in {stop_s:.3f} s")
+    assert rc == code, err
+    assert "interrupted" in err and "Traceback" not in err
+    assert stop_s < 10.0
+    assert _assert_intact_or_complete(out, before) == "intact"
+
+
+@pytest.mark.parametrize("signum, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_signal_during_figures_leaves_out_intact(tmp_path, signum, code):
+    out = _earlier_out(tmp_path)
+    before = _snapshot(out)
+    rc, stop_s, err = _signal_during(THREE, out, "baseline", 0.5, signum)
+    print(f"{signal.Signals(signum).name} during the figures: stopped in {stop_s:.3f} s")
+    assert rc in (code, 0), err  # 0: the job was already done (then OUT must be complete)
+    state = _assert_intact_or_complete(out, before)
+    assert state == ("intact" if rc == code else "complete")
+
+
+def test_time_limit_ends_with_status_timeout(tmp_path):
+    out = _earlier_out(tmp_path)
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "vsplan", "solve", str(COURSE), "-o", str(out),
+                           "--time-limit", "0.5", "--no-figures"],
+                          capture_output=True, text=True, env=ENV, timeout=120)
+    elapsed = time.perf_counter() - t0
+    assert proc.returncode == 1, proc.stderr
+    js = json.loads((out / "result.json").read_text())
+    assert js["status"] == "timeout" and "time limit of 0.5 s" in js["reason"]
+    assert sorted(js["files"]) == ["result.json"]
+    assert _assert_intact_or_complete(out, {}) == "complete"
+    assert not (out / "figures" / "scene.png").exists() and not (out / "plan.csv").exists()
+    assert elapsed < 30.0

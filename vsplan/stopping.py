@@ -1,0 +1,170 @@
+"""Stopping a job cleanly: Ctrl-C, SIGTERM and a wall-clock time limit (docs/design.md).
+
+``stop_guard()`` turns SIGINT and SIGTERM into ``Interrupted``, and ``time_limit(s)`` the end
+of a wall-clock limit (a SIGALRM timer) into ``TimeLimitReached``; both are ``JobStopped``,
+BaseExceptions, so no ``except Exception`` of a stage swallows them. CasADi polls Python's signal handlers during
+IPOPT and sqpmethod iterations, stops the solver at the next iteration (milliseconds) and
+returns it as failed, so the raised exception is lost; code that calls a solver calls
+``reraise()`` after it, which raises the recorded stop again. ``deferred()`` holds the signals
+back (they are delivered at its end) around a commit that must not be cut in two.
+
+Signal handlers belong to the process, so both work in the main thread only, and the record
+of the stop is module state; the CLI opens them. Without them nothing changes.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import socket
+import threading
+from contextlib import contextmanager
+
+SIGNAL_EXIT = {signal.SIGINT: 130, signal.SIGTERM: 143}  # 128 + signal number
+
+
+class JobStopped(BaseException):
+    """The job was stopped from outside (a signal or the time limit), not by a failure."""
+
+
+class Interrupted(JobStopped):
+    """SIGINT or SIGTERM arrived; exit_code is 130 or 143."""
+
+    def __init__(self, signum: int):
+        self.signum = int(signum)
+        self.exit_code = SIGNAL_EXIT.get(self.signum, 128 + self.signum)
+        super().__init__(f"interrupted by {signal.Signals(self.signum).name}")
+
+
+class TimeLimitReached(JobStopped):
+    """The job-wide time limit (seconds) ran out."""
+
+    def __init__(self, limit_s: float):
+        self.limit_s = float(limit_s)
+        super().__init__(f"time limit of {self.limit_s:g} s reached")
+
+
+_pending: list[JobStopped] = []  # the stop recorded by the handlers below (at most one)
+
+
+def reraise() -> None:
+    """Raise the recorded stop, if any (after a solver swallowed it); else do nothing."""
+    if _pending:
+        raise _pending[0]
+
+
+def _on_signal(signum, frame):
+    if signum != signal.SIGALRM:
+        _pending[:] = [Interrupted(signum)]  # an interrupt overrides a time limit
+    elif not _pending:
+        _pending.append(TimeLimitReached(_limit[0]))
+    raise _pending[0]
+
+
+_limit = [0.0]  # the armed time limit (s), for the message
+
+
+def _check_main_thread(what: str) -> None:
+    if threading.current_thread() is not threading.main_thread():
+        raise RuntimeError(f"{what} needs the main thread (signal handlers run there)")
+
+
+HARD_STOP_S = 1.5  # grace for the main thread to stop by itself after SIGINT / SIGTERM
+_scratch: set[str] = set()  # temporary directories to remove on a hard stop
+
+
+def register_scratch(path) -> None:
+    """A temporary directory that a hard stop removes (release_scratch removes it normally)."""
+    _scratch.add(str(path))
+
+
+def release_scratch(path) -> None:
+    """Remove a temporary directory registered by register_scratch (if it is still there)."""
+    _scratch.discard(str(path))
+    shutil.rmtree(path, ignore_errors=True)
+
+
+@contextmanager
+def stop_guard(grace_s: float = HARD_STOP_S):
+    """Within: SIGINT and SIGTERM raise Interrupted; the previous handlers come back on exit.
+
+    Python runs handlers between bytecodes only, and a solver can spend seconds in C code
+    between two polls (one IPOPT iteration of a large NLP). A watchdog thread is woken by the
+    signal itself (signal.set_wakeup_fd); if the guarded block has not ended grace_s later,
+    it removes the registered scratch directories and exits the process with 130 / 143. OUT
+    is then as it was: outputs are moved in with signals held back (deferred)."""
+    _check_main_thread("stop_guard")
+    previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    rsock, wsock = socket.socketpair()
+    wsock.setblocking(False)
+    old_fd = signal.set_wakeup_fd(wsock.fileno(), warn_on_full_buffer=False)
+    done = threading.Event()
+
+    def watchdog():
+        while True:
+            data = rsock.recv(64)
+            if done.is_set() or not data:
+                return
+            sigs = [b for b in data if b in SIGNAL_EXIT]
+            if not sigs or done.wait(grace_s):
+                continue  # SIGALRM, or the main thread stopped in time
+            for path in list(_scratch):
+                shutil.rmtree(path, ignore_errors=True)
+            name = signal.Signals(sigs[-1]).name
+            os.write(2, f"vsplan: interrupted by {name}; stopped hard after {grace_s:g} s in "
+                     "a solver call; the outputs of an earlier run are unchanged\n".encode())
+            os._exit(SIGNAL_EXIT[sigs[-1]])
+
+    thread = threading.Thread(target=watchdog, name="vsplan-stop-watchdog", daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        done.set()
+        signal.set_wakeup_fd(old_fd)
+        try:
+            wsock.send(b"\0")  # wake the watchdog so that it returns
+        except OSError:
+            pass
+        thread.join(1.0)
+        rsock.close()
+        wsock.close()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        _pending.clear()
+
+
+@contextmanager
+def time_limit(seconds: float | None):
+    """Within: TimeLimitReached is raised when `seconds` (wall clock) have passed; None: no
+    limit. On exit the timer is cancelled and a reached limit forgotten."""
+    if seconds is None:
+        yield
+        return
+    _check_main_thread("time_limit")
+    if not seconds > 0:
+        raise ValueError(f"time limit must be > 0 s, got {seconds}")
+    previous = signal.signal(signal.SIGALRM, _on_signal)
+    _limit[0] = float(seconds)
+    signal.setitimer(signal.ITIMER_REAL, float(seconds))
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, previous)
+        _pending[:] = [s for s in _pending if not isinstance(s, TimeLimitReached)]
+
+
+@contextmanager
+def deferred():
+    """Hold SIGINT, SIGTERM and SIGALRM back inside (delivered on exit), in the main thread."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    kinds = {signal.SIGINT, signal.SIGTERM, signal.SIGALRM}
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, kinds)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
