@@ -128,9 +128,14 @@ def _cmd_schema(args) -> int:
 # --- vsplan init -------------------------------------------------------------------------------
 
 def _cmd_init(args) -> int:
-    from .scenario import starter_yaml, write_text_atomic
+    from .scenario import ScenarioError, load_yaml, scenario_from_dict, starter_yaml, write_text_atomic
 
     text = starter_yaml(args.name)
+    try:  # the name is checked as the file will be (empty, a line break)
+        scenario_from_dict(load_yaml(text))
+    except ScenarioError as exc:
+        _error(f"vsplan init: NAME: {exc.problem}")
+        return EXIT_INPUT
     if args.output == "-":
         sys.stdout.write(text)
         return EXIT_OK

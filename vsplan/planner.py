@@ -404,7 +404,7 @@ def build(st: Structure) -> Built:
     Hxx, Hxs, Hss = point_hess.map("point_hess_map", "serial", N, [1, 3], [0])(
         W, Xpath, Svars, Pm, ca.reshape(lam_g, m, N))
     H_top = lam_f * hess_f + Hxx
-    jac_g = ca.vertcat(*ca.horzsplit(Jx, n_path))
+    jac_g = ca.vertcat(*ca.horzsplit(Jx, n_path)) if n_path else ca.MX(m * N, 0)  # degree 1/1
     if n_sep:
         S_blocks = ca.horzsplit(Js, 4 * n_sep)
         jac_g = ca.horzcat(jac_g, ca.diagcat(*S_blocks))

@@ -24,7 +24,7 @@ import casadi as ca
 import numpy as np
 
 from . import __version__
-from . import constraints as cons
+from . import constraints as cons, limits as L
 from .camera import Camera, check_intrinsics
 from .geometry import (
     Pose, camera_from_parent, check_rotation, matrix_from_rotvec, rotation_angle, rotvec_from_matrix,
@@ -56,8 +56,10 @@ class ScenarioError(FieldError):
 class Noise:
     """Image noise: Gaussian with std_px, clipped to +-clip_px (pixels)."""
 
-    std_px: float = param(0.0, "standard deviation of the Gaussian pixel noise (px)", minimum=0)
-    clip_px: float = param(1.0, "noise is clipped to +-clip_px (px)", exclusive_minimum=0)
+    std_px: float = param(0.0, "standard deviation of the Gaussian pixel noise (px)", minimum=0,
+                          maximum=L.MAX_PX)
+    clip_px: float = param(1.0, "noise is clipped to +-clip_px (px)", exclusive_minimum=0,
+                           maximum=L.MAX_PX)
 
 
 @dataclass(frozen=True)
@@ -106,15 +108,16 @@ class Margins:
     """
 
     image_px: float = param(5.0, "every entity's image stays this far inside the image border (px)",
-                            minimum=0)
+                            minimum=0, maximum=L.MAX_PX)
     occlusion_deg: float = param(0.5, "angular gap kept between the viewing cones of any two "
-                                 "entities (deg)", minimum=0)
+                                 "entities (deg)", minimum=0, maximum=180)
     clearance: float = param(2.0, "distance kept from the camera centre to every obstacle and "
-                             "target-sphere surface (length)", minimum=0)
+                             "target-sphere surface (length)", minimum=0, maximum=L.MAX_LENGTH)
     depth: float = param(0.0, "every entity's nearest point stays this far in front of the "
-                         "camera (length)", minimum=0)
+                         "camera (length)", minimum=0, maximum=L.MAX_LENGTH)
     visibility: float = param(0.5, "distance kept between every obstacle and every line of sight "
-                              "/ viewing cone (length)", minimum=0)
+                              "/ viewing cone (length)", minimum=0,
+                              maximum=L.MAX_LENGTH)
 
 
 @dataclass(frozen=True)
@@ -122,10 +125,13 @@ class PlannerConfig:
     """Path planner: path degrees, collocation, margins, objective and solver options."""
 
     degree_rotation: int = param(4, "polynomial degree in w of the Cayley vector q(w) "
-                                 "(1 = straight line)", minimum=1, key=("degree", "rotation"))
+                                 "(1 = straight line)", minimum=1, maximum=L.MAX_DEGREE,
+                                 key=("degree", "rotation"))
     degree_translation: int = param(4, "polynomial degree in w of the translation t(w) "
-                                    "(1 = straight line)", minimum=1, key=("degree", "translation"))
-    collocation: int = param(50, "number of collocation points in (0, 1)", minimum=1)
+                                    "(1 = straight line)", minimum=1, maximum=L.MAX_DEGREE,
+                                    key=("degree", "translation"))
+    collocation: int = param(50, "number of collocation points in (0, 1)", minimum=1,
+                            maximum=L.MAX_COLLOCATION)
     margins: Margins = param(Margins(), "safety margins")
     objective: str = param("length", "length: minimise the path length; none: feasibility only",
                            choices=("length", "none"))
@@ -134,12 +140,18 @@ class PlannerConfig:
                                  "g_p), paper (eq 19, not a visibility test), off",
                                  choices=("cone", "paper", "off"))
     visibility: bool = param(True, "obstacles must not hide the target (issue #10)")
-    starts: int = param(8, "number of starts of the multi-start route search", minimum=1)
-    dense_samples: int = param(2001, "samples of the dense feasibility check along w", minimum=2)
+    starts: int = param(8, "number of starts of the multi-start route search", minimum=1,
+                       maximum=L.MAX_STARTS)
+    dense_samples: int = param(2001, "samples of the dense feasibility check along w (at least 4 per "
+                              "collocation interval)", minimum=L.MIN_DENSE_SAMPLES,
+                              maximum=L.MAX_DENSE_SAMPLES)
     max_refinements: int = param(3, "collocation refinements when the dense check fails",
-                                 minimum=0)
-    max_iter: int = param(500, "solver iteration limit per start", minimum=1)
-    max_cpu_time: float = param(30.0, "time limit of the whole plan (s)", exclusive_minimum=0)
+                                 minimum=0, maximum=L.MAX_REFINEMENTS)
+    max_iter: int = param(500, "solver iteration limit per start", minimum=1,
+                          maximum=L.MAX_ITERATIONS)
+    max_cpu_time: float = param(30.0, "time limit of the whole plan, build and refinement "
+                                 "included (s; checked between solves)", exclusive_minimum=0,
+                                 maximum=L.MAX_TIME_S)
 
 
 @dataclass(frozen=True)
@@ -150,17 +162,18 @@ class EstimationConfig:
                         "corrected M (docs/math.md §5)", choices=("se3", "rotvec"))
     measurement: str = param("analytic", "analytic: features from the closed forms; rendered: "
                              "moments of rendered images", choices=("analytic", "rendered"))
-    gain: float = param(1.0, "step gain", exclusive_minimum=0)
-    damping: float = param(1e-3, "Levenberg-Marquardt damping mu", minimum=0)
-    max_iter: int = param(200, "iteration limit", minimum=1)
+    gain: float = param(1.0, "step gain", exclusive_minimum=0, maximum=10)
+    damping: float = param(1e-3, "Levenberg-Marquardt damping mu", minimum=0, maximum=1e12)
+    max_iter: int = param(200, "iteration limit", minimum=1, maximum=L.MAX_ITERATIONS)
     tol_px: float = param(1e-6, "stop when the largest feature residual is below this (px)",
-                          exclusive_minimum=0)
+                          exclusive_minimum=0, maximum=L.MAX_PX)
     intrinsics: str = param("fixed", "fixed: trust K_estimated; refine: estimate fx, fy, cx, cy "
                             "jointly with both poses, falling back to fixed when the target and "
                             "views do not determine them (docs/estimation.md)",
                             choices=("fixed", "refine"))
     intrinsics_prior_pct: float = param(5.0, "refine: std of the prior on fx, fy, cx, cy around "
-                                        "K_estimated (% of each)", exclusive_minimum=0)
+                                        "K_estimated (% of each)", exclusive_minimum=0,
+                                        maximum=1e3)
 
 
 @dataclass(frozen=True)
@@ -169,19 +182,22 @@ class ControlConfig:
 
     # Defaults measured on the paper's scenes (issue #6): the tracking error under calibration
     # error scales with lambda2/lambda1; the final pose jitter under noise with lambda1 dt.
-    lambda1: float = param(5.0, "feedback gain (1/s)", exclusive_minimum=0)
+    lambda1: float = param(5.0, "feedback gain (1/s); lambda1 dt < 2", exclusive_minimum=0)
     lambda2: float = param(0.25, "path-parameter rate: w = 1 - exp(-lambda2 t) (1/s)",
-                           exclusive_minimum=0)
+                           exclusive_minimum=0, maximum=1e6)
     dt: float = param(0.02, "control period (s)", exclusive_minimum=0)
-    duration: float = param(20.0, "tracking phase (s)", exclusive_minimum=0)
-    regulation_time: float = param(10.0, "final regulation to s* (s)", minimum=0)
+    duration: float = param(20.0, "tracking phase (s)", exclusive_minimum=0,
+                            maximum=L.MAX_TIME_S)
+    regulation_time: float = param(10.0, "final regulation to s* (s)", exclusive_minimum=0,
+                                   maximum=L.MAX_TIME_S)
     regulation_gain: float = param(1.0, "feedback gain of the final regulation (1/s); below "
-                                   "lambda1 so that image noise shakes the settled camera less",
-                                   exclusive_minimum=0)
+                                   "lambda1 so that image noise shakes the settled camera less; "
+                                   "regulation_gain dt < 2", exclusive_minimum=0)
     tol_px: float = param(0.15, "stop regulating when max |s - s*|, averaged over 1 s, is "
-                          "below tol_px (px)", exclusive_minimum=0)
+                          "below tol_px (px)", exclusive_minimum=0, maximum=L.MAX_PX)
     desired_frames: int = param(25, "s* is the mean of this many images taken at F* (the goal "
-                                "of IBVS is no more accurate than its image)", minimum=1)
+                                "of IBVS is no more accurate than its image)", minimum=1,
+                                maximum=L.MAX_FRAMES)
     feedforward: bool = param(True, "add the planned feature velocity ds_p/dt")
     interaction: str = param("current", "interaction matrix: current (measured features, planned "
                              "depth) or planned", choices=("current", "planned"))
@@ -235,8 +251,12 @@ def _count(n: int, word: str) -> str:
 
 # --- the format (one description; validator, JSON Schema, docs and starter file use it) ------
 
-_VEC3 = Array((3,))
-_MATRIX = Array((3, 3))
+_LENGTH = Number(minimum=-L.MAX_LENGTH, maximum=L.MAX_LENGTH)
+_VEC3 = Array((3,), _LENGTH)  # a position (length)
+_ROTVEC3 = Array((3,), Number(minimum=-L.MAX_ROTVEC, maximum=L.MAX_ROTVEC))
+_MATRIX = Array((3, 3), Number(minimum=-2, maximum=2))  # a rotation matrix
+_K = Array((3, 3), Number(minimum=-L.MAX_INTRINSIC, maximum=L.MAX_INTRINSIC))
+_SIZE = Number(exclusive_minimum=0, maximum=L.MAX_LENGTH)
 _ROTVEC = "orientation as a rotation vector (rad): R = exp([rotvec]x)"
 _R = "orientation as a 3x3 rotation matrix (rows), orthonormal to 1e-6 with det +1"
 
@@ -247,7 +267,7 @@ def _default(name: str):
 
 _POSE = Object(
     {
-        "rotvec": Field(_VEC3, _ROTVEC + "; R maps camera axes to world axes",
+        "rotvec": Field(_ROTVEC3, _ROTVEC + "; R maps camera axes to world axes",
                         default_note="give rotvec or R"),
         "R": Field(_MATRIX, _R + "; columns are the camera axes in the world",
                    default_note="give rotvec or R"),
@@ -259,7 +279,7 @@ _POSE = Object(
 _SPHERE = Object(
     {
         "center": Field(_VEC3, "centre in the world frame (length)", required=True),
-        "radius": Field(Number(exclusive_minimum=0), "radius (length)", required=True),
+        "radius": Field(_SIZE, "radius (length)", required=True),
     },
     "a sphere",
 )
@@ -280,9 +300,9 @@ _POINT = Object(
 _BOX = Object(
     {
         "center": Field(_VEC3, "centre in the world frame (length)", required=True),
-        "size": Field(Array((3,), Number(exclusive_minimum=0)),
+        "size": Field(Array((3,), _SIZE),
                       "full side lengths along the box axes (length)", required=True),
-        "rotvec": Field(_VEC3, _ROTVEC + " of the box axes", default_note="axis-aligned"),
+        "rotvec": Field(_ROTVEC3, _ROTVEC + " of the box axes", default_note="axis-aligned"),
         "R": Field(_MATRIX, _R + "; columns are the box axes in the world",
                    default_note="axis-aligned"),
     },
@@ -292,23 +312,24 @@ _BOX = Object(
 
 SCENARIO_SPEC = Object(
     {
-        "name": Field(String(nonempty=True), "scenario name used in reports",
+        "name": Field(String(nonempty=True, one_line=True), "scenario name used in reports",
                       default_note="the file name without extension"),
         "description": Field(String(), "what the scene is and why it exists",
                              default=_default("description")),
-        "units": Field(String(nonempty=True), "length unit of every length in the file (a label)",
+        "units": Field(String(nonempty=True, one_line=True), "length unit of every length in the file (a label)",
                        default=_default("units")),
-        "seed": Field(Number(integer=True, minimum=0), "seed of the image-noise generator",
+        "seed": Field(Number(integer=True, minimum=0, maximum=2**63 - 1),
+                      "seed of the image-noise generator",
                       default=_default("seed")),
         "camera": Field(
             Object(
                 {
                     "image_size": Field(Array((2,), Number(integer=True, exclusive_minimum=0,
-                                                           maximum=100000)),
+                                                           maximum=L.MAX_PX)),
                                         "image width, height (px)", required=True),
-                    "K": Field(_MATRIX, "true intrinsics [[fx, s, cx], [0, fy, cy], [0, 0, 1]] "
+                    "K": Field(_K, "true intrinsics [[fx, s, cx], [0, fy, cy], [0, 0, 1]] "
                                "(px); used only to simulate the images", required=True),
-                    "K_estimated": Field(_MATRIX, "intrinsics vsplan believes (planning, "
+                    "K_estimated": Field(_K, "intrinsics vsplan believes (planning, "
                                          "estimation, control)", default_note="same as K"),
                     "noise": Field(object_from_dataclass(Noise), "image noise"),
                 },
@@ -344,8 +365,9 @@ SCENARIO_SPEC = Object(
         "target": Field(
             Object(
                 {
-                    "spheres": Field(ListOf(_TARGET_SPHERE), "target spheres", default=[]),
-                    "points": Field(ListOf(Either(_VEC3, _POINT)), "target points [x, y, z] in "
+                    "spheres": Field(ListOf(_TARGET_SPHERE, max_items=L.MAX_ENTITIES),
+                                     "target spheres", default=[]),
+                    "points": Field(ListOf(Either(_VEC3, _POINT), max_items=L.MAX_ENTITIES), "target points [x, y, z] in "
                                     "the world frame, or {position, color, size_px}", default=[]),
                 },
                 "the target: spheres and points (>= 3 spheres, or >= 1 sphere and >= 2 "
@@ -355,7 +377,8 @@ SCENARIO_SPEC = Object(
         ),
         "obstacles": Field(
             ListOf(Choice({"box": _BOX, "sphere": _SPHERE}, "an obstacle: {box: ...} or "
-                                                             "{sphere: ...}")),
+                                                             "{sphere: ...}"),
+                   max_items=L.MAX_OBSTACLES),
             "solid obstacles in the world frame", default=[],
         ),
         "planner": Field(object_from_dataclass(PlannerConfig), "path planner settings"),
@@ -375,8 +398,13 @@ def json_schema() -> dict:
 
 
 def reference_markdown() -> str:
-    """The table of every key, its type, default and meaning (Markdown, for docs/scenario.md)."""
-    return markdown_table(reference_rows(SCENARIO_SPEC))
+    """The table of every key, its type, default and meaning, then the limits with their
+    reasons (Markdown, for docs/scenario.md)."""
+    limits = ["| what | bound | why |", "| --- | --- | --- |"]
+    limits += [f"| {what} | {bound} | {why} |" for what, bound, why in L.LIMITS]
+    return (markdown_table(reference_rows(SCENARIO_SPEC)) + "\n### Limits\n\nChecked by "
+            "`vsplan validate` (exit 2, naming the key), so that a valid scenario gives a job "
+            "bounded in time and memory (vsplan.limits).\n\n" + "\n".join(limits) + "\n")
 
 
 # --- building the dataclasses from checked data ----------------------------------------------
@@ -503,6 +531,7 @@ def _check_parts(s: Scenario) -> None:
     if not s.control.dt < s.control.duration:
         raise FieldError("control.dt", f"must be less than control.duration = "
                          f"{_fmt(s.control.duration)}, got {_fmt(s.control.dt)}")
+    L.check_work(s)
 
 
 def _check_target(s: Scenario) -> None:
@@ -513,11 +542,13 @@ def _check_target(s: Scenario) -> None:
         raise FieldError("target", "needs at least one sphere or point (>= 3 spheres, or >= 1 "
                          "sphere and >= 2 points, or >= 4 points)")
     C, r = tgt.centers, tgt.radii
-    scale = 1e-9 * (1.0 + float(np.max(np.abs(C))))
+    # Coincidence tolerance relative to the pair's own coordinates, not the scene's largest
+    # (one far entity made every other pair "the same centre").
+    tol = 1e-9 * (1.0 + np.max(np.abs(C), axis=1))
     for j in range(len(C)):
         for i in range(j):
             d = float(np.linalg.norm(C[i] - C[j]))
-            if d <= scale:
+            if d <= max(tol[i], tol[j]):
                 raise FieldError(paths[j], f"same centre as {paths[i]}")
             if i < ns and j < ns and d < r[i] + r[j]:
                 raise FieldError(paths[j], f"intersects {paths[i]} (centre distance {_fmt(d)} < "
@@ -528,7 +559,7 @@ def _check_target(s: Scenario) -> None:
     for k, ob in enumerate(s.obstacles):
         for i, path in enumerate(paths):
             d = cons.obstacle_distance(C[i], ob)
-            if d < r[i] - scale:
+            if d < r[i] - tol[i]:
                 raise FieldError(path, (
                     f"intersects {s.obstacle_labels[k]} (its centre is {_fmt(d)} from the "
                     f"obstacle, less than its radius {_fmt(r[i])})" if i < ns else
@@ -695,7 +726,7 @@ def scenario_from_dict(data, source: str = "", images=None) -> Scenario:
     return scenario
 
 
-MAX_FILE_BYTES = 2**21  # 2 MiB: a scenario at the count limits is ~ 50 KB (docs/scenario.md)
+MAX_FILE_BYTES = 2**19  # 512 KiB; a scenario at the count limits is ~ 30 KB (docs/scenario.md)
 
 
 def read_source(path) -> bytes:

@@ -18,7 +18,9 @@ import json
 import math
 import numbers
 import re
+import sys
 import typing
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -72,8 +74,27 @@ class LineList(list):
         self.item_lines: list[int] = []
 
 
+MAX_YAML_DEPTH = 64  # nesting levels; a scenario needs 6 (docs/scenario.md, Limits)
+
+
 class _Loader(yaml.SafeLoader):
-    """SafeLoader that records line numbers and duplicate keys and reads 1e-3 as a float."""
+    """SafeLoader that records line numbers and duplicate keys, reads 1e-3 as a float, and
+    refuses nesting deeper than MAX_YAML_DEPTH (composing and constructing recurse once per
+    level). _FastLoader does the same on libyaml (5x faster); its syntax errors say less, so
+    a file it rejects is parsed again by _Loader for the message."""
+
+    _depth = 0
+
+    def compose_node(self, parent, index):
+        if self._depth >= MAX_YAML_DEPTH:
+            raise yaml.composer.ComposerError(
+                None, None, f"nesting deeper than {MAX_YAML_DEPTH} levels (a documented limit)",
+                self.peek_event().start_mark)
+        self._depth += 1
+        try:
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
 
 
 # YAML 1.1 (PyYAML) reads '1e-3' as a string (it wants '1.0e-3'); users write 1e-3.
@@ -84,10 +105,40 @@ _Loader.add_implicit_resolver(
 )
 
 
+@contextmanager
+def _level(loader: _Loader, node):
+    if loader._depth >= MAX_YAML_DEPTH:
+        raise yaml.constructor.ConstructorError(
+            None, None, f"nesting deeper than {MAX_YAML_DEPTH} levels (a documented limit)",
+            node.start_mark)
+    loader._depth += 1
+    try:
+        yield
+    finally:
+        loader._depth -= 1
+
+
 def _construct_mapping(loader: _Loader, node: yaml.MappingNode) -> LineDict:
+    with _level(loader, node):
+        return _mapping(loader, node)
+
+
+def _construct_sequence(loader: _Loader, node: yaml.SequenceNode) -> LineList:
+    with _level(loader, node):
+        out = LineList(loader.construct_object(child, deep=True) for child in node.value)
+    out.line = node.start_mark.line + 1
+    out.item_lines = [child.start_mark.line + 1 for child in node.value]
+    return out
+
+
+def _mapping(loader: _Loader, node: yaml.MappingNode) -> LineDict:
+    # Keys given in this mapping, as opposed to those a merge key (<<: *anchor) brings in:
+    # an explicit key overrides a merged one (YAML merge semantics); only two explicit ones clash.
+    explicit = {id(k) for k, _ in node.value if k.tag != "tag:yaml.org,2002:merge"}
     loader.flatten_mapping(node)
     out = LineDict()
     out.line = node.start_mark.line + 1
+    given: set = set()
     for key_node, value_node in node.value:
         key = loader.construct_object(key_node, deep=True)
         line = key_node.start_mark.line + 1
@@ -97,27 +148,36 @@ def _construct_mapping(loader: _Loader, node: yaml.MappingNode) -> LineDict:
             raise yaml.constructor.ConstructorError(
                 None, None, "a mapping key must be a plain value", key_node.start_mark
             ) from None
-        if key in out:
+        if id(key_node) not in explicit:
+            out.key_lines.setdefault(key, line)
+        elif key in given:
             out.dupes.append((key, line, out.key_lines[key]))
         else:
+            given.add(key)
             out.key_lines[key] = line
         out[key] = loader.construct_object(value_node, deep=True)
     return out
 
 
-def _construct_sequence(loader: _Loader, node: yaml.SequenceNode) -> LineList:
-    out = LineList(loader.construct_object(child, deep=True) for child in node.value)
-    out.line = node.start_mark.line + 1
-    out.item_lines = [child.start_mark.line + 1 for child in node.value]
-    return out
-
-
 _Loader.add_constructor("tag:yaml.org,2002:map", _construct_mapping)
 _Loader.add_constructor("tag:yaml.org,2002:seq", _construct_sequence)
+_FastLoader = None
+if getattr(yaml, "__with_libyaml__", False):
+    class _FastLoader(yaml.CSafeLoader):
+        """_Loader's resolver and constructors on libyaml's parser (which caps nesting itself)."""
+
+        _depth = 0
+        yaml_implicit_resolvers = _Loader.yaml_implicit_resolvers
+        yaml_constructors = _Loader.yaml_constructors
 
 
 def load_yaml(text: str):
     """Parse YAML text into LineDict/LineList/scalars; FieldError with the line on bad syntax."""
+    if _FastLoader is not None:
+        try:
+            return yaml.load(text, Loader=_FastLoader)  # noqa: S506 (a SafeLoader)
+        except (yaml.YAMLError, RecursionError, ValueError):
+            pass  # parsed again below, for the message
     try:
         return yaml.load(text, Loader=_Loader)  # noqa: S506 (_Loader is a SafeLoader)
     except yaml.MarkedYAMLError as exc:
@@ -127,15 +187,24 @@ def load_yaml(text: str):
         raise FieldError("", f"invalid YAML: {problem}", line, column) from None
     except yaml.YAMLError as exc:  # e.g. a reader error on non-printable characters
         raise FieldError("", f"invalid YAML: {str(exc).splitlines()[0]}") from None
+    except RecursionError:  # nested !!set / !!omap, which bypass the constructors above
+        raise FieldError("", f"invalid YAML: nesting deeper than {MAX_YAML_DEPTH} levels") from None
+    except ValueError:  # int() refuses more than sys.get_int_max_str_digits() digits
+        raise FieldError("", f"invalid YAML: an integer with more than "
+                         f"{sys.get_int_max_str_digits()} digits") from None
 
 
 # --- formatting helpers ------------------------------------------------------------------------
 
 def join(path: str, key) -> str:
-    """Child path: join('a', 'b') = 'a.b', join('a', 3) = 'a[3]'."""
+    """Child path: join('a', 'b') = 'a.b', join('a', 3) = 'a[3]'; a key longer than 40
+    characters or with a line break is shown quoted and cut (error messages are one line)."""
     if isinstance(key, int):
         return f"{path}[{key}]"
-    return f"{path}.{key}" if path else str(key)
+    key = str(key)
+    if len(key) > 40 or not key.isprintable():
+        key = show(key)
+    return f"{path}.{key}" if path else key
 
 
 def show(value) -> str:
@@ -145,7 +214,12 @@ def show(value) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, numbers.Integral):
-        return str(int(value))
+        v = int(value)
+        if abs(v) < 10**15:
+            return str(v)
+        exponent = math.log10(abs(v))  # exact enough for any size; str() of a 5000-digit int fails
+        mantissa = 10 ** (exponent - math.floor(exponent))
+        return f"{'-' if v < 0 else ''}{mantissa:.6g}e+{math.floor(exponent):02d}"
     if isinstance(value, numbers.Real):
         v = float(value)
         if math.isnan(v):
@@ -189,7 +263,7 @@ def got(value) -> str:
 
 def suggest(word, choices) -> str:
     """' (did you mean 'x'?)' for the closest choice (difflib), or ''."""
-    if not isinstance(word, str):
+    if not isinstance(word, str) or len(word) > 100:
         return ""
     lower = {c.lower(): c for c in choices}
     if word.lower() in lower:
@@ -257,7 +331,8 @@ class Number:
         try:
             v = float(value)
         except OverflowError:
-            v = math.inf
+            raise FieldError(path, f"must be finite (|x| < 1.8e308), got {show(value)}",
+                             line) from None
         if not math.isfinite(v):
             raise FieldError(path, f"must be finite, got {show(v)}", line)
         if self.integer:
@@ -289,6 +364,7 @@ class String:
 
     choices: tuple[str, ...] = ()
     nonempty: bool = False
+    one_line: bool = False  # no line break (names in one-line messages)
 
     def describe(self) -> str:
         if self.choices:
@@ -302,10 +378,12 @@ class String:
         if self.choices and value not in self.choices:
             allowed = ", ".join(repr(c) for c in self.choices)
             raise FieldError(
-                path, f"must be one of {allowed}, got {value!r}{suggest(value, self.choices)}", line
-            )
+                path, f"must be one of {allowed}, got {show(value)}{suggest(value, self.choices)}",
+                line)
         if self.nonempty and not value.strip():
             raise FieldError(path, "must not be empty", line)
+        if self.one_line and any(c in value for c in "\n\r\v\f\x85\u2028\u2029"):
+            raise FieldError(path, f"must be one line (no line break), got {show(value)}", line)
         return value
 
     def json(self) -> dict:
@@ -314,6 +392,8 @@ class String:
             out["enum"] = list(self.choices)
         if self.nonempty:
             out["minLength"] = 1
+        if self.one_line:
+            out["pattern"] = "^[^\\n\\r\\v\\f\\x85\\u2028\\u2029]*$"
         return out
 
 
@@ -384,9 +464,10 @@ class ListOf:
 
     item: Any
     min_items: int = 0
+    max_items: int | None = None
 
     def describe(self) -> str:
-        return "list"
+        return "list" + (f" (at most {self.max_items})" if self.max_items is not None else "")
 
     def check(self, value, path: str, line, ctx: Ctx):
         if not isinstance(value, (list, tuple)):
@@ -394,6 +475,9 @@ class ListOf:
             raise FieldError(path, f"must be a list, got {got(value)}{hint}", line)
         if len(value) < self.min_items:
             raise FieldError(path, f"must have at least {self.min_items} item(s), got {len(value)}", line)
+        if self.max_items is not None and len(value) > self.max_items:
+            raise FieldError(path, f"must have at most {self.max_items} items (a documented "
+                             f"limit), got {len(value)}", line)
         out = []
         for i, item in enumerate(value):
             sub, sub_line = join(path, i), _line_of(value, i, line)
@@ -405,6 +489,8 @@ class ListOf:
         out = {"type": "array", "items": self.item.json()}
         if self.min_items:
             out["minItems"] = self.min_items
+        if self.max_items is not None:
+            out["maxItems"] = self.max_items
         return out
 
 

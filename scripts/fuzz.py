@@ -1,0 +1,116 @@
+"""Run the whole fuzz corpus (tests/fuzz_corpus.py) through `vsplan solve`, one subprocess per case.
+
+Usage: python scripts/fuzz.py [--cases 320] [--seed 20] [--time-limit 20] [--jobs 1] [--keep DIR]
+
+Each case runs as `vsplan solve FILE -o OUT --no-figures --time-limit T` under a memory cap
+(RLIMIT_AS, --memory-gib) and a wall-clock bound (T + 60 s). Prints the counts by outcome
+(exit code, and the result.json status for exit 1), the slowest cases, the peak memory
+(the child's own maximum RSS), and every case that broke the contract: an exit code other
+than 0/1/2, "internal error" or a traceback, an exit 2 that is not one line, a hang.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+
+from fuzz_corpus import corpus  # noqa: E402
+
+
+def run_case(case, work: Path, time_limit: float, memory: int) -> dict:
+    """Solve one case in a subprocess; its outcome, time, peak RSS and any contract breach."""
+    path = work / f"{case.name}.yaml"
+    path.write_text(case.text, encoding="utf-8", errors="surrogateescape")
+    out = work / f"{case.name}.out"
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
+
+    def cap():
+        resource.setrlimit(resource.RLIMIT_AS, (memory, memory))
+
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-m", "vsplan", "solve", str(path), "-o", str(out),
+                             "--no-figures", "--time-limit", str(time_limit)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env,
+                            preexec_fn=cap)
+    watchdog = threading.Timer(time_limit + 60, proc.kill)  # a hang is killed and reported
+    watchdog.start()
+    err = proc.stderr.read()
+    _, status, usage = os.wait4(proc.pid, 0)  # the child's own peak RSS
+    watchdog.cancel()
+    elapsed = time.perf_counter() - t0
+    code = proc.returncode = os.waitstatus_to_exitcode(status)
+    hung = code == -9 and elapsed >= time_limit + 60
+    status = ""
+    if code == 1 and (out / "result.json").is_file():
+        status = json.loads((out / "result.json").read_text())["status"]
+    problems = []
+    if hung:
+        problems.append("hang")
+    if code not in (0, 1, 2):
+        problems.append(f"exit {code}")
+    if "internal error" in err or "Traceback" in err:
+        problems.append("internal error")
+    if code == 2 and len(err.splitlines()) != 1:
+        problems.append(f"exit 2 with {len(err.splitlines())} lines")
+    return {"name": case.name, "code": code, "status": status, "seconds": elapsed,
+            "rss_mib": usage.ru_maxrss / 1024,
+            "problems": problems, "stderr": err.strip().splitlines()[-1:] if err else []}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", type=int, default=320)
+    ap.add_argument("--seed", type=int, default=20)
+    ap.add_argument("--time-limit", type=float, default=20.0)
+    ap.add_argument("--memory-gib", type=float, default=3.0)
+    ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--keep", metavar="DIR", help="keep the files and outputs in DIR")
+    args = ap.parse_args()
+    cases = corpus(args.cases, args.seed)
+    work = Path(args.keep or tempfile.mkdtemp(prefix="vsplan-fuzz-"))
+    work.mkdir(parents=True, exist_ok=True)
+    memory = int(args.memory_gib * 2**30)
+    t0 = time.perf_counter()
+    rows = []
+    with ThreadPoolExecutor(args.jobs) as pool:
+        futures = [pool.submit(run_case, c, work, args.time_limit, memory) for c in cases]
+        for i, fut in enumerate(futures):
+            rows.append(fut.result())
+            r = rows[-1]
+            print(f"[{i + 1}/{len(cases)}] {r['name']}: exit {r['code']} {r['status']} "
+                  f"{r['seconds']:.1f} s {r['rss_mib']:.0f} MiB {' '.join(r['problems'])}",
+                  flush=True)
+    counts = collections.Counter((r["code"], r["status"]) for r in rows)
+    print(f"\n{len(rows)} cases in {time.perf_counter() - t0:.0f} s (load average "
+          f"{os.getloadavg()[0]:.1f}); time limit {args.time_limit:g} s, memory cap "
+          f"{args.memory_gib:g} GiB")
+    print("outcome                      cases")
+    for (code, status), n in sorted(counts.items(), key=lambda kv: (kv[0][0], kv[0][1])):
+        label = f"exit {code}" + (f" ({status})" if status else "")
+        print(f"  {label:<27}{n:5d}")
+    for r in sorted(rows, key=lambda r: -r["seconds"])[:3]:
+        print(f"slow: {r['name']} {r['seconds']:.1f} s (exit {r['code']} {r['status']})")
+    top = max(rows, key=lambda r: r["rss_mib"])
+    print(f"peak memory: {top['rss_mib']:.0f} MiB RSS ({top['name']}, exit {top['code']})")
+    bad = [r for r in rows if r["problems"]]
+    for r in bad:
+        print(f"BROKEN {r['name']}: {', '.join(r['problems'])}: {r['stderr']}")
+    print(f"{len(bad)} cases broke the contract")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
