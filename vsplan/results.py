@@ -2,10 +2,11 @@
 
 ``Result`` gathers what the stages returned (``Estimate``, ``Plan``, the tracking and baseline
 ``Execution``), the status and its reason, and timings; ``Result.to_dict()`` is the content of
-``result.json``. Every file is written to a temporary file in the same directory and moved in
-place with ``os.replace`` (``scenario.write_text_atomic``), and ``result.json`` last: when it
-exists, the CSV files it lists are complete and belong to it. Output files of an earlier run
-that this run did not produce are removed, so a directory never mixes two runs.
+``result.json``. The files of a run are written in a staging directory inside OUT and moved
+in together with signals held back (``open_stage``, ``write_stage``, ``commit_stage``), and
+``result.json`` last: when it exists, the CSV files it lists are complete and belong to it.
+Output files of an earlier run that this run did not produce are removed, so OUT holds one
+run, never a mix, whether the job ends, fails or is interrupted.
 
 Files: ``result.json`` (NaN written as null; carries the scenario), ``plan.csv`` (planned pose
 in F°), ``tracking.csv`` / ``baseline.csv`` (true pose in the world, twist in the camera frame,
@@ -193,13 +194,16 @@ def write_result(result: Result, out_dir) -> Result:
 
 
 def open_stage(out_dir) -> Path:
-    """Make OUT (and parents) and a fresh staging directory in it: OUT/.vsplan-*.tmp/.
+    """Make OUT (and parents) and a fresh staging directory in it: OUT/.vsplan-*.tmp/ (those
+    a killed run left are removed: a run owns its OUT).
 
     Called before any work, so an unwritable OUT is found at once (OSError)."""
     from .stopping import register_scratch
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    for stale in (*out.glob(".vsplan-*.tmp"), *out.glob(".figures-*.tmp")):
+        shutil.rmtree(stale, ignore_errors=True)  # left by a killed run (SIGKILL, power loss)
     stage = Path(tempfile.mkdtemp(prefix=".vsplan-", suffix=".tmp", dir=out))
     register_scratch(stage)
     return stage
