@@ -185,6 +185,12 @@ def _cmd_render(args) -> int:
     if not s.has_truth:
         _error(f"{args.file}: poses: required to render the images")
         return EXIT_INPUT
+    from .limits import MAX_RENDER_PIXELS
+
+    if s.camera.width * s.camera.height * args.supersample**2 > MAX_RENDER_PIXELS:
+        _error(f"{args.file}: camera.image_size: {s.camera.width}x{s.camera.height} x "
+               f"{args.supersample}^2 rays is more than {MAX_RENDER_PIXELS} (a documented limit)")
+        return EXIT_INPUT
     for name, v in (("--supersample", args.supersample), ("--blur", args.blur),
                     ("--noise", args.noise), ("--seed", args.seed)):
         if v is not None and v < (1 if name == "--supersample" else 0):
@@ -223,6 +229,7 @@ def _job(args, stop_after: str) -> int:
     try:
         result = solve(loaded, out, seed=args.seed, progress=print, stop_after=stop_after,
                        figures=figures, animate=stop_after == "baseline" and args.animate,
+                       report=stop_after == "baseline" and not args.no_report,
                        time_limit=args.time_limit)
     except OSError as exc:
         _error(f"vsplan {args.command}: cannot write the results to {out}: {exc}")
@@ -281,6 +288,22 @@ def _cmd_plot(args) -> int:
         _error(f"vsplan plot: cannot write the figures to {Path(args.out) / 'figures'}: {exc}")
         return EXIT_FAILED
     print(f"{Path(args.out) / 'figures'}/: {', '.join(p.name for p in paths)}")
+    return EXIT_OK
+
+
+def _cmd_report(args) -> int:
+    from .plots import OutputsError
+    from .report import ReportError, write_report
+
+    try:
+        path = write_report(args.out)
+    except OutputsError as exc:
+        _error(f"vsplan report: {exc}")
+        return EXIT_INPUT
+    except (ReportError, OSError) as exc:
+        _error(f"vsplan report: cannot write {Path(args.out) / 'report.html'}: {exc}")
+        return EXIT_FAILED
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
     return EXIT_OK
 
 
@@ -461,7 +484,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Validate the scenario, estimate F* in F° from the simulated images, plan "
         "the camera path, follow it with closed-loop IBVS (true K, noise), run plain IBVS as "
         "the baseline, and write OUT/result.json, plan.csv, tracking.csv and baseline.csv "
-        "(each atomically) and the figures in OUT/figures/. One progress line per stage, then "
+        "(each atomically), the figures in OUT/figures/ and the interactive OUT/report.html. "
+        "One progress line per stage, then "
         "a summary table.",
         epilog="Exit codes: 0 success, 1 the job failed (estimation, infeasible plan, solver "
         "or tracking failure; the reason is printed and recorded in result.json), 2 invalid "
@@ -472,6 +496,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="output directory (default: ./out/<scenario name>)")
     _add_job_options(p)
     _add_figure_options(p, solve=True)
+    p.add_argument("--no-report", action="store_true",
+                   help="write no OUT/report.html (an earlier one in OUT is removed)")
     p.set_defaults(run=_cmd_solve)
 
     # vsplan render
@@ -487,7 +513,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("file", metavar="FILE", help="scenario YAML file (with poses)")
     p.add_argument("-o", "--output", metavar="DIR", required=True, help="output directory")
-    p.add_argument("--seed", type=int, default=None, help="seed (default: the scenario's)")
+    p.add_argument("--seed", type=_seed_arg, default=None, help="seed (default: the scenario's)")
     p.add_argument("--supersample", type=int, default=4, metavar="S",
                    help="S x S rays per pixel (default 4)")
     p.add_argument("--blur", type=float, default=0.0, metavar="PX",
@@ -510,6 +536,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("out", metavar="OUT", help="output directory of 'vsplan solve'")
     _add_figure_options(p, solve=False)
     p.set_defaults(run=_cmd_plot)
+
+    # vsplan report
+    p = sub.add_parser(
+        "report", help="write the interactive OUT/report.html from the saved outputs",
+        description="Write OUT/report.html from OUT/result.json, plan.csv, tracking.csv and "
+        "baseline.csv alone: one offline HTML file (plotly.js embedded, no network request) "
+        "with the 3-D scene to turn around, a time slider moving the camera along the "
+        "executed path with its image, the margins along w and t, and the summary. Needs "
+        "plotly: pip install 'vsplan[report]'.",
+        epilog="Exit codes: 0 written, 1 cannot write (or plotly missing), 2 OUT lacks the "
+        "saved outputs.",
+    )
+    p.add_argument("out", metavar="OUT", help="output directory of 'vsplan solve'")
+    p.set_defaults(run=_cmd_report)
 
     # vsplan plan
     p = sub.add_parser(

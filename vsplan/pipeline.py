@@ -155,7 +155,7 @@ def _run_line(run) -> str:
 
 def solve(scenario, out_dir=None, seed: int | None = None,
           progress: Callable[[str], None] | None = print, *, stop_after: str = "baseline",
-          figures: str | None = None, animate: bool = False,
+          figures: str | None = None, animate: bool = False, report: bool = False,
           time_limit: float | None = None) -> Result:
     """Run the whole job on a scenario (path, Scenario, or validate()'s pair); write OUT if
     out_dir is given.
@@ -164,7 +164,8 @@ def solve(scenario, out_dir=None, seed: int | None = None,
     silence). stop_after: 'plan' runs estimation and planning only (`vsplan plan`).
     figures: None, or png | pdf | svg to draw OUT/figures/ from the written files
     (vsplan.plots.write_figures; animate adds the GIFs); figures of an earlier run in OUT are
-    removed either way. A plotting error is printed, never changes the result.
+    removed either way. report: also write OUT/report.html (vsplan.report; an earlier one is
+    removed either way). A plotting error is printed, never changes the result.
     time_limit: seconds (wall clock, main thread) for estimation, planning and tracking; when
     they run out the job ends with status 'timeout' and what was done so far.
     OUT is made and checked writable before any work; the outputs are staged and moved in
@@ -230,6 +231,12 @@ def solve(scenario, out_dir=None, seed: int | None = None,
                 # a plotting error is printed and kept in result.errors (result.json is written)
                 stage("figures", lambda: write_figures(staged, figures, animate),
                       lambda paths: f"{Path(out_dir) / 'figures'}/: {len(paths)} files")
+            if report:
+                from .report import REPORT_NAME, write_report
+
+                stage("report", lambda: write_report(staged),
+                      lambda path: f"{Path(out_dir) / REPORT_NAME} "
+                      f"({path.stat().st_size / 1e6:.1f} MB)")
             commit_stage(staged, out_dir)
             timings["write_s"] = time.perf_counter() - t0
             say(f"{'write':<9}{timings['write_s']:8.2f} s  {Path(out_dir)}/: "
