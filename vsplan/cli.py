@@ -187,9 +187,9 @@ def _cmd_render(args) -> int:
         return EXIT_INPUT
     from .limits import MAX_RENDER_PIXELS
 
-    if s.camera.width * s.camera.height * args.supersample**2 > MAX_RENDER_PIXELS:
-        _error(f"{args.file}: camera.image_size: {s.camera.width}x{s.camera.height} x "
-               f"{args.supersample}^2 rays is more than {MAX_RENDER_PIXELS} (a documented limit)")
+    if s.camera.width * s.camera.height > MAX_RENDER_PIXELS:
+        _error(f"{args.file}: camera.image_size: {s.camera.width}x{s.camera.height} is more "
+               f"than {MAX_RENDER_PIXELS} pixels (a documented limit)")
         return EXIT_INPUT
     for name, v in (("--supersample", args.supersample), ("--blur", args.blur),
                     ("--noise", args.noise), ("--seed", args.seed)):
