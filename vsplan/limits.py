@@ -83,7 +83,8 @@ LIMITS = (
      "error e <- (1 - gain dt) e no longer shrinks from 2 on (it oscillates from 1 on)"),
     ("control.duration, regulation_time, planner.max_cpu_time", f"<= {MAX_TIME_S:g} s",
      "finite steps and time"),
-    ("control.desired_frames", f"<= {MAX_FRAMES}", "each frame is one simulated image"),
+    ("control.desired_frames, max_desired_frames", f"<= {MAX_FRAMES}", "each frame is one "
+     "simulated image"),
     ("file size, YAML nesting", "512 KiB, 64 levels", "read once, parsed without deep recursion"),
 )
 
