@@ -54,7 +54,7 @@ def _assert_intact_or_complete(out: Path, before: dict) -> str:
     return "complete"
 
 
-def _signal_during(scene: Path, out: Path, after_line: str, delay_s: float, signum: int):
+def _signal_during(scene: Path, after_line: str, *, out: Path, delay_s: float, signum: int):
     """Start `vsplan solve`, wait for the progress line starting with after_line, wait
     delay_s, send signum; return (exit code, stop time s, stderr)."""
     proc = subprocess.Popen([sys.executable, "-m", "vsplan", "solve", str(scene), "-o", str(out)],
@@ -72,24 +72,26 @@ def _signal_during(scene: Path, out: Path, after_line: str, delay_s: float, sign
     return proc.returncode, time.perf_counter() - t0, err
 
 
-@pytest.mark.parametrize("signum, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_signal_during_planning_leaves_out_intact(tmp_path, signum, code):
+# (scene, progress line after which the signal is sent, delay s): planning starts after the
+# estimate line; the figures (~10 s) after the baseline line.
+WHEN = {"planning": (COURSE, "estimate", 0.3), "figures": (THREE, "baseline", 0.5)}
+
+
+@pytest.mark.parametrize("during, signum", [("planning", signal.SIGINT),
+                                            ("planning", signal.SIGTERM),
+                                            ("figures", signal.SIGTERM),
+                                            ("figures", signal.SIGINT)])
+def test_signal_leaves_out_intact(tmp_path, during, signum):
     out = _earlier_out(tmp_path)
     before = _snapshot(out)
-    rc, stop_s, err = _signal_during(COURSE, out, "estimate", 0.3, signum)
-    print(f"{signal.Signals(signum).name} during planning: stopped in {stop_s:.3f} s")
-    assert rc == code, err
-    assert "interrupted" in err and "Traceback" not in err
+    rc, stop_s, err = _signal_during(*WHEN[during][:2], out=out, delay_s=WHEN[during][2],
+                                     signum=signum)
+    print(f"{signal.Signals(signum).name} during {during}: stopped in {stop_s:.3f} s")
+    code = 128 + signum
+    assert "Traceback" not in err
     assert stop_s < 10.0
-    assert _assert_intact_or_complete(out, before) == "intact"
-
-
-@pytest.mark.parametrize("signum, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
-def test_signal_during_figures_leaves_out_intact(tmp_path, signum, code):
-    out = _earlier_out(tmp_path)
-    before = _snapshot(out)
-    rc, stop_s, err = _signal_during(THREE, out, "baseline", 0.5, signum)
-    print(f"{signal.Signals(signum).name} during the figures: stopped in {stop_s:.3f} s")
+    if during == "planning":
+        assert rc == code and "interrupted" in err, err
     assert rc in (code, 0), err  # 0: the job was already done (then OUT must be complete)
     state = _assert_intact_or_complete(out, before)
     assert state == ("intact" if rc == code else "complete")

@@ -173,25 +173,29 @@ if getattr(yaml, "__with_libyaml__", False):
 
 def load_yaml(text: str):
     """Parse YAML text into LineDict/LineList/scalars; FieldError with the line on bad syntax."""
-    if _FastLoader is not None:
+    for loader in (_FastLoader, _Loader) if _FastLoader is not None else (_Loader,):
+        last = loader is _Loader
         try:
-            return yaml.load(text, Loader=_FastLoader)  # noqa: S506 (a SafeLoader)
-        except (yaml.YAMLError, RecursionError, ValueError):
-            pass  # parsed again below, for the message
-    try:
-        return yaml.load(text, Loader=_Loader)  # noqa: S506 (_Loader is a SafeLoader)
-    except yaml.MarkedYAMLError as exc:
-        mark = exc.problem_mark or exc.context_mark
-        problem = " ".join(p for p in (exc.context, exc.problem) if p) or "invalid YAML"
-        line, column = (mark.line + 1, mark.column + 1) if mark else (None, None)
-        raise FieldError("", f"invalid YAML: {problem}", line, column) from None
-    except yaml.YAMLError as exc:  # e.g. a reader error on non-printable characters
-        raise FieldError("", f"invalid YAML: {str(exc).splitlines()[0]}") from None
-    except RecursionError:  # nested !!set / !!omap, which bypass the constructors above
-        raise FieldError("", f"invalid YAML: nesting deeper than {MAX_YAML_DEPTH} levels") from None
-    except ValueError:  # int() refuses more than sys.get_int_max_str_digits() digits
-        raise FieldError("", f"invalid YAML: an integer with more than "
-                         f"{sys.get_int_max_str_digits()} digits") from None
+            return yaml.load(text, Loader=loader)  # noqa: S506 (a SafeLoader)
+        except yaml.MarkedYAMLError as exc:
+            if not last and "nesting" not in str(exc.problem):
+                continue  # libyaml's syntax messages say less: parsed again for the message
+            mark = exc.problem_mark or exc.context_mark
+            problem = " ".join(p for p in (exc.context, exc.problem) if p) or "invalid YAML"
+            if "nesting" in str(exc.problem):  # libyaml's own cap (1000) or ours
+                problem = f"nesting deeper than {MAX_YAML_DEPTH} levels (a documented limit)"
+            line, column = (mark.line + 1, mark.column + 1) if mark else (None, None)
+            raise FieldError("", f"invalid YAML: {problem}", line, column) from None
+        except yaml.YAMLError as exc:  # e.g. a reader error on non-printable characters
+            if not last:
+                continue
+            raise FieldError("", f"invalid YAML: {str(exc).splitlines()[0]}") from None
+        except RecursionError:  # nested !!set / !!omap, which bypass the constructors above
+            raise FieldError("", f"invalid YAML: nesting deeper than {MAX_YAML_DEPTH} "
+                             "levels") from None
+        except ValueError:  # int() refuses more than sys.get_int_max_str_digits() digits
+            raise FieldError("", f"invalid YAML: an integer with more than "
+                             f"{sys.get_int_max_str_digits()} digits") from None
 
 
 # --- formatting helpers ------------------------------------------------------------------------
