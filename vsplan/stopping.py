@@ -1,15 +1,14 @@
-"""Stopping a job cleanly: Ctrl-C, SIGTERM and a wall-clock time limit (docs/design.md).
+"""Stopping a job cleanly: Ctrl-C, SIGTERM and a wall-clock time limit (docs/design.md §5).
 
 ``stop_guard()`` turns SIGINT and SIGTERM into ``Interrupted``, and ``time_limit(s)`` the end
 of a wall-clock limit (a SIGALRM timer) into ``TimeLimitReached``; both are ``JobStopped``,
-BaseExceptions, so no ``except Exception`` of a stage swallows them. CasADi polls Python's signal handlers during
-IPOPT and sqpmethod iterations, stops the solver at the next iteration (milliseconds) and
-returns it as failed, so the raised exception is lost; code that calls a solver calls
-``reraise()`` after it, which raises the recorded stop again. ``deferred()`` holds the signals
-back (they are delivered at its end) around a commit that must not be cut in two.
+BaseExceptions, so no ``except Exception`` of a stage swallows them. CasADi polls Python's
+signal handlers once per IPOPT iteration, ends the solve there and returns it as
+failed, dropping the exception: code that calls a solver calls ``reraise()`` after it.
+``deferred()`` holds the signals back around a commit that must not be cut in two.
 
-Signal handlers belong to the process, so both work in the main thread only, and the record
-of the stop is module state; the CLI opens them. Without them nothing changes.
+Signal handlers belong to the process: both work in the main thread only, and the stop they
+record is module state. The CLI opens them; without them nothing changes.
 """
 
 from __future__ import annotations
