@@ -158,9 +158,17 @@ def _cmd_estimate(args) -> int:
     from .estimation import estimate_relative_pose
     from .scenario import load_scenario
 
+    from .stopping import TimeLimitReached, time_limit
+
     s = load_scenario(args.file)
-    est = estimate_relative_pose(s, args.seed, method=args.method, measurement=args.measurement,
-                                 accept_px=args.accept_px, intrinsics=args.intrinsics)
+    try:
+        with time_limit(args.time_limit):
+            est = estimate_relative_pose(s, args.seed, method=args.method,
+                                         measurement=args.measurement, accept_px=args.accept_px,
+                                         intrinsics=args.intrinsics)
+    except TimeLimitReached as exc:
+        _error(f"vsplan estimate: timeout: {exc}")
+        return EXIT_FAILED
     if args.json:
         print(json.dumps(est.to_dict(), indent=2))
     else:
@@ -312,9 +320,9 @@ def _add_job_options(p) -> None:
                    help="noise seed (default: the scenario's)")
     p.add_argument("--time-limit", type=_number_arg(0.0, inclusive=False),
                    default=DEFAULT_TIME_LIMIT_S, metavar="S",
-                   help="wall-clock limit of estimation, planning and tracking in seconds "
+                   help="wall-clock limit in seconds of the estimation, planning and tracking "
                    f"(default {DEFAULT_TIME_LIMIT_S:g}); when it runs out the job ends with "
-                   "status timeout, its result.json, and exit 1")
+                   "status timeout (recorded in result.json) and exit 1")
 
 
 def _add_figure_options(p, solve: bool) -> None:
@@ -471,8 +479,7 @@ def build_parser() -> argparse.ArgumentParser:
         "iteration limit), 2 invalid input.",
     )
     p.add_argument("file", metavar="FILE", help="scenario YAML file")
-    p.add_argument("--seed", type=_seed_arg, default=None,
-                   help="noise seed (default: the scenario's)")
+    _add_job_options(p)
     p.add_argument("--method", choices=("se3", "rotvec", "rotvec_printed"), default=None,
                    help="pose update (default: the scenario's estimation.method)")
     p.add_argument("--measurement", choices=("analytic", "rendered"), default=None,
