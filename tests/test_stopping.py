@@ -111,3 +111,18 @@ def test_time_limit_ends_with_status_timeout(tmp_path):
     assert _assert_intact_or_complete(out, {}) == "complete"
     assert not (out / "figures" / "scene.png").exists() and not (out / "plan.csv").exists()
     assert elapsed < 30.0
+
+
+def test_deferred_holds_a_signal_until_the_commit_ends():
+    from vsplan import stopping
+
+    done = []
+    with stopping.stop_guard():
+        with pytest.raises(stopping.Interrupted) as info:
+            with stopping.deferred():
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.05)  # the handler runs here, and must not raise
+                done.append("committed")
+        assert info.value.exit_code == 130
+        assert done == ["committed"]
+    stopping.reraise()  # the guard forgot the stop on exit: nothing is raised

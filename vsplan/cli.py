@@ -663,7 +663,9 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INPUT
     except (KeyboardInterrupt, Interrupted) as exc:
         what = exc if isinstance(exc, Interrupted) else "interrupted"
-        _error(f"vsplan {args.command}: {what}; the outputs of an earlier run are unchanged")
+        note = ("; the outputs in OUT are whole (the earlier run's, or this one's)"
+                if args.command in ("solve", "plan", "plot") else "")
+        _error(f"vsplan {args.command}: {what}{note}")
         return getattr(exc, "exit_code", 130)
     except BrokenPipeError:
         _detach_stdout()

@@ -58,10 +58,12 @@ def _on_signal(signum, frame):
         _pending[:] = [Interrupted(signum)]  # an interrupt overrides a time limit
     elif not _pending:
         _pending.append(TimeLimitReached(_limit[0]))
-    raise _pending[0]
+    if not _deferring[0]:
+        raise _pending[0]
 
 
 _limit = [0.0]  # the armed time limit (s), for the message
+_deferring = [0]  # depth of deferred() blocks: a stop is recorded there, raised at their end
 
 
 def _check_main_thread(what: str) -> None:
@@ -101,18 +103,25 @@ def stop_guard(grace_s: float = HARD_STOP_S):
     done = threading.Event()
 
     def watchdog():
+        # This thread must never take the signals itself (the main thread holds them back
+        # inside deferred(); the kernel may hand a process signal to any thread that does not).
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM, signal.SIGALRM})
         while True:
             data = rsock.recv(64)
             if done.is_set() or not data:
                 return
             sigs = [b for b in data if b in SIGNAL_EXIT]
-            if not sigs or done.wait(grace_s):
-                continue  # SIGALRM, or the main thread stopped in time
+            if not sigs:
+                continue  # SIGALRM
+            while not done.wait(grace_s) and _deferring[0]:
+                pass  # a commit is under way: it ends by itself, then the stop is raised
+            if done.is_set():
+                continue  # the main thread stopped in time
             for path in list(_scratch):
                 shutil.rmtree(path, ignore_errors=True)
             name = signal.Signals(sigs[-1]).name
             os.write(2, f"vsplan: interrupted by {name}; stopped hard after {grace_s:g} s in "
-                     "a solver call; the outputs of an earlier run are unchanged\n".encode())
+                     "a solver call; the outputs in OUT are as they were\n".encode())
             os._exit(SIGNAL_EXIT[sigs[-1]])
 
     thread = threading.Thread(target=watchdog, name="vsplan-stop-watchdog", daemon=True)
@@ -157,13 +166,15 @@ def time_limit(seconds: float | None):
 
 @contextmanager
 def deferred():
-    """Hold SIGINT, SIGTERM and SIGALRM back inside (delivered on exit), in the main thread."""
+    """Hold SIGINT, SIGTERM and a time limit back inside: a stop that arrives is recorded and
+    raised when the outermost block ends (main thread; elsewhere nothing changes)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    kinds = {signal.SIGINT, signal.SIGTERM, signal.SIGALRM}
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, kinds)
+    _deferring[0] += 1
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        _deferring[0] -= 1
+    if not _deferring[0]:
+        reraise()
