@@ -26,11 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .camera import pixel_from_normalized
+from . import features
+from .camera import intrinsics_vector, pixel_from_normalized, pixel_function
 from .constraints import box_vertices
-from .features import sphere_ellipse
 from .geometry import Pose, camera_from_parent
-from .imaging import pixel_ellipse_from_normalized
 from .plots import (KIND_ORDER, KIND_TITLES, VIOLATION, Outputs, _columns, _frustum_segments,
                     _kind_unit, _MARGIN_KEYS, _read_csv, _track_pixels, _violation_steps,
                     _zoom_limits, entity_color, load_outputs)
@@ -255,8 +254,8 @@ def _views(o: Outputs) -> dict:
     }
 
 
-def scene_figure(o: Outputs) -> dict:
-    paths = _paths(o)
+def scene_figure(o: Outputs, paths: dict | None = None) -> dict:
+    paths = paths if paths is not None else _paths(o)
     span = _scene_span(o, paths)
     nd = _digits(span)
     u = o.units
@@ -281,29 +280,32 @@ def scene_figure(o: Outputs) -> dict:
 
 # --- the camera's image ------------------------------------------------------------------------
 
-def _ellipse_factor(K, C: np.ndarray, radius: float) -> list | None:
-    """[cu, cv, l11, l21, l22] (px): the image of a camera-frame sphere is c + L (cos, sin)
-    with L L^T = 4 N (lower triangular; docs/math.md §1), or None behind the camera."""
-    if not C[2] > radius:
-        return None
-    c, N = pixel_ellipse_from_normalized(K, sphere_ellipse(C, radius))
-    L = np.linalg.cholesky(4.0 * N)
-    return [round(float(v), 4) for v in (c[0], c[1], L[0, 0], L[1, 0], L[1, 1])]
-
-
-def _image_at(o: Outputs, pose: Pose) -> list:
-    """Per entity: the ellipse factor (sphere), [u, v] (point) or None (behind), true K."""
+def _images(o: Outputs, poses: list) -> list[list]:
+    """Per pose, per entity: the true image (true K) as [cu, cv, l11, l21, l22] for a sphere
+    (its image is c + L (cos, sin), L L^T = 4 N lower triangular: docs/math.md §1), [u, v] for
+    a point, None behind the camera. One vectorised call of the image model for all poses."""
     sc = o.scenario
-    C = camera_from_parent(pose, sc.target.centers)
-    out = []
-    for c, e in zip(C, sc.target.entities):
-        if e.radius > 0:
-            out.append(_ellipse_factor(sc.camera.K, c, e.radius))
-        elif c[2] > 0:
-            out.append([round(float(v), 4)
-                        for v in pixel_from_normalized(sc.camera.K, c[:2] / c[2])])
-        else:
-            out.append(None)
+    tgt = sc.target
+    K = sc.camera.K
+    C = np.array([camera_from_parent(p, tgt.centers) for p in poses]).reshape(len(poses), -1, 3)
+    radii = np.array([e.radius for e in tgt.entities])
+    out = [[None] * len(radii) for _ in poses]
+    ball = (radii > 0)[None, :] & (C[..., 2] > radii[None, :])
+    ks, es = np.nonzero(ball)
+    if len(ks):
+        E = np.array(features.function("sphere_ellipse")(C[ks, es].T, radii[es][None, :]))
+        P = np.array(pixel_function(5)(intrinsics_vector(K), E)).T  # [u, v, N20, N11, N02]
+        l11 = np.sqrt(4 * P[:, 2])
+        l21 = 4 * P[:, 3] / l11
+        l22 = np.sqrt(4 * P[:, 4] - l21 ** 2)
+        for k, e, row in zip(ks, es, np.column_stack([P[:, :2], l11, l21, l22])):
+            out[k][e] = [round(float(v), 4) for v in row]
+    point = (radii == 0)[None, :] & (C[..., 2] > 0)
+    ks, es = np.nonzero(point)
+    if len(ks):
+        uv = pixel_from_normalized(K, C[ks, es, :2] / C[ks, es, 2:3])
+        for k, e, row in zip(ks, es, uv):
+            out[k][e] = [round(float(v), 4) for v in row]
     return out
 
 
@@ -328,7 +330,8 @@ def image_figure(o: Outputs) -> dict:
                            "meta": {"role": "planned-track"}, "hoverinfo": "skip",
                            "x": _r(UV[:, i, 0], 2), "y": _r(UV[:, i, 1], 2),
                            "line": {"color": entity_color(i), "dash": "dash", "width": 1}})
-    goal = _image_at(o, sc.desired)
+    run = o.tracking if o.tracking is not None and len(o.tracking.t) else None
+    goal, start = _images(o, [sc.desired, Pose(run.R[0], run.tvec[0]) if run else sc.initial])
     gx, gy = [], []
     for e, ent in zip(goal, tgt.entities):
         if e is not None:
@@ -338,8 +341,6 @@ def image_figure(o: Outputs) -> dict:
                    "meta": {"role": "goal"}, "hoverinfo": "skip", "x": gx, "y": gy,
                    "line": {"color": "rgb(120,120,120)", "dash": "dot", "width": 1},
                    "marker": {"size": 3, "color": "rgb(120,120,120)"}})
-    start = _image_at(o, o.tracking.poses[0]) if o.tracking is not None and len(o.tracking.t) \
-        else _image_at(o, sc.initial)
     for i, (lab, e, ent) in enumerate(zip(tgt.labels, start, tgt.entities)):
         meta = {"role": "image-entity", "id": lab}
         if ent.radius > 0:
@@ -387,25 +388,27 @@ def image_figure(o: Outputs) -> dict:
 
 # --- the instants of the slider ----------------------------------------------------------
 
-def frames(o: Outputs, nd: int) -> dict | None:
+def frames(o: Outputs, paths: dict | None = None) -> dict | None:
     """The slider's instants (steps of the executed run): camera centre (exact, as in
     tracking.csv), frustum corners, the image of every entity, the reference (px)."""
     run = o.tracking
     if run is None or not len(run.t):
         return None
     keep = display_indices(len(run.t), MAX_FRAMES, keep=[k for _, k in _violation_steps(o, run)])
-    span = _scene_span(o, _paths(o))
+    paths = paths if paths is not None else _paths(o)
+    span = _scene_span(o, paths)
+    nd = _digits(span)
     ref = _track_pixels(o, run.s_ref[keep])
-    out = {"t": [], "w": [], "phase": [], "cam": [], "corners": [], "image": [], "ref": []}
-    for j, k in enumerate(keep):
-        pose = Pose(run.R[k], run.tvec[k])
+    poses = [Pose(run.R[k], run.tvec[k]) for k in keep]
+    out = {"t": [], "w": [], "phase": [], "cam": [], "corners": [], "image": _images(o, poses),
+           "ref": []}
+    for j, (k, pose) in enumerate(zip(keep, poses)):
         corners = np.array([s[1] for s in _frustum_segments(o, pose, 0.07 * span)[:4]])
         out["t"].append(float(run.t[k]))
         out["w"].append(float(run.w[k]) if np.isfinite(run.w[k]) else None)
         out["phase"].append(run.phase[k])
         out["cam"].append([float(v) for v in run.tvec[k]])  # full precision: the checked value
         out["corners"].append(_r(corners.ravel(), nd))
-        out["image"].append(_image_at(o, pose))
         out["ref"].append(_r(ref[j], 2))
     return out
 
@@ -672,12 +675,11 @@ def report_html(o: Outputs) -> str:
     js = _plotly_js()
     sc = o.scenario
     paths = _paths(o)
-    nd = _digits(_scene_span(o, paths))
     margins = margins_figure(o)
     data = {
-        "scene": scene_figure(o), "image": image_figure(o),
+        "scene": scene_figure(o, paths), "image": image_figure(o),
         "margins": {"data": margins["data"], "layout": margins["layout"]},
-        "frames": frames(o, nd), "ellipse_samples": ELLIPSE_SAMPLES,
+        "frames": frames(o, paths), "ellipse_samples": ELLIPSE_SAMPLES,
         "radii": [float(e.radius) for e in sc.target.entities],
         "baseline_end": float(o.baseline.t[-1]) if o.baseline is not None and len(o.baseline.t)
         else 0.0,
