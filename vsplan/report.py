@@ -1,20 +1,15 @@
 """OUT/report.html: the solved scenario as one offline page to turn around and scrub (issue #19).
 
-``write_report(OUT)`` reads the saved outputs alone (``plots.load_outputs``: result.json with
-the scenario, plan.csv's poses (its r columns), tracking.csv, baseline.csv) and writes one
-self-contained HTML file, atomically: plotly.js is embedded (plotly's offline bundle, ~4.8 MB),
-the page makes no network request. `vsplan solve` writes it after the figures (unless
-``--no-report``) and `vsplan report OUT` writes it alone, so both show the same thing.
-
-Panels: the 3-D world (world coordinates, y down: the view's up is -y) with the target,
-obstacles, the planned, executed and baseline camera paths, frustums at F°, F* and along the
-executed path, violations where they are worst; a time slider and play button that move the
-camera along the executed path and, in sync, its true image (exact ellipses and points, true
-K), the controller's reference and the border margin; the margins along w (plan) and t
-(execution, baseline) with the instant marked; the summary of `vsplan solve`
-(``results.summary_rows``) and links to the files beside it. A robot's joints panel goes in
-``_sections`` next to the margins when robots land. Trajectories are thinned for display
-only (``display_indices``); every check ran on the full data before.
+``write_report(OUT)`` reads the saved outputs alone (``plots.load_outputs``; plan.csv's r
+columns, tracking.csv, baseline.csv) and writes one self-contained HTML file atomically:
+plotly.js embedded, no network request. `vsplan solve` writes it after the figures (unless
+``--no-report``), `vsplan report OUT` alone. Panels (docs/design.md §15): the 3-D world (up is
+-y) with target, obstacles, planned / executed / baseline paths, frustums, violations; a time
+slider and play button moving the camera along the executed path with its true image (exact
+ellipses, points, reference, border margin) in sync; margins along w and t with the instant;
+the summary of `vsplan solve` (``results.summary_rows``) and the files beside it. A robot's
+joints panel goes into ``_sections``. Curves are thinned for display only
+(``display_indices``); every check ran on the full data before.
 """
 
 from __future__ import annotations
@@ -85,8 +80,8 @@ def _digits(span: float, rel: float = 1e-5) -> int:
 
 # --- the 3-D world ---------------------------------------------------------------------------
 
-def _sphere_mesh(center, radius: float, n: int = 12) -> dict:
-    """Mesh3d vertex and triangle arrays of a latitude/longitude sphere."""
+def _sphere_mesh(center, radius: float, n: int = 12) -> tuple[np.ndarray, list]:
+    """Vertices (k, 3) and triangles of a latitude/longitude sphere."""
     th, ph = np.meshgrid(np.linspace(0, np.pi, n + 1), np.linspace(0, 2 * np.pi, 2 * n,
                                                                    endpoint=False), indexing="ij")
     V = np.asarray(center, float) + radius * np.stack(
@@ -97,8 +92,16 @@ def _sphere_mesh(center, radius: float, n: int = 12) -> dict:
         for j in range(m):
             a, b, c, d = i * m + j, i * m + (j + 1) % m, (i + 1) * m + j, (i + 1) * m + (j + 1) % m
             tri += [(a, c, b), (b, c, d)]
-    return {"x": V[:, 0], "y": V[:, 1], "z": V[:, 2], "i": [t[0] for t in tri],
-            "j": [t[1] for t in tri], "k": [t[2] for t in tri]}
+    return V, tri
+
+
+def _mesh(name: str, meta: dict, color: str, opacity: float, V: np.ndarray, tri, nd: int,
+          **extra) -> dict:
+    """A Mesh3d trace of vertices V (n, 3) and triangles (index triples), shown in the legend."""
+    return {"type": "mesh3d", "name": name, "meta": meta, "color": color, "opacity": opacity,
+            "showlegend": True, "hoverinfo": "name", "x": _r(V[:, 0], nd), "y": _r(V[:, 1], nd),
+            "z": _r(V[:, 2], nd), "i": [t[0] for t in tri], "j": [t[1] for t in tri],
+            "k": [t[2] for t in tri], **extra}
 
 
 _BOX_TRIANGLES = [(0, 1, 3), (0, 3, 2), (4, 5, 7), (4, 7, 6), (0, 1, 5), (0, 5, 4), (2, 3, 7),
@@ -142,10 +145,8 @@ def scene_traces(o: Outputs, paths: dict, size: float, nd: int) -> list[dict]:
     for i, (lab, e) in enumerate(zip(tgt.labels, tgt.entities)):
         meta = {"role": "entity", "id": lab}
         if e.radius > 0:
-            m = _sphere_mesh(e.center, e.radius)
-            traces.append({"type": "mesh3d", "name": lab, "meta": meta, "color": entity_color(i),
-                           "opacity": 0.55, "showlegend": True, "hoverinfo": "name",
-                           **{k: _r(v, nd) if k in "xyz" else v for k, v in m.items()}})
+            traces.append(_mesh(lab, meta, entity_color(i), 0.55,
+                                *_sphere_mesh(e.center, e.radius), nd))
         else:
             traces.append({"type": "scatter3d", "name": lab, "meta": meta, "mode": "markers",
                            "x": [e.center[0]], "y": [e.center[1]], "z": [e.center[2]],
@@ -158,12 +159,8 @@ def scene_traces(o: Outputs, paths: dict, size: float, nd: int) -> list[dict]:
         meta = {"role": "obstacle", "id": lab}
         if ob.kind == "box":
             V = box_vertices(ob.center, ob.size, ob.R)
-            traces.append({"type": "mesh3d", "name": lab, "meta": meta, "color": OBSTACLE,
-                           "opacity": 0.25, "showlegend": True, "hoverinfo": "name",
-                           "legendgroup": lab, "flatshading": True,
-                           "x": _r(V[:, 0], nd), "y": _r(V[:, 1], nd), "z": _r(V[:, 2], nd),
-                           "i": [t[0] for t in _BOX_TRIANGLES], "j": [t[1] for t in _BOX_TRIANGLES],
-                           "k": [t[2] for t in _BOX_TRIANGLES]})
+            traces.append(_mesh(lab, meta, OBSTACLE, 0.25, V, _BOX_TRIANGLES, nd,
+                                legendgroup=lab, flatshading=True))
             edges = [(V[a], V[b]) for a in range(8) for b in range(a + 1, 8)
                      if bin(a ^ b).count("1") == 1]
             x, y, z = _lines(edges)
@@ -172,10 +169,8 @@ def scene_traces(o: Outputs, paths: dict, size: float, nd: int) -> list[dict]:
                            "x": x, "y": y, "z": z, "hoverinfo": "skip",
                            "line": {"color": "rgb(70,70,70)", "width": 2}})
         else:
-            m = _sphere_mesh(ob.center, ob.radius)
-            traces.append({"type": "mesh3d", "name": lab, "meta": meta, "color": OBSTACLE,
-                           "opacity": 0.25, "showlegend": True, "hoverinfo": "name",
-                           **{k: _r(v, nd) if k in "xyz" else v for k, v in m.items()}})
+            traces.append(_mesh(lab, meta, OBSTACLE, 0.25, *_sphere_mesh(ob.center, ob.radius),
+                                nd))
     for name, P in paths.items():
         label, line = PATH_STYLES[name]
         keep = display_indices(len(P), MAX_PATH_POINTS)
@@ -238,7 +233,7 @@ def scene_traces(o: Outputs, paths: dict, size: float, nd: int) -> list[dict]:
     return traces
 
 
-def _views(o: Outputs) -> dict:
+def _views() -> dict:
     """Plotly scene cameras: the default 3-D view and the three orthographic ones."""
     persp = {"projection": {"type": "perspective"}}
     ortho = {"projection": {"type": "orthographic"}}
@@ -259,7 +254,7 @@ def scene_figure(o: Outputs, paths: dict | None = None) -> dict:
     span = _scene_span(o, paths)
     nd = _digits(span)
     u = o.units
-    views = _views(o)
+    views = _views()
     buttons = [{"label": name, "method": "relayout", "args": [{"scene.camera": cam}]}
                for name, cam in views.items()]
     layout = {
@@ -452,8 +447,9 @@ def margins_figure(o: Outputs) -> dict:
     traces, shapes, annotations = [], [], []
     layout = {"margin": {"l": 60, "r": 10, "t": 50, "b": 40}, "showlegend": False,
               "height": 170 * nr + 90, "plot_bgcolor": "white",
-              "title": {"text": "margins (smallest of each kind; dashed red: required, "
-                        "red x: violation; red line: the instant)", "font": {"size": 13}}}
+              "title": {"text": "margins (smallest of each kind; dashed red: required, red x: "
+                        "violation; red line: the instant; axes cut far above the required "
+                        "margin: double-click a panel for all)", "font": {"size": 13}}}
     gap_x, gap_y = 0.06, 0.35 / nr
     for c, (cname, x, by, section, xtitle) in enumerate(cols):
         x0 = c / nc + (gap_x / 2 if c else 0)
