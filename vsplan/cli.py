@@ -116,13 +116,25 @@ def _cmd_estimate(args) -> int:
     from .estimation import estimate_relative_pose
     from .scenario import load_scenario
 
-    s = load_scenario(args.file)
+    s = load_scenario(args.file, images=args.images)
+    views = None
+    if s.images is not None:
+        from .from_images import measure_images
+
+        views = measure_images(s, accept_px=args.accept_px)
     est = estimate_relative_pose(s, args.seed, method=args.method, measurement=args.measurement,
-                                 accept_px=args.accept_px)
+                                 accept_px=args.accept_px, measured=views and (
+                                     views["initial"].features, views["desired"].features))
+    ambiguous = [v.ambiguity for v in (views or {}).values() if v.ambiguity]
     if args.json:
-        print(json.dumps(est.to_dict(), indent=2))
+        print(json.dumps({**est.to_dict(), "detections": views and {
+            k: v.to_dict() for k, v in views.items()}}, indent=2))
     else:
         print(f"{s.name}: {est.summary(s.units)}")
+        for line in ambiguous:
+            print(f"  AMBIGUOUS: {line}")
+    if ambiguous:
+        return EXIT_FAILED
     return EXIT_OK if est.converged else EXIT_FAILED
 
 
@@ -173,7 +185,7 @@ def _job(args, stop_after: str) -> int:
     if args.seed is not None and args.seed < 0:
         _error(f"vsplan {args.command}: --seed must be >= 0, got {args.seed}")
         return EXIT_INPUT
-    scenario = load_scenario(args.file)  # a ScenarioError exits 2 in main
+    scenario = load_scenario(args.file, images=args.images)  # a ScenarioError exits 2 in main
     out = Path(args.output) if args.output else default_out_dir(scenario.name)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -182,7 +194,7 @@ def _job(args, stop_after: str) -> int:
         return EXIT_INPUT
     figures = None if stop_after != "baseline" or args.no_figures else args.figures
     try:
-        result = solve(args.file, out, seed=args.seed, progress=print, stop_after=stop_after,
+        result = solve(scenario if args.images else args.file, out, seed=args.seed, progress=print, stop_after=stop_after,
                        figures=figures, animate=stop_after == "baseline" and args.animate)
     except OSError as exc:
         _error(f"vsplan {args.command}: cannot write the results to {out}: {exc}")
@@ -256,6 +268,12 @@ def _add_figure_options(p, solve: bool) -> None:
     p.add_argument("--animate", action="store_true",
                    help="also write the camera view over time as GIF (and MP4 when ffmpeg is "
                    "available): figures/animation.gif, figures/animation_baseline.gif")
+
+
+def _add_images_option(p) -> None:
+    p.add_argument("--images", nargs=2, metavar=("INITIAL", "DESIRED"), default=None,
+                   help="camera images (PNG) at F° and F*: the features are detected in them "
+                   "(instead of the scenario's images or simulation); poses become optional")
 
 
 # --- vsplan generate / vsplan campaign (issue #9) -----------------------------------------------
@@ -398,6 +416,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="largest residual (px) accepted at a least-squares minimum "
                    "(default 3 clip_px + 2)")
     p.add_argument("--json", action="store_true", help="print the result.json section instead")
+    _add_images_option(p)
     p.set_defaults(run=_cmd_estimate)
 
     # vsplan solve
@@ -417,6 +436,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="output directory (default: ./out/<scenario name>)")
     p.add_argument("--seed", type=int, default=None, help="noise seed (default: the scenario's)")
     _add_figure_options(p, solve=True)
+    _add_images_option(p)
     p.set_defaults(run=_cmd_solve)
 
     # vsplan render
@@ -469,6 +489,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", metavar="OUT",
                    help="output directory (default: ./out/<scenario name>)")
     p.add_argument("--seed", type=int, default=None, help="noise seed (default: the scenario's)")
+    _add_images_option(p)
     p.set_defaults(run=_cmd_plan)
 
     # vsplan generate
@@ -533,6 +554,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return EXIT_INPUT
+    from .detect import DetectionError, ImageFileError
     from .scenario import ScenarioError
 
     try:
@@ -540,6 +562,9 @@ def main(argv: list[str] | None = None) -> int:
     except ScenarioError as exc:
         _error(f"{exc.source + ': ' if exc.source else ''}{exc}")
         return EXIT_INPUT
+    except DetectionError as exc:  # an unusable image is input (2); an entity not found, 1
+        _error(f"vsplan {args.command}: {exc}")
+        return EXIT_INPUT if isinstance(exc, ImageFileError) else EXIT_FAILED
     except KeyboardInterrupt:
         _error("vsplan: interrupted")
         return 130

@@ -41,6 +41,10 @@ class DetectionError(ValueError):
     """A detection failure: one line naming the entity and the image."""
 
 
+class ImageFileError(DetectionError):
+    """An image file that is missing, unreadable or of the wrong size (invalid input)."""
+
+
 def require_image_libraries() -> None:
     """DetectionError (one line) unless the `images` extra (scikit-image, SciPy, Pillow) is installed."""
     try:
@@ -314,10 +318,10 @@ def read_image(path, size: tuple[int, int] | None = None) -> np.ndarray:
             im.load()
             arr = np.asarray(im.convert("RGB"), dtype=float)
     except FileNotFoundError:
-        raise DetectionError(f"{path}: no such image file") from None
+        raise ImageFileError(f"{path}: no such image file") from None
     except (OSError, UnidentifiedImageError, ValueError) as exc:
-        raise DetectionError(f"{path}: cannot read the image: {exc}") from None
+        raise ImageFileError(f"{path}: cannot read the image: {exc}") from None
     if size is not None and (arr.shape[1], arr.shape[0]) != tuple(size):
-        raise DetectionError(f"{path}: image is {arr.shape[1]}x{arr.shape[0]} px, "
+        raise ImageFileError(f"{path}: image is {arr.shape[1]}x{arr.shape[0]} px, "
                              f"camera.image_size is {size[0]}x{size[1]}")
     return arr / 255.0

@@ -168,6 +168,13 @@ def orbit_candidates(target: Target, around: Pose) -> list[Pose]:
     return out
 
 
+def nominal_pose(target: Target) -> Pose:
+    """A start when no pose is known: world axes, 3 target spans behind the target centroid."""
+    C = target.centers
+    span = max(float(np.ptp(C, axis=0).max()), 4.0 * float(target.radii.max()), 1e-9)
+    return Pose(np.eye(3), C.mean(axis=0) - np.array([0.0, 0.0, 3.0 * span]))
+
+
 # --- one view ----------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -479,6 +486,7 @@ def estimate_relative_pose(
     accept_px: float | None = None,
     ambiguity_px: float | None = None,
     restart: bool = True,
+    measured: tuple | None = None,
 ) -> Estimate:
     """Simulate both images and estimate the pose of F* in F° by virtual visual servoing.
 
@@ -487,6 +495,8 @@ def estimate_relative_pose(
     residual (px) accepted as converged; default 3 clip_px + 2 px (noise plus calibration floor).
     ambiguity_px: a distinct pose fitting within this of the best residual makes the view
     ambiguous (not converged); default 2 std_px. restart: also fit from the closed-form starts.
+    measured: (s°, s*) measured features (e.g. detected in images, vsplan.detect) used instead
+    of simulating them; the errors are NaN when the scenario has no true poses.
     """
     cfg = scenario.estimation
     method = cfg.method if method is None else method
@@ -500,15 +510,21 @@ def estimate_relative_pose(
     else:
         rng = np.random.default_rng(scenario.seed if rng_or_seed is None else rng_or_seed)
     target, K_est = scenario.target, scenario.camera.K_estimated
-    s_init = measure_scenario(scenario, scenario.initial, rng, measurement)
-    s_des = measure_scenario(scenario, scenario.desired, rng, measurement)
-
-    fit_d = fit_view_robust(target, s_des, K_est, scenario.desired, cfg, method, accept_px,
+    if measured is None:
+        s_init = measure_scenario(scenario, scenario.initial, rng, measurement)
+        s_des = measure_scenario(scenario, scenario.desired, rng, measurement)
+    else:
+        s_init, s_des = (np.asarray(m, dtype=float) for m in measured)
+        measurement = "images"
+    truth = scenario.initial is not None and scenario.desired is not None
+    start = scenario.desired if truth else nominal_pose(target)
+    fit_d = fit_view_robust(target, s_des, K_est, start, cfg, method, accept_px,
                             "nominal desired pose", restart, ambiguity_px)
     fit_i = fit_view_robust(target, s_init, K_est, fit_d.pose, cfg, method, accept_px,
                             "desired estimate", restart, ambiguity_px)
     rel = relative(fit_i.pose, fit_d.pose)
-    rot_err, trans_err = pose_error(relative(scenario.initial, scenario.desired), rel)
+    rot_err, trans_err = (pose_error(relative(scenario.initial, scenario.desired), rel) if truth
+                          else (float("nan"), float("nan")))
     bad = [f"{name}: {f.reason}" for name, f in (("F*", fit_d), ("F°", fit_i)) if not f.converged]
     return Estimate(
         initial=fit_i.pose,

@@ -45,11 +45,27 @@ def validate(scenario) -> tuple[Scenario, dict]:
     return load_scenario(path), {"file": path, "sha256": digest}
 
 
-def estimate(scenario: Scenario, seed: int | None = None):
-    """Simulate both images and estimate F* in F° (estimation.estimate_relative_pose)."""
+def estimate(scenario: Scenario, seed: int | None = None, views: dict | None = None):
+    """Estimate F* in F° (estimation.estimate_relative_pose) from simulated images, or from
+    the detections of from_images.measure_images (views); an ambiguous matching fails it."""
+    from dataclasses import replace
+
     from .estimation import estimate_relative_pose
 
-    return estimate_relative_pose(scenario, scenario.seed if seed is None else int(seed))
+    measured = None if views is None else (views["initial"].features, views["desired"].features)
+    est = estimate_relative_pose(scenario, scenario.seed if seed is None else int(seed),
+                                 measured=measured)
+    ambiguous = [v.ambiguity for v in (views or {}).values() if v.ambiguity]
+    if ambiguous and est.converged:
+        est = replace(est, converged=False, reason="; ".join(ambiguous))
+    return est
+
+
+def detect_views(scenario: Scenario) -> dict:
+    """Both views detected in scenario.images (from_images.measure_images); DetectionError."""
+    from .from_images import measure_images
+
+    return measure_images(scenario)
 
 
 def plan_path(scenario: Scenario, est):
@@ -104,6 +120,8 @@ def tracking_status(run) -> tuple[str, str]:
 def _estimate_line(est, units: str) -> str:
     if not est.converged:
         return f"NOT converged: {est.reason}"
+    if not np.isfinite(est.rotation_error_deg):
+        return f"converged (no true poses to compare); residual {est.residual_px:.3g} px"
     return (f"converged; F* in F° off by {est.rotation_error_deg:.3g} deg, "
             f"{est.translation_error:.3g} {units}; residual {est.residual_px:.3g} px")
 
@@ -168,8 +186,18 @@ def solve(scenario, out_dir=None, seed: int | None = None,
     seed = sc.seed if seed is None else int(seed)
     command = "plan" if stop_after == "plan" else "solve"
     parts: dict = {}
+    views = None
+    if sc.images is not None:  # a detection failure raises before anything is written
+        t0 = time.perf_counter()
+        views = detect_views(sc)
+        timings["detect_s"] = time.perf_counter() - t0
+        say(f"{'detect':<9}{timings['detect_s']:8.2f} s  " + "; ".join(
+            f"{Path(v.image).name}: {len(v.detections)} entities ({v.matching})"
+            + (", cut: " + ", ".join(d.look.label for d in v.detections if d.blob.cut)
+               if any(d.blob.cut for d in v.detections) else "") for v in views.values()))
 
-    est = stage("estimate", lambda: estimate(sc, seed), lambda e: _estimate_line(e, sc.units))
+    est = stage("estimate", lambda: estimate(sc, seed, views),
+                lambda e: _estimate_line(e, sc.units))
     parts["estimate"] = est
     if est is None or not est.converged:
         status = "estimation_failed"
@@ -184,9 +212,10 @@ def solve(scenario, out_dir=None, seed: int | None = None,
             status, reason = plan.status, plan.message
         else:
             status, reason = "success", plan.message
-        if stop_after == "baseline":
-            s_star = stage("goal", lambda: goal(sc, est, seed),
-                           lambda s: f"s* = mean of {sc.control.desired_frames} images at F*")
+        if stop_after == "baseline" and sc.has_truth:  # tracking needs the true scene
+            s_star = stage("goal", lambda: est.s_desired if views else goal(sc, est, seed),
+                           lambda s: "s* = the features detected in the desired image" if views
+                           else f"s* = mean of {sc.control.desired_frames} images at F*")
             parts["s_desired"] = s_star
             if s_star is None:
                 status, reason = "tracking_failed", f"measuring s* raised {errors['goal']}"
@@ -204,7 +233,8 @@ def solve(scenario, out_dir=None, seed: int | None = None,
                     scenario_sha256=info["sha256"], seed=seed, command=command,
                     estimate=parts.get("estimate"), plan=parts.get("plan"),
                     tracking=parts.get("tracking"), baseline=parts.get("baseline"),
-                    s_desired=parts.get("s_desired"), errors=errors, timings=timings)
+                    s_desired=parts.get("s_desired"), errors=errors, timings=timings,
+                    detections=views)
     if out_dir is not None:
         t0 = time.perf_counter()
         timings["total_s"] = time.perf_counter() - t_all  # the file's: everything but writing it

@@ -45,6 +45,7 @@ FIGURES = {  # name -> size in inches (PNG size = size * DPI pixels)
     "errors_velocities": (12.0, 8.0),
 }
 ANIMATIONS = ("animation", "animation_baseline")
+DETECTIONS = ("detections_initial", "detections_desired")  # with images (issue #14)
 ANIMATION_FRAMES = 40  # at most, evenly spaced over the run
 ANIMATION_FPS = 10
 ANIMATION_DPI = 70
@@ -1096,9 +1097,50 @@ def write_animation(o: Outputs, path: Path, run_name: str = "tracking") -> list[
 
 # --- all figures ---------------------------------------------------------------------------------
 
+def figure_detections(o: Outputs, which: str):
+    """The image at F° ('initial') or F* ('desired') with the fitted ellipses, centres, labels."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Ellipse
+    from PIL import Image
+
+    d = o.result["detections"][which]
+    with Image.open(d["image"]) as im:
+        img = np.asarray(im.convert("RGB"))
+    h, w = img.shape[:2]
+    fig = Figure(figsize=(8.0, 8.0 * h / w + 0.4), dpi=DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    ax.imshow(img, extent=(0, w, h, 0), interpolation="nearest")
+    for i, e in enumerate(d["entities"]):
+        u, v = e["center_px"]
+        col = "red" if e["cut"] else "white"
+        if e["kind"] == "sphere":
+            a, b = e["axes_px"]
+            ax.add_patch(Ellipse((u, v), 2 * a, 2 * b, angle=np.degrees(e["angle_rad"]),
+                                 fill=False, color=col, lw=1.0, ls="--" if e["cut"] else "-"))
+            ax.plot(u, v, "+", color=col, ms=8, mew=1.2)
+            dv = -b - 6
+        else:
+            ax.plot(u, v, "x", color=col, ms=7, mew=1.2)
+            dv = -10
+        ax.annotate(e["label"] + (" (cut)" if e["cut"] else ""), (u, v + dv), color=col,
+                    ha="center", va="bottom", fontsize=8,
+                    bbox={"boxstyle": "round,pad=0.15", "fc": "black", "alpha": 0.45, "lw": 0})
+    ax.set_xlim(0, w)
+    ax.set_ylim(h, 0)
+    ax.set_xlabel("u (px)")
+    ax.set_ylabel("v (px)")
+    ax.set_title(f"detections in {Path(d['image']).name} ({'F°' if which == 'initial' else 'F*'}, "
+                 f"matched by {d['matching']})" + (f"\nAMBIGUOUS: {d['ambiguity']}"
+                                                    if d["ambiguity"] else ""), fontsize=9)
+    return fig
+
+
 def figure_names(o: Outputs) -> list[str]:
     """The figures the saved outputs allow (a failed job has fewer)."""
-    names = ["scene", "view_initial", "view_desired"]
+    names = ["scene", "view_initial", "view_desired"] if o.scenario.has_truth else []
+    names += [n for n in DETECTIONS if (o.result.get("detections") or {}).get(n.split("_")[1])]
     if o.plan_features is not None or o.tracking is not None:
         names.append("image_trajectories")
     if o.baseline is not None and len(o.baseline.t):
@@ -1122,6 +1164,8 @@ def make_figure(o: Outputs, name: str):
         "margins_execution": figure_margins_execution,
         "errors_velocities": figure_errors_velocities,
     }
+    if name in DETECTIONS:
+        return figure_detections(o, name.split("_")[1])
     if name not in makers:
         raise ValueError(f"unknown figure {name!r}; expected one of {', '.join(makers)}")
     return makers[name](o)
@@ -1132,7 +1176,7 @@ def remove_figures(fig_dir) -> None:
     d = Path(fig_dir)
     if not d.is_dir():
         return
-    for stem in (*FIGURES, *ANIMATIONS):
+    for stem in (*FIGURES, *ANIMATIONS, *DETECTIONS):
         for ext in (*FORMATS, "gif", "mp4"):
             p = d / f"{stem}.{ext}"
             if p.is_file():

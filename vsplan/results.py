@@ -92,6 +92,7 @@ class Result:
     timings: dict = field(default_factory=dict)  # stage -> seconds
     out_dir: str | None = None
     files: tuple = ()
+    detections: dict | None = field(default=None, repr=False)  # view -> from_images.ViewDetection
 
     def __post_init__(self):
         if self.status not in STATUSES:
@@ -123,6 +124,8 @@ class Result:
             "desired_features": goal,
             "tracking": self.tracking.to_dict() if self.tracking is not None else None,
             "baseline": self.baseline.to_dict() if self.baseline is not None else None,
+            "detections": ({k: v.to_dict() for k, v in self.detections.items()}
+                           if self.detections else None),
             "errors": dict(self.errors),
             "timings": dict(self.timings),
             "files": list(self.files),
