@@ -131,4 +131,4 @@ def test_bad_inputs_name_the_entity_and_the_image(tmp_path):
 def test_png_roundtrip_is_exact(tmp_path):
     img = np.random.default_rng(9).integers(0, 256, (5, 7, 3), dtype=np.uint8)
     render.write_png(tmp_path / "x.png", img)
-    assert np.array_equal(np.round(detect.read_image(tmp_path / "x.png", (7, 5)) * 255), img)
+    assert np.array_equal(detect.read_image(tmp_path / "x.png", (7, 5)), img)

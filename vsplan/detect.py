@@ -128,6 +128,11 @@ def _hue_of(rgb) -> float:
     return float(hue_chroma(np.asarray(rgb, dtype=float))[0])
 
 
+def _unit(a: np.ndarray) -> np.ndarray:
+    """Image values as floats in [0, 1] (8-bit arrays are scaled by 1/255)."""
+    return a / 255.0 if a.dtype == np.uint8 else np.asarray(a, dtype=float)
+
+
 def chroma_direction(rgb) -> np.ndarray:
     """Unit RGB direction of a colour's chroma (its part orthogonal to the grey axis)."""
     v = np.asarray(rgb, dtype=float) - np.mean(rgb)
@@ -147,8 +152,8 @@ class Saturated:
     def of(cls, img: np.ndarray) -> "Saturated":
         r, g, b = img[..., 0], img[..., 1], img[..., 2]
         c = np.maximum(np.maximum(r, g), b) - np.minimum(np.minimum(r, g), b)
-        pix = np.argwhere(c > MIN_CHROMA)
-        hue = hue_chroma(img[pix[:, 0], pix[:, 1]])[0]
+        pix = np.argwhere(c > (round(255 * MIN_CHROMA) if img.dtype == np.uint8 else MIN_CHROMA))
+        hue = hue_chroma(_unit(img[pix[:, 0], pix[:, 1]]))[0]
         return cls(img.shape[:2], pix, hue)
 
     def blobs(self, rgb=None) -> list[np.ndarray]:
@@ -181,7 +186,7 @@ def _edge_ratio(img, pix, direction, pad):
     H, W = img.shape[:2]
     lo = np.maximum(pix.min(axis=0) - pad, 0)
     hi = np.minimum(pix.max(axis=0) + pad + 1, [H, W])
-    crop = img[lo[0]:hi[0], lo[1]:hi[1]]
+    crop = _unit(img[lo[0]:hi[0], lo[1]:hi[1]])
     mask = np.zeros(crop.shape[:2], bool)
     mask[pix[:, 0] - lo[0], pix[:, 1] - lo[1]] = True
     f = (crop - crop.mean(axis=-1, keepdims=True)) @ direction
@@ -210,7 +215,7 @@ def measure_blob(img: np.ndarray, pix: np.ndarray, direction, fit_ellipse: bool 
     rr, cc = np.mgrid[0:ratio.shape[0], 0:ratio.shape[1]]
     w = np.clip(ratio, 0.0, 1.0)
     centroid = np.array([(w * (cc + lo[1] + 0.5)).sum(), (w * (rr + lo[0] + 0.5)).sum()]) / w.sum()
-    colour = tuple(float(v) for v in img[pix[:, 0], pix[:, 1]].mean(axis=0))
+    colour = tuple(float(v) for v in _unit(img[pix[:, 0], pix[:, 1]]).mean(axis=0))
     area = float(w.sum())
     cut = bool(pix[:, 0].min() == 0 or pix[:, 1].min() == 0 or pix[:, 0].max() == H - 1
                or pix[:, 1].max() == W - 1)
@@ -265,7 +270,8 @@ def check_blob(blob: Blob, look: Look, image: str) -> None:
 
 
 def detect(img: np.ndarray, looks, K_est, image: str = "image") -> list[Detection]:
-    """Detect each coloured entity (Look with a colour) in an (H, W, 3) RGB image in [0, 1].
+    """Detect each coloured entity (Look with a colour) in an (H, W, 3) RGB image (floats in
+    [0, 1], or uint8).
 
     Returns one Detection per look, in order; DetectionError naming the entity and the image
     when an entity is not found, when a second blob claims its colour, or when a sphere is cut
@@ -299,7 +305,7 @@ def detect_blobs(img: np.ndarray, count: int, image: str = "image") -> list[Blob
                              f"{count} entities")
     out = []
     for pix in blobs[:count]:
-        mean = img[pix[:, 0], pix[:, 1]].mean(axis=0)
+        mean = _unit(img[pix[:, 0], pix[:, 1]]).mean(axis=0)
         out.append(measure_blob(img, pix, chroma_direction(mean)))
     return out
 
@@ -307,7 +313,7 @@ def detect_blobs(img: np.ndarray, count: int, image: str = "image") -> list[Blob
 # --- image files -----------------------------------------------------------------------------------
 
 def read_image(path, size: tuple[int, int] | None = None) -> np.ndarray:
-    """(H, W, 3) float RGB in [0, 1] from a PNG/JPEG file; DetectionError naming the file.
+    """(H, W, 3) uint8 RGB from a PNG/JPEG file; ImageFileError naming the file.
 
     size: (width, height) the image must have (the scenario's camera.image_size).
     """
@@ -316,7 +322,7 @@ def read_image(path, size: tuple[int, int] | None = None) -> np.ndarray:
     try:
         with Image.open(path) as im:
             im.load()
-            arr = np.asarray(im.convert("RGB"), dtype=float)
+            arr = np.asarray(im.convert("RGB"), dtype=np.uint8)
     except FileNotFoundError:
         raise ImageFileError(f"{path}: no such image file") from None
     except (OSError, UnidentifiedImageError, ValueError) as exc:
@@ -324,4 +330,4 @@ def read_image(path, size: tuple[int, int] | None = None) -> np.ndarray:
     if size is not None and (arr.shape[1], arr.shape[0]) != tuple(size):
         raise ImageFileError(f"{path}: image is {arr.shape[1]}x{arr.shape[0]} px, "
                              f"camera.image_size is {size[0]}x{size[1]}")
-    return arr / 255.0
+    return arr
