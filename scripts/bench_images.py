@@ -33,7 +33,7 @@ from vsplan.detect import Look, detect  # noqa: E402
 from vsplan.estimation import estimate_relative_pose  # noqa: E402
 from vsplan.generate import generate_scenario  # noqa: E402
 from vsplan.geometry import Pose  # noqa: E402
-from vsplan.imaging import measure_exact, pixel_ellipse_from_normalized  # noqa: E402
+from vsplan.imaging import features_from_pixels, measure_exact, pixel_ellipse_from_normalized  # noqa: E402
 from vsplan.scenario import load_scenario  # noqa: E402
 from vsplan.target import Point, Sphere, Target  # noqa: E402
 
@@ -82,7 +82,7 @@ def accuracy_table(images: int) -> None:
         img_o = np.clip(img_o + rng.normal(0, 2 / 255, img_o.shape), 0, 1)
         looks = [Look(f"sphere[{i}]", "sphere", col) for i, col in enumerate(cols)]
         for name, img in zip(rows, (img_v, img_o)):
-            for d, (centre, axes, _) in zip(detect(img, looks, K, name), balls):
+            for d, (centre, axes, _) in zip(detect(img, looks, name), balls):
                 rows[name].append((*(d.blob.center - centre), *(np.array(d.blob.axes[:2]) - axes),
                                    2 * axes[1]))
     print(f"\n1. detection vs exact conic, {images} images 800x600, {4 * images} spheres 30-120 px")
@@ -126,11 +126,11 @@ def scene_row(name, sc, seeds, tmp):
             if not jitter:  # detection error alone: against the exact images (true K)
                 for which, pose in (("initial", sc.initial), ("desired", sc.desired)):
                     exact = measure_exact(sc.target, sc.camera.K, sc.camera.K_estimated, pose)
-                    err = views[which].features - exact
+                    err = features_from_pixels(sc.target, sc.camera.K_estimated,
+                                               views[which].pixels) - exact
                     det += [np.hypot(*err[sl][:2]) * f for sl in sc.target.feature_slices()]
                 continue
-            est = estimate_relative_pose(s2, seed, measured=(views["initial"].features,
-                                                            views["desired"].features))
+            est = from_images.estimate_from_images(s2, views)
             ana = estimate_relative_pose(sc, seed)
             if not (est.converged and ana.converged):
                 fails += 1

@@ -22,7 +22,7 @@ from oracles import project_point_pixel, raycast_sphere_mask
 from vsplan import from_images, pipeline
 from vsplan.cli import main
 from vsplan.geometry import pose_error, relative
-from vsplan.imaging import measure_exact
+from vsplan.imaging import features_from_pixels, measure_exact
 from vsplan.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -114,7 +114,8 @@ def _assert_true_assignment(sc, views, tol_px=0.6):
     truth = sc.initial, sc.desired
     for which, pose in zip(from_images.VIEWS, truth):
         exact = measure_exact(sc.target, sc.camera.K, sc.camera.K_estimated, pose)
-        assert np.abs(views[which].features - exact).max() * f < tol_px, which
+        s = features_from_pixels(sc.target, sc.camera.K_estimated, views[which].pixels)
+        assert np.abs(s - exact).max() * f < tol_px, which
 
 
 def test_coloured_images_give_the_true_pose(tmp_path, record_error):

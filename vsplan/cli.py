@@ -118,23 +118,21 @@ def _cmd_estimate(args) -> int:
 
     s = load_scenario(args.file, images=args.images)
     views = None
-    if s.images is not None:
-        from .from_images import measure_images
+    if s.images is None:
+        est = estimate_relative_pose(s, args.seed, method=args.method,
+                                     measurement=args.measurement, accept_px=args.accept_px,
+                                     intrinsics=args.intrinsics)
+    else:
+        from .from_images import estimate_from_images, measure_images
 
         views = measure_images(s, accept_px=args.accept_px)
-    est = estimate_relative_pose(s, args.seed, method=args.method, measurement=args.measurement,
-                                 accept_px=args.accept_px, measured=views and (
-                                     views["initial"].features, views["desired"].features))
-    ambiguous = [v.ambiguity for v in (views or {}).values() if v.ambiguity]
+        est = estimate_from_images(s, views, method=args.method, accept_px=args.accept_px,
+                                   intrinsics=args.intrinsics)
     if args.json:
         print(json.dumps({**est.to_dict(), "detections": views and {
             k: v.to_dict() for k, v in views.items()}}, indent=2))
     else:
         print(f"{s.name}: {est.summary(s.units)}")
-        for line in ambiguous:
-            print(f"  AMBIGUOUS: {line}")
-    if ambiguous:
-        return EXIT_FAILED
     return EXIT_OK if est.converged else EXIT_FAILED
 
 
@@ -415,6 +413,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--accept-px", type=float, default=None, metavar="PX",
                    help="largest residual (px) accepted at a least-squares minimum "
                    "(default 3 clip_px + 2)")
+    p.add_argument("--intrinsics", choices=("fixed", "refine"), default=None,
+                   help="trust K_estimated, or estimate fx, fy, cx, cy with both poses "
+                   "(default: the scenario's estimation.intrinsics)")
     p.add_argument("--json", action="store_true", help="print the result.json section instead")
     _add_images_option(p)
     p.set_defaults(run=_cmd_estimate)

@@ -16,8 +16,9 @@ at subpixel level:
   docs/math.md §1). Outline points on the image border are dropped and the sphere is reported
   ``cut``; too little arc left is an error. Point: the chroma-weighted centroid of its marker.
 
-Pixel coordinates follow docs/design.md §3 (pixel (i, j) spans [i, i+1) x [j, j+1)); features
-are normalized with the believed K (docs/math.md §8). Errors are ``DetectionError``, one line
+Pixel coordinates follow docs/design.md §3 (pixel (i, j) spans [i, i+1) x [j, j+1)). The output
+is the pixel measurement of ``imaging.measure_pixels`` (sphere [u, v, N20, N11, N02], point
+[u, v]), which the estimator normalizes with the believed K (docs/math.md §8). Errors are ``DetectionError``, one line
 naming the entity and the image.
 """
 
@@ -27,8 +28,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .imaging import normalized_ellipse_from_pixel, sphere_feature_from_moments
-from .camera import normalized_from_pixel
 
 MIN_CHROMA = 0.12  # of 1: below this a pixel is grey (background, sensor noise ~0.02)
 HUE_TOL_DEG = 30.0  # a pixel's hue within this of the entity's colour belongs to it
@@ -92,19 +91,29 @@ class Blob:
     outline: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)), repr=False)
     color: tuple = (0.0, 0.0, 0.0)  # mean colour of its pixels (RGB in [0, 1])
 
+    def pixels(self, kind: str) -> np.ndarray:
+        """The measurement of the blob as a sphere [u, v, N20, N11, N02] or a point [u, v]."""
+        if kind == "sphere":
+            return np.array([*self.center, self.N[0, 0], self.N[0, 1], self.N[1, 1]])
+        return np.asarray(self.centroid, dtype=float)
+
 
 @dataclass(frozen=True)
 class Detection:
-    """An entity found in an image: its Look, its Blob, and its feature (normalized)."""
+    """An entity found in an image: its Look and its Blob."""
 
     look: Look
     blob: Blob
-    feature: np.ndarray
+
+    @property
+    def pixels(self) -> np.ndarray:
+        """Its pixel measurement: sphere [u, v, N20, N11, N02], point [u, v] (px, px^2)."""
+        return self.blob.pixels(self.look.kind)
 
     def to_dict(self) -> dict:
         b = self.blob
         out = {"label": self.look.label, "kind": self.look.kind, "area_px": b.area_px,
-               "cut": b.cut, "feature": self.feature.tolist()}
+               "cut": b.cut, "pixels": self.pixels.tolist()}
         if self.look.kind == "sphere":
             out.update(center_px=b.center.tolist(), axes_px=list(b.axes[:2]),
                        angle_rad=b.axes[2], arc=b.arc)
@@ -248,13 +257,6 @@ def measure_blob(img: np.ndarray, pix: np.ndarray, direction, fit_ellipse: bool 
     return Blob(centroid, area, center, N, axes, cut, arc, xy, colour)
 
 
-def blob_feature(blob: Blob, kind: str, K_est) -> np.ndarray:
-    """The estimator's feature of a blob: [xc, yc, s3] (sphere) or [x, y] (point), normalized."""
-    if kind == "sphere":
-        return sphere_feature_from_moments(*normalized_ellipse_from_pixel(K_est, blob.center, blob.N))
-    return normalized_from_pixel(K_est, blob.centroid)
-
-
 def _hex(rgb) -> str:
     return "#" + "".join(f"{int(round(255 * v)):02x}" for v in rgb)
 
@@ -269,7 +271,7 @@ def check_blob(blob: Blob, look: Look, image: str) -> None:
         raise DetectionError(f"{image}: {look.label}: {why}")
 
 
-def detect(img: np.ndarray, looks, K_est, image: str = "image") -> list[Detection]:
+def detect(img: np.ndarray, looks, image: str = "image") -> list[Detection]:
     """Detect each coloured entity (Look with a colour) in an (H, W, 3) RGB image (floats in
     [0, 1], or uint8).
 
@@ -290,7 +292,7 @@ def detect(img: np.ndarray, looks, K_est, image: str = "image") -> list[Detectio
                 f"({c0:.0f}, {r0:.0f}) and {len(blobs[1])} px at ({c1:.0f}, {r1:.0f})")
         blob = measure_blob(img, blobs[0], chroma_direction(look.color), look.kind == "sphere")
         check_blob(blob, look, image)
-        out.append(Detection(look, blob, blob_feature(blob, look.kind, K_est)))
+        out.append(Detection(look, blob))
     return out
 
 

@@ -1,8 +1,9 @@
 """Measured features of both views from the scenario's two images (issue #14).
 
 ``measure_images(scenario)`` reads the images at F° and F*, detects every entity
-(vsplan.detect) and returns the stacked features the estimator takes (normalized with
-K_estimated, entity order), with what was detected for the report and the figures.
+(vsplan.detect) and returns, per view, the stacked pixel measurement the estimator takes
+(``estimation.estimate_from_pixels``, entity order) with what was detected for the report and
+the figures; ``estimate_from_images`` runs the estimator on it.
 
 Correspondence. With colours (every entity has one) the colour names the entity. Without
 colours (none has one) the n largest saturated blobs are matched to the n entities inside the
@@ -27,13 +28,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .detect import Blob, Detection, DetectionError, Look, blob_feature, check_blob, detect, \
-    detect_blobs, read_image
+from .detect import Blob, Detection, DetectionError, Look, check_blob, detect, detect_blobs, \
+    read_image
 from .estimation import (
-    closed_form_candidates, fit_view_robust, nominal_pose, orbit_candidates,
+    closed_form_candidates, estimate_from_pixels, fit_view_robust, nominal_pose, orbit_candidates,
 )
-from .geometry import Pose
-from .imaging import pixel_error_matrix
+from .geometry import Pose, pose_error, relative
+from .imaging import features_from_pixels, pixel_error_matrix
 from .scenario import Scenario, ScenarioError
 from .target import Target, features_at
 
@@ -51,8 +52,9 @@ class ViewDetection:
     ambiguity: str = ""  # why the matching is ambiguous, or ''
 
     @property
-    def features(self) -> np.ndarray:
-        return np.concatenate([d.feature for d in self.detections])
+    def pixels(self) -> np.ndarray:
+        """The pixel measurement (imaging.measure_pixels layout) the estimator takes."""
+        return np.concatenate([d.pixels for d in self.detections])
 
     def to_dict(self) -> dict:
         return {"image": str(Path(self.image).resolve()), "matching": self.matching, "ambiguity": self.ambiguity,
@@ -86,12 +88,10 @@ def _score(target: Target, W, s) -> float:
 
 def _assigned(target, blobs, perm, K_est) -> np.ndarray | None:
     """Stacked features with entity i measured on blob perm[i], or None if a sphere lacks its ellipse."""
-    out = []
-    for e, j in zip(target.entities, perm):
-        if e.kind == "sphere" and blobs[j].center is None:
-            return None
-        out.append(blob_feature(blobs[j], e.kind, K_est))
-    return np.concatenate(out)
+    if any(e.kind == "sphere" and blobs[j].center is None for e, j in zip(target.entities, perm)):
+        return None
+    px = np.concatenate([blobs[j].pixels(e.kind) for e, j in zip(target.entities, perm)])
+    return features_from_pixels(target, K_est, px)
 
 
 def _fit(scenario, s, start, accept_px, ambiguity_px):
@@ -180,10 +180,26 @@ def match_blobs(scenario: Scenario, blobs: list[Blob], start: Pose, image: str,
     dets = []
     for lk, j in zip(looks(target), perm):
         check_blob(blobs[j], lk, image)
-        dets.append(Detection(lk, blobs[j], blob_feature(blobs[j], lk.kind,
-                                                         scenario.camera.K_estimated)))
+        dets.append(Detection(lk, blobs[j]))
     return (ViewDetection(image, tuple(dets), "permutations" if small else "hungarian", ambiguity),
             best.pose)
+
+
+def estimate_from_images(scenario: Scenario, views: dict, **options):
+    """Estimate F* in F° from the detected views (estimation.estimate_from_pixels, options
+    passed on); errors against the true poses when the scenario has them; an ambiguous
+    matching of blobs to entities makes the estimate not converged."""
+    from dataclasses import replace
+
+    est = estimate_from_pixels(scenario, views["initial"].pixels, views["desired"].pixels,
+                               measurement="images", **options)
+    if scenario.has_truth:
+        rot, trans = pose_error(relative(scenario.initial, scenario.desired), est.relative)
+        est = replace(est, rotation_error_deg=rot, translation_error=trans)
+    ambiguous = [v.ambiguity for v in views.values() if v.ambiguity]
+    if ambiguous and est.converged:
+        est = replace(est, converged=False, reason="; ".join(ambiguous))
+    return est
 
 
 def measure_images(scenario: Scenario, accept_px: float | None = None,
@@ -204,7 +220,7 @@ def measure_images(scenario: Scenario, accept_px: float | None = None,
     out = {}
     if colour:
         for v, p in zip(VIEWS, scenario.images):
-            dets = detect(imgs[v], looks(scenario.target), cam.K_estimated, p)
+            dets = detect(imgs[v], looks(scenario.target), p)
             out[v] = ViewDetection(p, tuple(dets), "colour")
         return out
     n = len(scenario.target.entities)

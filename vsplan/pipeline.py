@@ -46,19 +46,15 @@ def validate(scenario) -> tuple[Scenario, dict]:
 
 
 def estimate(scenario: Scenario, seed: int | None = None, views: dict | None = None):
-    """Estimate F* in F° (estimation.estimate_relative_pose) from simulated images, or from
-    the detections of from_images.measure_images (views); an ambiguous matching fails it."""
-    from dataclasses import replace
-
+    """Estimate F* in F° from simulated images (estimation.estimate_relative_pose), or from
+    the detections in the scenario's images (views of from_images.measure_images)."""
     from .estimation import estimate_relative_pose
 
-    measured = None if views is None else (views["initial"].features, views["desired"].features)
-    est = estimate_relative_pose(scenario, scenario.seed if seed is None else int(seed),
-                                 measured=measured)
-    ambiguous = [v.ambiguity for v in (views or {}).values() if v.ambiguity]
-    if ambiguous and est.converged:
-        est = replace(est, converged=False, reason="; ".join(ambiguous))
-    return est
+    if views is not None:
+        from .from_images import estimate_from_images
+
+        return estimate_from_images(scenario, views)
+    return estimate_relative_pose(scenario, scenario.seed if seed is None else int(seed))
 
 
 def detect_views(scenario: Scenario) -> dict:
@@ -68,11 +64,26 @@ def detect_views(scenario: Scenario) -> dict:
     return measure_images(scenario)
 
 
+def believed_scenario(scenario: Scenario, est) -> Scenario:
+    """The scenario with K_estimated := est.K (the refined K of estimation.intrinsics: refine).
+
+    Planning (FOV margins in px, the frame the obstacles are placed in) and the servo's feature
+    normalisation then use what the estimate believes; unchanged when K was kept fixed.
+    """
+    from dataclasses import replace
+
+    K = getattr(est, "K", None)
+    if K is None or np.array_equal(K, scenario.camera.K_estimated):
+        return scenario
+    return replace(scenario, camera=replace(scenario.camera, K_estimated=np.array(K, float)))
+
+
 def plan_path(scenario: Scenario, est):
-    """Plan in the estimated F° towards the estimated F* (planner.plan_scenario)."""
+    """Plan in the estimated F° towards the estimated F*, with the estimate's K (planner)."""
     from .planner import plan_scenario
 
-    return plan_scenario(scenario, initial=est.initial, desired=est.desired)
+    return plan_scenario(believed_scenario(scenario, est), initial=est.initial,
+                         desired=est.desired)
 
 
 def goal(scenario: Scenario, est, seed: int | None = None) -> np.ndarray:
@@ -118,12 +129,15 @@ def tracking_status(run) -> tuple[str, str]:
 # --- progress lines ------------------------------------------------------------------------------
 
 def _estimate_line(est, units: str) -> str:
+    from .estimation import intrinsics_line
+
+    tail = f"; intrinsics {intrinsics_line(est.intrinsics)}" if est.intrinsics else ""
     if not est.converged:
-        return f"NOT converged: {est.reason}"
+        return f"NOT converged: {est.reason}{tail}"
     if not np.isfinite(est.rotation_error_deg):
-        return f"converged (no true poses to compare); residual {est.residual_px:.3g} px"
+        return f"converged (no true poses to compare); residual {est.residual_px:.3g} px{tail}"
     return (f"converged; F* in F° off by {est.rotation_error_deg:.3g} deg, "
-            f"{est.translation_error:.3g} {units}; residual {est.residual_px:.3g} px")
+            f"{est.translation_error:.3g} {units}; residual {est.residual_px:.3g} px{tail}")
 
 
 def _plan_line(plan) -> str:
@@ -199,12 +213,13 @@ def solve(scenario, out_dir=None, seed: int | None = None,
     est = stage("estimate", lambda: estimate(sc, seed, views),
                 lambda e: _estimate_line(e, sc.units))
     parts["estimate"] = est
+    down = sc if est is None else believed_scenario(sc, est)  # every later stage believes est.K
     if est is None or not est.converged:
         status = "estimation_failed"
         reason = (f"estimation: {est.reason}" if est is not None
                   else f"estimation raised {errors['estimate']}")
     else:
-        plan = stage("plan", lambda: plan_path(sc, est), _plan_line)
+        plan = stage("plan", lambda: plan_path(down, est), _plan_line)
         parts["plan"] = plan
         if plan is None:
             status, reason = "plan_failed", f"planning raised {errors['plan']}"
@@ -213,21 +228,21 @@ def solve(scenario, out_dir=None, seed: int | None = None,
         else:
             status, reason = "success", plan.message
         if stop_after == "baseline" and sc.has_truth:  # tracking needs the true scene
-            s_star = stage("goal", lambda: est.s_desired if views else goal(sc, est, seed),
+            s_star = stage("goal", lambda: est.s_desired if views else goal(down, est, seed),
                            lambda s: "s* = the features detected in the desired image" if views
                            else f"s* = mean of {sc.control.desired_frames} images at F*")
             parts["s_desired"] = s_star
             if s_star is None:
                 status, reason = "tracking_failed", f"measuring s* raised {errors['goal']}"
             elif plan is not None and plan.success:
-                run = stage("track", lambda: track(sc, plan, s_star, seed), _run_line)
+                run = stage("track", lambda: track(down, plan, s_star, seed), _run_line)
                 parts["tracking"] = run
                 if run is None:
                     status, reason = "tracking_failed", f"tracking raised {errors['track']}"
                 else:
                     status, reason = tracking_status(run)
             if s_star is not None:
-                parts["baseline"] = stage("baseline", lambda: baseline(sc, est, s_star, seed),
+                parts["baseline"] = stage("baseline", lambda: baseline(down, est, s_star, seed),
                                           _run_line)
     result = Result(status=status, reason=reason, scenario=sc, scenario_file=info["file"],
                     scenario_sha256=info["sha256"], seed=seed, command=command,
