@@ -176,6 +176,7 @@ def test_solve_without_poses_plans_and_writes_the_plan(tmp_path, capsys):
         "sphere[0]", "sphere[1]", "sphere[2]"]
     assert {p.name for p in (out / "figures").iterdir()} >= {"detections_initial.png",
                                                               "detections_desired.png"}
+    assert (out / "report.html").is_file()  # drawn with the estimated poses
 
 
 def test_images_option_with_true_poses_estimates_and_tracks(tmp_path, capsys):
