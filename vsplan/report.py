@@ -1,20 +1,15 @@
 """OUT/report.html: the solved scenario as one offline page to turn around and scrub (issue #19).
 
-``write_report(OUT)`` reads the saved outputs alone (``plots.load_outputs``: result.json with
-the scenario, plan.csv's poses (its r columns), tracking.csv, baseline.csv) and writes one
-self-contained HTML file, atomically: plotly.js is embedded (plotly's offline bundle, ~4.8 MB),
-the page makes no network request. `vsplan solve` writes it after the figures (unless
-``--no-report``) and `vsplan report OUT` writes it alone, so both show the same thing.
-
-Panels: the 3-D world (world coordinates, y down: the view's up is -y) with the target,
-obstacles, the planned, executed and baseline camera paths, frustums at F°, F* and along the
-executed path, violations where they are worst; a time slider and play button that move the
-camera along the executed path and, in sync, its true image (exact ellipses and points, true
-K), the controller's reference and the border margin; the margins along w (plan) and t
-(execution, baseline) with the instant marked; the summary of `vsplan solve`
-(``results.summary_rows``) and links to the files beside it. A robot's joints panel goes in
-``_sections`` next to the margins when robots land. Trajectories are thinned for display
-only (``display_indices``); every check ran on the full data before.
+``write_report(OUT)`` reads the saved outputs alone (``plots.load_outputs``; plan.csv's r
+columns, tracking.csv, baseline.csv) and writes one self-contained HTML file atomically:
+plotly.js embedded, no network request. `vsplan solve` writes it after the figures (unless
+``--no-report``), `vsplan report OUT` alone. Panels (docs/design.md §15): the 3-D world (up is
+-y) with target, obstacles, planned / executed / baseline paths, frustums, violations; a time
+slider and play button moving the camera along the executed path with its true image (exact
+ellipses, points, reference, border margin) in sync; margins along w and t with the instant;
+the summary of `vsplan solve` (``results.summary_rows``) and the files beside it. A robot's
+joints panel goes into ``_sections``. Curves are thinned for display only
+(``display_indices``); every check ran on the full data before.
 """
 
 from __future__ import annotations
@@ -27,11 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .camera import pixel_from_normalized
+from . import features
+from .camera import intrinsics_vector, pixel_from_normalized, pixel_function
 from .constraints import box_vertices
-from .features import sphere_ellipse
 from .geometry import Pose, camera_from_parent
-from .imaging import pixel_ellipse_from_normalized
 from .plots import (KIND_ORDER, KIND_TITLES, VIOLATION, Outputs, _columns, _frustum_segments,
                     _kind_unit, _MARGIN_KEYS, _read_csv, _track_pixels, _violation_steps,
                     _zoom_limits, entity_color, load_outputs)
@@ -87,8 +81,8 @@ def _digits(span: float, rel: float = 1e-5) -> int:
 
 # --- the 3-D world ---------------------------------------------------------------------------
 
-def _sphere_mesh(center, radius: float, n: int = 12) -> dict:
-    """Mesh3d vertex and triangle arrays of a latitude/longitude sphere."""
+def _sphere_mesh(center, radius: float, n: int = 12) -> tuple[np.ndarray, list]:
+    """Vertices (k, 3) and triangles of a latitude/longitude sphere."""
     th, ph = np.meshgrid(np.linspace(0, np.pi, n + 1), np.linspace(0, 2 * np.pi, 2 * n,
                                                                    endpoint=False), indexing="ij")
     V = np.asarray(center, float) + radius * np.stack(
@@ -99,8 +93,16 @@ def _sphere_mesh(center, radius: float, n: int = 12) -> dict:
         for j in range(m):
             a, b, c, d = i * m + j, i * m + (j + 1) % m, (i + 1) * m + j, (i + 1) * m + (j + 1) % m
             tri += [(a, c, b), (b, c, d)]
-    return {"x": V[:, 0], "y": V[:, 1], "z": V[:, 2], "i": [t[0] for t in tri],
-            "j": [t[1] for t in tri], "k": [t[2] for t in tri]}
+    return V, tri
+
+
+def _mesh(name: str, meta: dict, color: str, opacity: float, V: np.ndarray, tri, nd: int,
+          **extra) -> dict:
+    """A Mesh3d trace of vertices V (n, 3) and triangles (index triples), shown in the legend."""
+    return {"type": "mesh3d", "name": name, "meta": meta, "color": color, "opacity": opacity,
+            "showlegend": True, "hoverinfo": "name", "x": _r(V[:, 0], nd), "y": _r(V[:, 1], nd),
+            "z": _r(V[:, 2], nd), "i": [t[0] for t in tri], "j": [t[1] for t in tri],
+            "k": [t[2] for t in tri], **extra}
 
 
 _BOX_TRIANGLES = [(0, 1, 3), (0, 3, 2), (4, 5, 7), (4, 7, 6), (0, 1, 5), (0, 5, 4), (2, 3, 7),
@@ -144,10 +146,8 @@ def scene_traces(o: Outputs, paths: dict, size: float, nd: int) -> list[dict]:
     for i, (lab, e) in enumerate(zip(tgt.labels, tgt.entities)):
         meta = {"role": "entity", "id": lab}
         if e.radius > 0:
-            m = _sphere_mesh(e.center, e.radius)
-            traces.append({"type": "mesh3d", "name": lab, "meta": meta, "color": entity_color(i),
-                           "opacity": 0.55, "showlegend": True, "hoverinfo": "name",
-                           **{k: _r(v, nd) if k in "xyz" else v for k, v in m.items()}})
+            traces.append(_mesh(lab, meta, entity_color(i), 0.55,
+                                *_sphere_mesh(e.center, e.radius), nd))
         else:
             traces.append({"type": "scatter3d", "name": lab, "meta": meta, "mode": "markers",
                            "x": [e.center[0]], "y": [e.center[1]], "z": [e.center[2]],
@@ -160,12 +160,8 @@ def scene_traces(o: Outputs, paths: dict, size: float, nd: int) -> list[dict]:
         meta = {"role": "obstacle", "id": lab}
         if ob.kind == "box":
             V = box_vertices(ob.center, ob.size, ob.R)
-            traces.append({"type": "mesh3d", "name": lab, "meta": meta, "color": OBSTACLE,
-                           "opacity": 0.25, "showlegend": True, "hoverinfo": "name",
-                           "legendgroup": lab, "flatshading": True,
-                           "x": _r(V[:, 0], nd), "y": _r(V[:, 1], nd), "z": _r(V[:, 2], nd),
-                           "i": [t[0] for t in _BOX_TRIANGLES], "j": [t[1] for t in _BOX_TRIANGLES],
-                           "k": [t[2] for t in _BOX_TRIANGLES]})
+            traces.append(_mesh(lab, meta, OBSTACLE, 0.25, V, _BOX_TRIANGLES, nd,
+                                legendgroup=lab, flatshading=True))
             edges = [(V[a], V[b]) for a in range(8) for b in range(a + 1, 8)
                      if bin(a ^ b).count("1") == 1]
             x, y, z = _lines(edges)
@@ -174,10 +170,8 @@ def scene_traces(o: Outputs, paths: dict, size: float, nd: int) -> list[dict]:
                            "x": x, "y": y, "z": z, "hoverinfo": "skip",
                            "line": {"color": "rgb(70,70,70)", "width": 2}})
         else:
-            m = _sphere_mesh(ob.center, ob.radius)
-            traces.append({"type": "mesh3d", "name": lab, "meta": meta, "color": OBSTACLE,
-                           "opacity": 0.25, "showlegend": True, "hoverinfo": "name",
-                           **{k: _r(v, nd) if k in "xyz" else v for k, v in m.items()}})
+            traces.append(_mesh(lab, meta, OBSTACLE, 0.25, *_sphere_mesh(ob.center, ob.radius),
+                                nd))
     for name, P in paths.items():
         label, line = PATH_STYLES[name]
         keep = display_indices(len(P), MAX_PATH_POINTS)
@@ -240,7 +234,7 @@ def scene_traces(o: Outputs, paths: dict, size: float, nd: int) -> list[dict]:
     return traces
 
 
-def _views(o: Outputs) -> dict:
+def _views() -> dict:
     """Plotly scene cameras: the default 3-D view and the three orthographic ones."""
     persp = {"projection": {"type": "perspective"}}
     ortho = {"projection": {"type": "orthographic"}}
@@ -256,12 +250,12 @@ def _views(o: Outputs) -> dict:
     }
 
 
-def scene_figure(o: Outputs) -> dict:
-    paths = _paths(o)
+def scene_figure(o: Outputs, paths: dict | None = None) -> dict:
+    paths = paths if paths is not None else _paths(o)
     span = _scene_span(o, paths)
     nd = _digits(span)
     u = o.units
-    views = _views(o)
+    views = _views()
     buttons = [{"label": name, "method": "relayout", "args": [{"scene.camera": cam}]}
                for name, cam in views.items()]
     layout = {
@@ -282,29 +276,32 @@ def scene_figure(o: Outputs) -> dict:
 
 # --- the camera's image ------------------------------------------------------------------------
 
-def _ellipse_factor(K, C: np.ndarray, radius: float) -> list | None:
-    """[cu, cv, l11, l21, l22] (px): the image of a camera-frame sphere is c + L (cos, sin)
-    with L L^T = 4 N (lower triangular; docs/math.md §1), or None behind the camera."""
-    if not C[2] > radius:
-        return None
-    c, N = pixel_ellipse_from_normalized(K, sphere_ellipse(C, radius))
-    L = np.linalg.cholesky(4.0 * N)
-    return [round(float(v), 4) for v in (c[0], c[1], L[0, 0], L[1, 0], L[1, 1])]
-
-
-def _image_at(o: Outputs, pose: Pose) -> list:
-    """Per entity: the ellipse factor (sphere), [u, v] (point) or None (behind), true K."""
+def _images(o: Outputs, poses: list) -> list[list]:
+    """Per pose, per entity: the true image (true K) as [cu, cv, l11, l21, l22] for a sphere
+    (its image is c + L (cos, sin), L L^T = 4 N lower triangular: docs/math.md §1), [u, v] for
+    a point, None behind the camera. One vectorised call of the image model for all poses."""
     sc = o.scenario
-    C = camera_from_parent(pose, sc.target.centers)
-    out = []
-    for c, e in zip(C, sc.target.entities):
-        if e.radius > 0:
-            out.append(_ellipse_factor(sc.camera.K, c, e.radius))
-        elif c[2] > 0:
-            out.append([round(float(v), 4)
-                        for v in pixel_from_normalized(sc.camera.K, c[:2] / c[2])])
-        else:
-            out.append(None)
+    tgt = sc.target
+    K = sc.camera.K
+    C = np.array([camera_from_parent(p, tgt.centers) for p in poses]).reshape(len(poses), -1, 3)
+    radii = np.array([e.radius for e in tgt.entities])
+    out = [[None] * len(radii) for _ in poses]
+    ball = (radii > 0)[None, :] & (C[..., 2] > radii[None, :])
+    ks, es = np.nonzero(ball)
+    if len(ks):
+        E = np.array(features.function("sphere_ellipse")(C[ks, es].T, radii[es][None, :]))
+        P = np.array(pixel_function(5)(intrinsics_vector(K), E)).T  # [u, v, N20, N11, N02]
+        l11 = np.sqrt(4 * P[:, 2])
+        l21 = 4 * P[:, 3] / l11
+        l22 = np.sqrt(4 * P[:, 4] - l21 ** 2)
+        for k, e, row in zip(ks, es, np.column_stack([P[:, :2], l11, l21, l22])):
+            out[k][e] = [round(float(v), 4) for v in row]
+    point = (radii == 0)[None, :] & (C[..., 2] > 0)
+    ks, es = np.nonzero(point)
+    if len(ks):
+        uv = pixel_from_normalized(K, C[ks, es, :2] / C[ks, es, 2:3])
+        for k, e, row in zip(ks, es, uv):
+            out[k][e] = [round(float(v), 4) for v in row]
     return out
 
 
@@ -329,7 +326,8 @@ def image_figure(o: Outputs) -> dict:
                            "meta": {"role": "planned-track"}, "hoverinfo": "skip",
                            "x": _r(UV[:, i, 0], 2), "y": _r(UV[:, i, 1], 2),
                            "line": {"color": entity_color(i), "dash": "dash", "width": 1}})
-    goal = _image_at(o, sc.desired)
+    run = o.tracking if o.tracking is not None and len(o.tracking.t) else None
+    goal, start = _images(o, [sc.desired, Pose(run.R[0], run.tvec[0]) if run else sc.initial])
     gx, gy = [], []
     for e, ent in zip(goal, tgt.entities):
         if e is not None:
@@ -339,8 +337,6 @@ def image_figure(o: Outputs) -> dict:
                    "meta": {"role": "goal"}, "hoverinfo": "skip", "x": gx, "y": gy,
                    "line": {"color": "rgb(120,120,120)", "dash": "dot", "width": 1},
                    "marker": {"size": 3, "color": "rgb(120,120,120)"}})
-    start = _image_at(o, o.tracking.poses[0]) if o.tracking is not None and len(o.tracking.t) \
-        else _image_at(o, sc.initial)
     for i, (lab, e, ent) in enumerate(zip(tgt.labels, start, tgt.entities)):
         meta = {"role": "image-entity", "id": lab}
         if ent.radius > 0:
@@ -388,25 +384,27 @@ def image_figure(o: Outputs) -> dict:
 
 # --- the instants of the slider ----------------------------------------------------------
 
-def frames(o: Outputs, nd: int) -> dict | None:
+def frames(o: Outputs, paths: dict | None = None) -> dict | None:
     """The slider's instants (steps of the executed run): camera centre (exact, as in
     tracking.csv), frustum corners, the image of every entity, the reference (px)."""
     run = o.tracking
     if run is None or not len(run.t):
         return None
     keep = display_indices(len(run.t), MAX_FRAMES, keep=[k for _, k in _violation_steps(o, run)])
-    span = _scene_span(o, _paths(o))
+    paths = paths if paths is not None else _paths(o)
+    span = _scene_span(o, paths)
+    nd = _digits(span)
     ref = _track_pixels(o, run.s_ref[keep])
-    out = {"t": [], "w": [], "phase": [], "cam": [], "corners": [], "image": [], "ref": []}
-    for j, k in enumerate(keep):
-        pose = Pose(run.R[k], run.tvec[k])
+    poses = [Pose(run.R[k], run.tvec[k]) for k in keep]
+    out = {"t": [], "w": [], "phase": [], "cam": [], "corners": [], "image": _images(o, poses),
+           "ref": []}
+    for j, (k, pose) in enumerate(zip(keep, poses)):
         corners = np.array([s[1] for s in _frustum_segments(o, pose, 0.07 * span)[:4]])
         out["t"].append(float(run.t[k]))
         out["w"].append(float(run.w[k]) if np.isfinite(run.w[k]) else None)
         out["phase"].append(run.phase[k])
         out["cam"].append([float(v) for v in run.tvec[k]])  # full precision: the checked value
         out["corners"].append(_r(corners.ravel(), nd))
-        out["image"].append(_image_at(o, pose))
         out["ref"].append(_r(ref[j], 2))
     return out
 
@@ -450,8 +448,9 @@ def margins_figure(o: Outputs) -> dict:
     traces, shapes, annotations = [], [], []
     layout = {"margin": {"l": 60, "r": 10, "t": 50, "b": 40}, "showlegend": False,
               "height": 170 * nr + 90, "plot_bgcolor": "white",
-              "title": {"text": "margins (smallest of each kind; dashed red: required, "
-                        "red x: violation; red line: the instant)", "font": {"size": 13}}}
+              "title": {"text": "margins (smallest of each kind; dashed red: required, red x: "
+                        "violation; red line: the instant; axes cut far above the required "
+                        "margin: double-click a panel for all)", "font": {"size": 13}}}
     gap_x, gap_y = 0.06, 0.35 / nr
     for c, (cname, x, by, section, xtitle) in enumerate(cols):
         x0 = c / nc + (gap_x / 2 if c else 0)
@@ -673,12 +672,11 @@ def report_html(o: Outputs) -> str:
     js = _plotly_js()
     sc = o.scenario
     paths = _paths(o)
-    nd = _digits(_scene_span(o, paths))
     margins = margins_figure(o)
     data = {
-        "scene": scene_figure(o), "image": image_figure(o),
+        "scene": scene_figure(o, paths), "image": image_figure(o),
         "margins": {"data": margins["data"], "layout": margins["layout"]},
-        "frames": frames(o, nd), "ellipse_samples": ELLIPSE_SAMPLES,
+        "frames": frames(o, paths), "ellipse_samples": ELLIPSE_SAMPLES,
         "radii": [float(e.radius) for e in sc.target.entities],
         "baseline_end": float(o.baseline.t[-1]) if o.baseline is not None and len(o.baseline.t)
         else 0.0,
