@@ -160,17 +160,26 @@ def _cmd_estimate(args) -> int:
 
     from .stopping import TimeLimitReached, time_limit
 
-    s = load_scenario(args.file)
+    s = load_scenario(args.file, images=args.images)
+    views = None
     try:
         with time_limit(args.time_limit):
-            est = estimate_relative_pose(s, args.seed, method=args.method,
-                                         measurement=args.measurement, accept_px=args.accept_px,
-                                         intrinsics=args.intrinsics)
+            if s.images is None:
+                est = estimate_relative_pose(s, args.seed, method=args.method,
+                                             measurement=args.measurement,
+                                             accept_px=args.accept_px, intrinsics=args.intrinsics)
+            else:
+                from .from_images import estimate_from_images, measure_images
+
+                views = measure_images(s, accept_px=args.accept_px)
+                est = estimate_from_images(s, views, method=args.method,
+                                           accept_px=args.accept_px, intrinsics=args.intrinsics)
     except TimeLimitReached as exc:
         _error(f"vsplan estimate: timeout: {exc}")
         return EXIT_FAILED
     if args.json:
-        print(json.dumps(est.to_dict(), indent=2))
+        print(json.dumps({**est.to_dict(), "detections": views and {
+            k: v.to_dict() for k, v in views.items()}}, indent=2))
     else:
         print(f"{s.name}: {est.summary(s.units)}")
     return EXIT_OK if est.converged else EXIT_FAILED
@@ -226,7 +235,7 @@ def _job(args, stop_after: str) -> int:
     from .pipeline import default_out_dir, solve, validate
     from .results import discard_stage, open_stage
 
-    loaded = validate(args.file)  # read once; a ScenarioError exits 2 in main
+    loaded = validate(args.file, images=args.images)  # read once; a ScenarioError exits 2 in main
     out = Path(args.output) if args.output else default_out_dir(loaded[0].name)
     try:  # before any work: an output directory that cannot be written is invalid input
         discard_stage(open_stage(out))
@@ -337,6 +346,12 @@ def _add_figure_options(p, solve: bool) -> None:
     p.add_argument("--animate", action="store_true",
                    help="also write the camera view over time as GIF (and MP4 when ffmpeg is "
                    "available): figures/animation.gif, figures/animation_baseline.gif")
+
+
+def _add_images_option(p) -> None:
+    p.add_argument("--images", nargs=2, metavar=("INITIAL", "DESIRED"), default=None,
+                   help="camera images (PNG) at F° and F*: the features are detected in them "
+                   "(instead of the scenario's images or simulation); poses become optional")
 
 
 # --- vsplan generate / vsplan campaign (issue #9) -----------------------------------------------
@@ -492,6 +507,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="trust K_estimated, or estimate fx, fy, cx, cy with both poses "
                    "(default: the scenario's estimation.intrinsics)")
     p.add_argument("--json", action="store_true", help="print the result.json section instead")
+    _add_images_option(p)
     p.set_defaults(run=_cmd_estimate)
 
     # vsplan solve
@@ -514,6 +530,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_figure_options(p, solve=True)
     p.add_argument("--no-report", action="store_true",
                    help="write no OUT/report.html (an earlier one in OUT is removed)")
+    _add_images_option(p)
     p.set_defaults(run=_cmd_solve)
 
     # vsplan render
@@ -580,6 +597,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", metavar="OUT",
                    help="output directory (default: ./out/<scenario name>)")
     _add_job_options(p)
+    _add_images_option(p)
     p.set_defaults(run=_cmd_plan)
 
     # vsplan generate
@@ -648,6 +666,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return EXIT_INPUT
+    from .detect import DetectionError, ImageFileError
     from .scenario import ScenarioError
     from .stopping import Interrupted, stop_guard
 
@@ -661,6 +680,9 @@ def main(argv: list[str] | None = None) -> int:
     except ScenarioError as exc:
         _error(f"{exc.source + ': ' if exc.source else ''}{exc}")
         return EXIT_INPUT
+    except DetectionError as exc:  # an unusable image is input (2); an entity not found, 1
+        _error(f"vsplan {args.command}: {exc}")
+        return EXIT_INPUT if isinstance(exc, ImageFileError) else EXIT_FAILED
     except (KeyboardInterrupt, Interrupted) as exc:
         what = exc if isinstance(exc, Interrupted) else "interrupted"
         note = ("; the outputs in OUT are whole (the earlier run's, or this one's)"

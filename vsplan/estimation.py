@@ -171,6 +171,13 @@ def orbit_candidates(target: Target, around: Pose) -> list[Pose]:
     return out
 
 
+def nominal_pose(target: Target) -> Pose:
+    """A start when no pose is known: world axes, 3 target spans behind the target centroid."""
+    C = target.centers
+    span = max(float(np.ptp(C, axis=0).max()), 4.0 * float(target.radii.max()), 1e-9)
+    return Pose(np.eye(3), C.mean(axis=0) - np.array([0.0, 0.0, 3.0 * span]))
+
+
 # --- one view ----------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -568,7 +575,8 @@ def estimate_from_pixels(
     s_init = features_from_pixels(target, K_est, px_init)
     s_des = features_from_pixels(target, K_est, px_des)
 
-    fit_d = fit_view_robust(target, s_des, K_est, scenario.desired, cfg, method, accept_px,
+    start = scenario.desired if scenario.desired is not None else nominal_pose(target)
+    fit_d = fit_view_robust(target, s_des, K_est, start, cfg, method, accept_px,
                             "nominal desired pose", restart, ambiguity_px)
     fit_i = fit_view_robust(target, s_init, K_est, fit_d.pose, cfg, method, accept_px,
                             "desired estimate", restart, ambiguity_px)

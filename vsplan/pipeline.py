@@ -37,9 +37,9 @@ def _stream(seed: int, k: int) -> np.random.Generator:
 
 # --- stages ------------------------------------------------------------------------------------
 
-def validate(scenario) -> tuple[Scenario, dict]:
-    """Load (a path, read once) or check (a Scenario) and return it with {file, sha256,
-    time_s}; ScenarioError. solve() also takes this pair."""
+def validate(scenario, images=None) -> tuple[Scenario, dict]:
+    """Load (a path, read once; images as in scenario.load_scenario) or check (a Scenario) and
+    return it with {file, sha256, time_s}; ScenarioError. solve() also takes this pair."""
     t0 = time.perf_counter()
     if isinstance(scenario, Scenario):
         validate_scenario(scenario)
@@ -49,15 +49,27 @@ def validate(scenario) -> tuple[Scenario, dict]:
         path = str(scenario)
         raw = read_source(path)
         info = {"file": path, "sha256": hashlib.sha256(raw).hexdigest()}  # of the bytes loaded
-        scenario = scenario_from_bytes(raw, path)
+        scenario = scenario_from_bytes(raw, path, images)
     return scenario, {**info, "time_s": time.perf_counter() - t0}
 
 
-def estimate(scenario: Scenario, seed: int | None = None):
-    """Simulate both images and estimate F* in F° (estimation.estimate_relative_pose)."""
+def estimate(scenario: Scenario, seed: int | None = None, views: dict | None = None):
+    """Estimate F* in F° from simulated images (estimation.estimate_relative_pose), or from
+    the detections in the scenario's images (views of from_images.measure_images)."""
     from .estimation import estimate_relative_pose
 
+    if views is not None:
+        from .from_images import estimate_from_images
+
+        return estimate_from_images(scenario, views)
     return estimate_relative_pose(scenario, scenario.seed if seed is None else int(seed))
+
+
+def detect_views(scenario: Scenario) -> dict:
+    """Both views detected in scenario.images (from_images.measure_images); DetectionError."""
+    from .from_images import measure_images
+
+    return measure_images(scenario)
 
 
 def believed_scenario(scenario: Scenario, est) -> Scenario:
@@ -82,11 +94,14 @@ def plan_path(scenario: Scenario, est):
                          desired=est.desired)
 
 
-def goal(scenario: Scenario, est, seed: int | None = None):
+def goal(scenario: Scenario, est, seed: int | None = None, from_image: bool = False):
     """The goal image (servo.GoalImage): s*, the mean of control.desired_frames images at F*
-    (the estimation's image first), and its noise per feature."""
+    (the estimation's image first), and its noise per feature; from_image: the estimation's
+    image alone (the desired photograph)."""
     from .servo import desired_image
 
+    if from_image:
+        return desired_image(scenario, est.s_desired, 1)
     seed = scenario.seed if seed is None else int(seed)
     return desired_image(scenario, est.s_desired, scenario.control.desired_frames,
                          _stream(seed, GOAL_STREAM), estimate=(est.initial, est.desired))
@@ -131,6 +146,8 @@ def _estimate_line(est, units: str) -> str:
     tail = f"; intrinsics {intrinsics_line(est.intrinsics)}" if est.intrinsics else ""
     if not est.converged:
         return f"NOT converged: {est.reason}{tail}"
+    if not np.isfinite(est.rotation_error_deg):
+        return f"converged (no true poses to compare); residual {est.residual_px:.3g} px{tail}"
     return (f"converged; F* in F° off by {est.rotation_error_deg:.3g} deg, "
             f"{est.translation_error:.3g} {units}; residual {est.residual_px:.3g} px{tail}")
 
@@ -220,9 +237,18 @@ def solve(scenario, out_dir=None, seed: int | None = None,
     parts: dict = {}
     staged = open_stage(out_dir) if out_dir is not None else None  # OUT writable, before work
     try:
+        views = None
+        if sc.images is not None:  # a detection failure raises before anything is written
+            t0 = time.perf_counter()
+            views = detect_views(sc)
+            timings["detect_s"] = time.perf_counter() - t0
+            say(f"{'detect':<9}{timings['detect_s']:8.2f} s  " + "; ".join(
+                f"{Path(v.image).name}: {len(v.detections)} entities ({v.matching})"
+                + (", cut: " + ", ".join(d.look.label for d in v.detections if d.blob.cut)
+                   if any(d.blob.cut for d in v.detections) else "") for v in views.values()))
         try:
             with stopping.time_limit(time_limit):
-                status, reason = _run_stages(sc, seed, stop_after, stage, parts, errors)
+                status, reason = _run_stages(sc, seed, stop_after, stage, parts, errors, views)
         except stopping.TimeLimitReached as exc:
             status, reason = "timeout", f"{exc} during {running[0] or 'the job'}"
             say(f"{running[0]:<9}{timings.get(f'{running[0]}_s', 0.0):8.2f} s  stopped: {exc}")
@@ -230,7 +256,8 @@ def solve(scenario, out_dir=None, seed: int | None = None,
                         scenario_sha256=info["sha256"], seed=seed, command=command,
                         estimate=parts.get("estimate"), plan=parts.get("plan"),
                         tracking=parts.get("tracking"), baseline=parts.get("baseline"),
-                        s_desired=parts.get("s_desired"), errors=errors, timings=timings)
+                        s_desired=parts.get("s_desired"), errors=errors, timings=timings,
+                        detections=views)
         if staged is not None:
             t0 = time.perf_counter()
             timings["total_s"] = time.perf_counter() - t_all  # the file's: all but writing it
@@ -258,11 +285,13 @@ def solve(scenario, out_dir=None, seed: int | None = None,
     return result
 
 
-def _run_stages(sc: Scenario, seed: int, stop_after: str, stage, parts: dict,
-                errors: dict) -> tuple[str, str]:
-    """Estimate, plan, and (stop_after 'baseline') measure s*, track and run the baseline;
-    fills parts and returns (status, reason)."""
-    est = stage("estimate", lambda: estimate(sc, seed), lambda e: _estimate_line(e, sc.units))
+def _run_stages(sc: Scenario, seed: int, stop_after: str, stage, parts: dict, errors: dict,
+                views: dict | None) -> tuple[str, str]:
+    """Estimate (from the detections `views`, if any), plan, and (stop_after 'baseline',
+    with a true scene) measure s*, track and run the baseline; fills parts and returns
+    (status, reason)."""
+    est = stage("estimate", lambda: estimate(sc, seed, views),
+                lambda e: _estimate_line(e, sc.units))
     parts["estimate"] = est
     down = sc if est is None else believed_scenario(sc, est)  # every later stage believes est.K
     if est is None or not est.converged:
@@ -276,8 +305,10 @@ def _run_stages(sc: Scenario, seed: int, stop_after: str, stage, parts: dict,
         status, reason = plan.status, plan.message
     else:
         status, reason = "success", plan.message
-    if stop_after == "baseline":
-        s_star = stage("goal", lambda: goal(down, est, seed), _goal_line)
+    if stop_after == "baseline" and sc.has_truth:  # tracking needs the true scene
+        s_star = stage("goal", lambda: goal(down, est, seed, from_image=views is not None),
+                       (lambda g: "s* = the features detected in the desired image")
+                       if views else _goal_line)
         parts["s_desired"] = s_star
         if s_star is None:
             status, reason = "tracking_failed", f"measuring s* raised {errors['goal']}"
