@@ -29,8 +29,9 @@ from .constraints import box_vertices
 from .features import sphere_ellipse
 from .geometry import Pose, camera_from_parent, compose
 from .imaging import ellipse_boundary, pixel_ellipse_from_normalized, pixel_error_matrix
-from .results import FIGURE_FORMATS as FORMATS
+from .results import FIGURE_FORMATS as FORMATS, replace_dir
 from .scenario import Scenario, ScenarioError, scenario_from_dict
+from .stopping import register_scratch, release_scratch
 from .target import features_from_centers
 
 DPI = 110
@@ -45,6 +46,7 @@ FIGURES = {  # name -> size in inches (PNG size = size * DPI pixels)
     "errors_velocities": (12.0, 8.0),
 }
 ANIMATIONS = ("animation", "animation_baseline")
+DETECTIONS = ("detections_initial", "detections_desired")  # with images (issue #14)
 ANIMATION_FRAMES = 40  # at most, evenly spaced over the run
 ANIMATION_FPS = 10
 ANIMATION_DPI = 70
@@ -1152,9 +1154,50 @@ def write_animation(o: Outputs, path: Path, run_name: str = "tracking") -> list[
 
 # --- all figures ---------------------------------------------------------------------------------
 
+def figure_detections(o: Outputs, which: str):
+    """The image at F° ('initial') or F* ('desired') with the fitted ellipses, centres, labels."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Ellipse
+    from PIL import Image
+
+    d = o.result["detections"][which]
+    with Image.open(d["image"]) as im:
+        img = np.asarray(im.convert("RGB"))
+    h, w = img.shape[:2]
+    fig = Figure(figsize=(8.0, 8.0 * h / w + 0.4), dpi=DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    ax.imshow(img, extent=(0, w, h, 0), interpolation="nearest")
+    for i, e in enumerate(d["entities"]):
+        u, v = e["center_px"]
+        col = "red" if e["cut"] else "white"
+        if e["kind"] == "sphere":
+            a, b = e["axes_px"]
+            ax.add_patch(Ellipse((u, v), 2 * a, 2 * b, angle=np.degrees(e["angle_rad"]),
+                                 fill=False, color=col, lw=1.0, ls="--" if e["cut"] else "-"))
+            ax.plot(u, v, "+", color=col, ms=8, mew=1.2)
+            dv = -b - 6
+        else:
+            ax.plot(u, v, "x", color=col, ms=7, mew=1.2)
+            dv = -10
+        ax.annotate(e["label"] + (" (cut)" if e["cut"] else ""), (u, v + dv), color=col,
+                    ha="center", va="bottom", fontsize=8,
+                    bbox={"boxstyle": "round,pad=0.15", "fc": "black", "alpha": 0.45, "lw": 0})
+    ax.set_xlim(0, w)
+    ax.set_ylim(h, 0)
+    ax.set_xlabel("u (px)")
+    ax.set_ylabel("v (px)")
+    ax.set_title(f"detections in {Path(d['image']).name} ({'F°' if which == 'initial' else 'F*'}, "
+                 f"matched by {d['matching']})" + (f"\nAMBIGUOUS: {d['ambiguity']}"
+                                                    if d["ambiguity"] else ""), fontsize=9)
+    return fig
+
+
 def figure_names(o: Outputs) -> list[str]:
     """The figures the saved outputs allow (a failed job has fewer)."""
-    names = ["scene", "view_initial", "view_desired"]
+    names = ["scene", "view_initial", "view_desired"] if o.scenario.has_truth else []
+    names += [n for n in DETECTIONS if (o.result.get("detections") or {}).get(n.split("_")[1])]
     if o.plan_features is not None or o.tracking is not None:
         names.append("image_trajectories")
     if o.baseline is not None and len(o.baseline.t):
@@ -1178,21 +1221,37 @@ def make_figure(o: Outputs, name: str):
         "margins_execution": figure_margins_execution,
         "errors_velocities": figure_errors_velocities,
     }
+    if name in DETECTIONS:
+        return figure_detections(o, name.split("_")[1])
     if name not in makers:
         raise ValueError(f"unknown figure {name!r}; expected one of {', '.join(makers)}")
     return makers[name](o)
 
 
+def is_figure_file(name: str) -> bool:
+    """True for a file name vsplan writes in OUT/figures/ (any format); others are the user's."""
+    stem, _, ext = name.rpartition(".")
+    return stem in (*FIGURES, *ANIMATIONS, *DETECTIONS) and ext in (*FORMATS, "gif", "mp4")
+
+
 def remove_figures(fig_dir) -> None:
     """Delete the figure and animation files vsplan writes (any format) from fig_dir."""
     d = Path(fig_dir)
-    if not d.is_dir():
-        return
-    for stem in (*FIGURES, *ANIMATIONS):
-        for ext in (*FORMATS, "gif", "mp4"):
-            p = d / f"{stem}.{ext}"
-            if p.is_file():
+    if d.is_dir():
+        for p in d.iterdir():
+            if p.is_file() and is_figure_file(p.name):
                 p.unlink()
+
+
+def install_figures(new_dir, fig_dir) -> None:
+    """Put the figures drawn in new_dir in place of fig_dir's whole (results.replace_dir);
+    files in fig_dir that vsplan did not write are carried over."""
+    new_dir, fig_dir = Path(new_dir), Path(fig_dir)
+    if fig_dir.is_dir():
+        for p in fig_dir.iterdir():
+            if not is_figure_file(p.name) and not (new_dir / p.name).exists():
+                os.replace(p, new_dir / p.name)
+    replace_dir(new_dir, fig_dir)
 
 
 def write_figures(out_dir, fmt: str = "png", animate: bool = False,
@@ -1206,13 +1265,21 @@ def write_figures(out_dir, fmt: str = "png", animate: bool = False,
         raise ValueError(f"figure format must be one of {', '.join(FORMATS)}, got {fmt!r}")
     o = outputs if outputs is not None else load_outputs(out_dir)
     fig_dir = Path(out_dir) / "figures"
-    fig_dir.mkdir(parents=True, exist_ok=True)
-    written = []
-    for name in figure_names(o):
-        fig = make_figure(o, name)
-        written.append(save_figure(fig, fig_dir / f"{name}.{fmt}", fmt))
-    if animate:
-        for stem, run in zip(ANIMATIONS, ("tracking", "baseline")):
-            if getattr(o, run) is not None and len(getattr(o, run).t):
-                written += write_animation(o, fig_dir / stem, run)
-    return written
+    # Drawn in a temporary directory that then replaces OUT/figures/ whole: an interrupted or
+    # failed run leaves the earlier figures as they were, never a partial set.
+    tmp = Path(tempfile.mkdtemp(prefix=".figures-", suffix=".tmp", dir=out_dir))
+    register_scratch(tmp)
+    os.chmod(tmp, 0o755)  # mkdtemp makes it 0700; OUT/figures/ is an ordinary directory
+    try:
+        written = []
+        for name in figure_names(o):
+            fig = make_figure(o, name)
+            written.append(save_figure(fig, tmp / f"{name}.{fmt}", fmt))
+        if animate:
+            for stem, run in zip(ANIMATIONS, ("tracking", "baseline")):
+                if getattr(o, run) is not None and len(getattr(o, run).t):
+                    written += write_animation(o, tmp / stem, run)
+        install_figures(tmp, fig_dir)
+    finally:
+        release_scratch(tmp)
+    return [fig_dir / p.name for p in written]
