@@ -16,6 +16,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from oracles import sphere_pixel_extremes
 from plan_oracle import compose, cone_gap_deg, in_frame
@@ -42,15 +43,13 @@ def oracle_worst(sc, plan, samples: int = SAMPLES) -> dict:
     C_w, r = sc.target.centers, sc.target.radii
     n = len(r)
     C = np.array([in_frame(*compose(sc.initial.R, sc.initial.t, p.R, p.t), C_w) for p in poses])
-    ends = {}  # requirement relief near the ends (planner.end_margins: ramp), from the oracle itself
-
     def worst(kind, values, need):
-        """values (n_w, n_rows): min over w of value - ramped requirement."""
+        """values (n_w, n_rows): min over w of value - requirement, relieved near an end whose
+        own value is below it (planner.end_margins: ramp), from the oracle's end values."""
         v0, v1 = values[0], values[-1]
         h0 = np.clip(1 - w / planner.END_RAMP, 0, None)[:, None]
         h1 = np.clip(1 - (1 - w) / planner.END_RAMP, 0, None)[:, None]
         req = need + (np.minimum(need, v0) - need) * h0 + (np.minimum(need, v1) - need) * h1
-        ends[kind] = float(np.min(v0 - need)), float(np.min(v1 - need))
         return float(np.min(values - req))
 
     out = {"depth": worst("depth", C[:, :, 2] - r, m.depth)}
@@ -71,8 +70,7 @@ def compare(k: int) -> dict:
     sc = scene(k)
     problem = planner.problem_from_scenario(sc, sc.initial, sc.desired)
     out = {"scene": k, "turn_deg": float(np.degrees(np.linalg.norm(
-        __import__("scipy.spatial.transform", fromlist=["Rotation"]).Rotation.from_matrix(
-            problem.end.R).as_rotvec())))}
+        Rotation.from_matrix(problem.end.R).as_rotvec())))}
     for mode in ("adaptive", "uniform"):
         t0 = time.perf_counter()
         plan = planner.plan_path(replace(problem, config=replace(problem.config, transcription=mode)))
@@ -120,10 +118,11 @@ def test_local_minima_are_found_row_by_row():
 
 def main(argv) -> int:
     n = int(argv[argv.index("--scenes") + 1]) if "--scenes" in argv else 30
+    first = int(argv[argv.index("--first") + 1]) if "--first" in argv else 0
     print(f"{'scene':>5} {'turn':>6} {'adaptive':>22} {'uniform':>22} {'rel':>9} {'oracle':>9} "
           f"{'rounds':>6} {'pairs':>6} {'t_ad':>6} {'t_un':>6}")
     bad = 0
-    for k in range(n):
+    for k in range(first, n):
         res = compare(k)
         a, u = res["adaptive"], res["uniform"]
         try:

@@ -882,7 +882,7 @@ def _feature_functions(plan: Plan) -> ca.Function:
 
 
 def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required, req_dense,
-              dense_w, warm: Plan | None = None) -> Attempt:
+              dense_w, warm: Plan | None = None, deadline: float = np.inf) -> Attempt:
     """The adaptive transcription (vsplan.transcription.exchange) from path guess x0: each
     round's NLP holds the selected (w, row) pairs and is re-solved from the previous solution
     (primal, separators and multipliers; cold from the same point if that fails). warm: an
@@ -933,7 +933,8 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
 
     gap = np.asarray(values["req"], float).reshape(-1) - required
     start = warm.selection if warm is not None else transcription.cover(len(built.rows))
-    a, sel, slack, rounds = transcription.exchange(start, solve_sel, check, gap, dense_w)
+    a, sel, slack, rounds = transcription.exchange(start, solve_sel, check, gap, dense_w,
+                                                   out_of_time=lambda: time.perf_counter() > deadline)
     info = {"mode": "adaptive", "rounds": len(rounds), "points": len(sel.w), "pairs": sel.pairs,
             "uniform_pairs": st.collocation * len(built.rows),
             "round_log": [r.to_dict() for r in rounds]}
@@ -1046,7 +1047,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         if cfg.transcription == "uniform":
             return solve(built, route, x0)
         return _exchange(built, route, x0, solve, clock, pvecs[route], values[route],
-                         required, req_dense, dense_w, warm)
+                         required, req_dense, dense_w, warm, deadline)
 
     def make(success, status, message, best: Attempt | None, M, dense, viol, starts, N):
         x = best.x if best is not None else zero

@@ -50,11 +50,6 @@ def cover(n_rows: int, n_points: int = COVER) -> Selection:
     return Selection(w, tuple(tuple(range(n_rows)) for _ in w))
 
 
-def uniform(n_rows: int, n_points: int) -> Selection:
-    """The uniform transcription as a selection (every row at every point)."""
-    return cover(n_rows, n_points)
-
-
 def local_minima(slack: np.ndarray, threshold: np.ndarray) -> list[tuple[int, int]]:
     """(row, sample) of every interior local minimum of each row of slack (n_rows, n_w) that
     lies below its threshold (n_rows,); a flat minimum counts once (its first sample)."""
@@ -104,12 +99,12 @@ class Round:
 
 
 def exchange(start: Selection, solve, check, gap: np.ndarray, dense_w: np.ndarray,
-             max_rounds: int = MAX_ROUNDS):
+             max_rounds: int = MAX_ROUNDS, out_of_time=lambda: False):
     """Exchange loop. solve(selection, previous) -> (attempt, converged, build_s);
     check(attempt) -> dense slack (n_rows, n_w) against the NLP's requirement; gap (n_rows,):
     inflated minus required margin. Returns (attempt, selection, slack, rounds) of the last
     solve; it ends when every row is within TOLERANCE * gap of its requirement on the dense
-    grid, a solve fails, no new pair is found, or after max_rounds."""
+    grid, a solve fails, no new pair is found, after max_rounds, or when out_of_time()."""
     sel, previous, rounds = start, None, []
     tol = TOLERANCE * gap + 1e-9
     while True:
@@ -120,6 +115,6 @@ def exchange(start: Selection, solve, check, gap: np.ndarray, dense_w: np.ndarra
         add = new_pairs(sel, slack, BAND * gap, dense_w) if short else []
         rounds.append(Round(sel.pairs, len(sel.w), attempt.solver_status, attempt.iterations,
                             attempt.solve_time_s, build_s, worst, len(add)))
-        if not ok or not add or len(rounds) >= max_rounds:
+        if not ok or not add or len(rounds) >= max_rounds or out_of_time():
             return attempt, sel, slack, rounds
         sel, previous = add_pairs(sel, add), (attempt, sel)
