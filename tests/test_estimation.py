@@ -190,9 +190,12 @@ def test_local_minimum_is_reported_and_the_closed_form_start_recovers():
     """Seeds found by search: from the F* estimate the F° fit stops at a wrong pose."""
     for seed, layout in [(99, (3, 0)), (15, (1, 2))]:
         sc = random_scene(np.random.default_rng(seed), *layout, max_angle=1.5)
-        plain = estimate_relative_pose(sc, 0, restart=False)
+        plain = estimate_relative_pose(sc, 0, restart=False, intrinsics="fixed")
         assert not plain.converged and "local minimum" in plain.fit_initial.reason
         assert plain.rotation_error_deg > 30  # a wrong pose, flagged as such
+        # the joint fit started there either escapes to the true pose or fails too
+        joint = estimate_relative_pose(sc, 0, restart=False, intrinsics="refine")
+        assert not joint.converged or joint.rotation_error_deg < 1e-6, joint.reason
         robust = estimate_relative_pose(sc, 0)
         assert robust.converged and robust.rotation_error_deg < 1e-6
         assert robust.fit_initial.start.startswith("closed form")
@@ -228,12 +231,16 @@ def test_noise_and_calibration_errors_are_bounded(make, model):
 
 
 def test_calibration_error_alone():
-    """Noise-free images, K_estimated != K: a deterministic bias (measured, +-20 %)."""
+    """Noise-free images, K_estimated != K: with K fixed a deterministic bias (measured,
+    +-20 %); refine removes it (exact images determine K even for 4.1's sphere + 2 points)."""
     for make, rot, trans in [(paper_41, 0.384, 0.432), (paper_42, 0.837, 0.456)]:
-        est = estimate_relative_pose(make(noise=NO_NOISE), 0)
+        est = estimate_relative_pose(make(noise=NO_NOISE), 0, intrinsics="fixed")
         assert est.converged, est.reason
         assert est.rotation_error_deg == pytest.approx(rot, rel=0.2)
         assert est.translation_error == pytest.approx(trans, rel=0.2)
+        refined = estimate_relative_pose(make(noise=NO_NOISE), 0, intrinsics="refine")
+        assert refined.converged and refined.intrinsics["refined"], refined.intrinsics["reason"]
+        assert refined.rotation_error_deg < 1e-6 and refined.translation_error < 1e-6
 
 
 def test_update_rules_converge_to_the_same_pose():

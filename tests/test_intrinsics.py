@@ -164,3 +164,18 @@ def test_cli_and_pipeline_use_the_refined_K(tmp_path, capsys):
     json.dumps(d)
     assert main(["estimate", "scenarios/paper_three_spheres.yaml", "--intrinsics", "refine"]) == 0
     assert "intrinsics: refined" in capsys.readouterr().out
+
+
+def test_a_fit_far_worse_than_its_noise_model_falls_back():
+    """Noisy images (0.5 px) declared 100x more precise: the whitened residuals are ~100."""
+    sc = _scene("six_spheres", Noise(0.5, 1.0))
+    rng = np.random.default_rng(8)
+    px = [measure_pixels(sc.target, sc.camera.true, p, sc.camera.noise, rng)
+          for p in (sc.initial, sc.desired)]
+    covs = tuple(pixel_noise_covariance(sc.target, p, sc.camera.noise) * 1e-4 for p in px)
+    est = estimate_from_pixels(sc, *px, intrinsics="refine", covariances=covs)
+    assert est.intrinsics["refined"] is False
+    assert "the model does not fit" in est.intrinsics["reason"]
+    assert est.intrinsics["rms_whitened"] > 30
+    honest = estimate_from_pixels(sc, *px, intrinsics="refine")
+    assert honest.intrinsics["refined"] and honest.intrinsics["rms_whitened"] < 1.5

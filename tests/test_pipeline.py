@@ -239,9 +239,10 @@ def test_three_spheres_raycast_recheck(three, name, record_error):
         if occ < -0.5:
             assert shared > 0, (k, occ)
             overlap_seen = True
-        # Measured features: the silhouette's centroid (true K), normalized with K_estimated.
+        # Measured features: the silhouette's centroid (true K), normalized with the K the run
+        # believed (K_estimated, or the refined K of estimation.intrinsics: refine).
         s = np.array([float(rows[k][f"s{i}_meas"]) for i in range(m)])
-        Ke = cam.K_estimated
+        Ke = np.array(three["json"]["estimation"]["K"])
         for i, mk in enumerate(masks):
             mo = oracles.mask_moments(mk, K)
             pix = K[:2, :2] @ [mo.xc, mo.yc] + K[:2, 2]

@@ -36,7 +36,7 @@ from .geometry import (
 )
 from .imaging import (features_from_pixels, measure_scenario_pixels, pixel_error_matrix,
                       pixel_noise_covariance)
-from .intrinsics import MIN_INFORMATION_SV, NAMES, JointFit, condition, fit_joint
+from .intrinsics import MIN_INFORMATION_SV, NAMES, condition, fit_joint
 from .scenario import EstimationConfig, Noise, Scenario
 from .target import Target
 
@@ -510,12 +510,12 @@ def estimate_relative_pose(
                                accept_px=accept_px, ambiguity_px=ambiguity_px, restart=restart,
                                intrinsics=intrinsics)
     rot_err, trans_err = pose_error(relative(scenario.initial, scenario.desired), est.relative)
-    out = replace(est, rotation_error_deg=rot_err, translation_error=trans_err)
-    if out.intrinsics.get("refined"):  # in simulation: the refined K against the true one
-        out.intrinsics["error_vs_true"] = _k_errors(out.K, scenario.camera.K)
-        out.intrinsics["K_estimated_error_vs_true"] = _k_errors(scenario.camera.K_estimated,
-                                                                 scenario.camera.K)
-    return out
+    info = est.intrinsics
+    if info.get("refined"):  # in simulation: the refined K against the true one
+        K = scenario.camera.K
+        info = {**info, "error_vs_true": _k_errors(est.K, K),
+                "K_estimated_error_vs_true": _k_errors(scenario.camera.K_estimated, K)}
+    return replace(est, rotation_error_deg=rot_err, translation_error=trans_err, intrinsics=info)
 
 
 def _k_errors(K, K_true) -> dict:

@@ -27,6 +27,9 @@ from .target import Target
 # A direction of k whose data-only std exceeds half the prior std is not observable: there the
 # fitted K would mostly echo the prior (or noise), so the estimate falls back to fixed K.
 MIN_INFORMATION_SV = 2.0
+# Whitened residuals this many times the noise model's say that the model does not fit (a
+# wrong minimum whose pixel residual is small, or a noise model far from the images).
+MAX_RMS_WHITENED = 3.0
 NAMES = ("fx", "fy", "cx", "cy")
 
 
@@ -230,10 +233,13 @@ def fit_joint(target: Target, views, K_estimated, initial: Pose, desired: Pose,
     rms = float(np.sqrt(np.mean(e[:nd] ** 2)))
     if status == "iteration limit":
         converged, reason = False, f"iteration limit {max_iter} reached, residual {res:.3g} px"
-    elif res <= accept_px:
-        converged, reason = True, f"least-squares minimum, residual {res:.3g} px <= {accept_px:g} px"
-    else:
+    elif res > accept_px:
         converged, reason = False, f"local minimum, residual {res:.3g} px > {accept_px:g} px"
+    elif rms > MAX_RMS_WHITENED:
+        converged, reason = False, (f"residuals {rms:.3g} x the noise model's (> "
+                                    f"{MAX_RMS_WHITENED:g}): the model does not fit")
+    else:
+        converged, reason = True, f"least-squares minimum, residual {res:.3g} px <= {accept_px:g} px"
     data_cov, sv = _information(J[:nd], sigma_k)
     try:
         post = np.linalg.inv(J.T @ J)[12:, 12:]

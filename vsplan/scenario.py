@@ -155,9 +155,9 @@ class EstimationConfig:
     max_iter: int = param(200, "iteration limit", minimum=1)
     tol_px: float = param(1e-6, "stop when the largest feature residual is below this (px)",
                           exclusive_minimum=0)
-    intrinsics: str = param("fixed", "fixed: trust K_estimated; refine: estimate fx, fy, cx, cy "
-                            "jointly with both poses, falling back to fixed when the target and "
-                            "views do not determine them (docs/estimation.md)",
+    intrinsics: str = param("refine", "refine: estimate fx, fy, cx, cy jointly with both poses, "
+                            "falling back to fixed when the target and views do not determine "
+                            "them; fixed: trust K_estimated (docs/estimation.md)",
                             choices=("fixed", "refine"))
     intrinsics_prior_pct: float = param(5.0, "refine: std of the prior on fx, fy, cx, cy around "
                                         "K_estimated (% of each)", exclusive_minimum=0)
