@@ -96,6 +96,21 @@ def clipped_normal(rng: np.random.Generator, noise: Noise, size) -> np.ndarray:
     return np.clip(rng.normal(0.0, noise.std_px, size), -noise.clip_px, noise.clip_px)
 
 
+def clipped_normal_std(noise: Noise) -> float:
+    """Standard deviation (px) of one clipped_normal offset, in closed form.
+
+    With a = clip/std: var = std^2 (erf(a/sqrt2) - 2 a phi(a)) + clip^2 erfc(a/sqrt2), the
+    unclipped core plus the mass piled up at +-clip.
+    """
+    sd, c = float(noise.std_px), float(noise.clip_px)
+    if sd == 0.0:
+        return 0.0
+    a = c / sd
+    phi = math.exp(-0.5 * a * a) / math.sqrt(2.0 * math.pi)
+    var = sd * sd * (math.erf(a / math.sqrt(2.0)) - 2.0 * a * phi) + c * c * math.erfc(a / math.sqrt(2.0))
+    return math.sqrt(max(var, 0.0))
+
+
 def pixel_error_matrix(target: Target, K_estimated, s) -> np.ndarray:
     """(m, m) W with W (s - s_ref) the feature error in pixels, for features s (normalized).
 

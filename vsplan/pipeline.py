@@ -74,13 +74,14 @@ def plan_path(scenario: Scenario, est):
                          desired=est.desired)
 
 
-def goal(scenario: Scenario, est, seed: int | None = None) -> np.ndarray:
-    """s*: the mean of control.desired_frames images at F*, the estimation's image first."""
-    from .servo import desired_features
+def goal(scenario: Scenario, est, seed: int | None = None):
+    """The goal image (servo.GoalImage): s*, the mean of control.desired_frames images at F*
+    (the estimation's image first), and its noise per feature."""
+    from .servo import desired_image
 
     seed = scenario.seed if seed is None else int(seed)
-    return desired_features(scenario, est.s_desired, scenario.control.desired_frames,
-                            _stream(seed, GOAL_STREAM))
+    return desired_image(scenario, est.s_desired, scenario.control.desired_frames,
+                         _stream(seed, GOAL_STREAM), estimate=(est.initial, est.desired))
 
 
 def track(scenario: Scenario, plan, s_star, seed: int | None = None, **options):
@@ -134,12 +135,21 @@ def _plan_line(plan) -> str:
     return f"{head} ({plan.solver}, {plan.iterations} iterations; min margins {mm})"
 
 
+def _goal_line(g) -> str:
+    line = f"s* = mean of {g.frames} images at F*"
+    if g.pose_std is not None:
+        line += (f"; it fixes F* to {g.pose_std[0]:.3g} (1 sigma, length) and "
+                 f"{g.pose_std[1]:.3g} deg")
+    return line
+
+
 def _run_line(run) -> str:
-    rel = run.final_translation_error / run.initial_distance if run.initial_distance > 0 else np.nan
+    rel, basis = run.relative_translation_error()
     nv = len(run.violations)
     tail = "no violation" if nv == 0 else f"{nv} violation{'s' if nv > 1 else ''}: " + ", ".join(
         v["constraint"] for v in run.violations[:3])
-    return (f"{run.reason}; final error {100 * rel:.3g} % / {run.final_rotation_error_deg:.3g} deg"
+    return (f"{run.reason}; final error {100 * rel:.3g} % (of the {basis}) / "
+            f"{run.final_rotation_error_deg:.3g} deg"
             f"; {tail}")
 
 
@@ -147,14 +157,15 @@ def _run_line(run) -> str:
 
 def solve(scenario, out_dir=None, seed: int | None = None,
           progress: Callable[[str], None] | None = print, *, stop_after: str = "baseline",
-          figures: str | None = None, animate: bool = False) -> Result:
+          figures: str | None = None, animate: bool = False, report: bool = False) -> Result:
     """Run the whole job on a scenario (path or Scenario); write OUT if out_dir is given.
 
     seed: None for the scenario's seed. progress: called with one line per stage (None for
     silence). stop_after: 'plan' runs estimation and planning only (`vsplan plan`).
     figures: None, or png | pdf | svg to draw OUT/figures/ from the written files
     (vsplan.plots.write_figures; animate adds the GIFs); figures of an earlier run in OUT are
-    removed either way. A plotting error is printed, never changes the result.
+    removed either way. report: also write OUT/report.html (vsplan.report; an earlier one is
+    removed either way). A plotting error is printed, never changes the result.
     Returns the Result (also when the job failed); raises ScenarioError for invalid input.
     """
     if stop_after not in ("plan", "baseline"):
@@ -204,8 +215,7 @@ def solve(scenario, out_dir=None, seed: int | None = None,
         else:
             status, reason = "success", plan.message
         if stop_after == "baseline":
-            s_star = stage("goal", lambda: goal(down, est, seed),
-                           lambda s: f"s* = mean of {sc.control.desired_frames} images at F*")
+            s_star = stage("goal", lambda: goal(down, est, seed), _goal_line)
             parts["s_desired"] = s_star
             if s_star is None:
                 status, reason = "tracking_failed", f"measuring s* raised {errors['goal']}"
@@ -237,6 +247,12 @@ def solve(scenario, out_dir=None, seed: int | None = None,
             # a plotting error is printed and kept in result.errors (result.json is written)
             stage("figures", lambda: write_figures(out_dir, figures, animate),
                   lambda paths: f"{Path(out_dir) / 'figures'}/: {len(paths)} files")
+        from .report import REPORT_NAME, write_report
+
+        (Path(out_dir) / REPORT_NAME).unlink(missing_ok=True)  # it would show an earlier run
+        if report:
+            stage("report", lambda: write_report(out_dir),
+                  lambda path: f"{path} ({path.stat().st_size / 1e6:.1f} MB)")
         timings["total_s"] = time.perf_counter() - t_all
     else:
         timings["total_s"] = time.perf_counter() - t_all
