@@ -279,17 +279,6 @@ def features_from_pixels(target: Target, K, px) -> np.ndarray:
 
 # --- noise model of a pixel measurement (what the estimator weighs its residuals by) ------------
 
-def clipped_normal_variance(noise: Noise) -> float:
-    """Variance (px^2) of N(0, std_px^2) clipped to [-clip_px, clip_px]."""
-    s, c = noise.std_px, noise.clip_px
-    if s <= 0:
-        return 0.0
-    a = c / s
-    inside = math.erf(a / math.sqrt(2.0))  # P(|x| <= c)
-    pdf = math.exp(-0.5 * a * a) / math.sqrt(2.0 * math.pi)
-    return s * s * (inside - 2.0 * a * pdf) + c * c * (1.0 - inside)
-
-
 def _boundary_moment_covariance(center, N, n: int, var: float) -> tuple[np.ndarray, np.ndarray]:
     """First-order covariance of (centroid (2, 2), moments N20, N11, N02 (3, 3)) of the polygon
     through n boundary points of an ellipse, each moved by independent isotropic noise of
@@ -324,7 +313,7 @@ def pixel_noise_covariance(target: Target, px, noise: Noise, model: str = "analy
     if model not in MODELS:
         raise ValueError(f"measurement model must be one of {MODELS}, got {model!r}")
     px = np.asarray(px, dtype=float)
-    var = clipped_normal_variance(noise)
+    var = clipped_normal_std(noise) ** 2
     cov = np.zeros((px.size, px.size))
     for e, sl in zip(target.entities, target.image_slices()):
         p, i = px[sl], sl.start
