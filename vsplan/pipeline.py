@@ -45,11 +45,23 @@ def validate(scenario) -> tuple[Scenario, dict]:
     return load_scenario(path), {"file": path, "sha256": digest}
 
 
-def estimate(scenario: Scenario, seed: int | None = None):
-    """Simulate both images and estimate F* in F° (estimation.estimate_relative_pose)."""
+def estimate(scenario: Scenario, seed: int | None = None, views: dict | None = None):
+    """Estimate F* in F° from simulated images (estimation.estimate_relative_pose), or from
+    the detections in the scenario's images (views of from_images.measure_images)."""
     from .estimation import estimate_relative_pose
 
+    if views is not None:
+        from .from_images import estimate_from_images
+
+        return estimate_from_images(scenario, views)
     return estimate_relative_pose(scenario, scenario.seed if seed is None else int(seed))
+
+
+def detect_views(scenario: Scenario) -> dict:
+    """Both views detected in scenario.images (from_images.measure_images); DetectionError."""
+    from .from_images import measure_images
+
+    return measure_images(scenario)
 
 
 def believed_scenario(scenario: Scenario, est) -> Scenario:
@@ -74,11 +86,14 @@ def plan_path(scenario: Scenario, est):
                          desired=est.desired)
 
 
-def goal(scenario: Scenario, est, seed: int | None = None):
+def goal(scenario: Scenario, est, seed: int | None = None, from_image: bool = False):
     """The goal image (servo.GoalImage): s*, the mean of control.desired_frames images at F*
-    (the estimation's image first), and its noise per feature."""
+    (the estimation's image first), and its noise per feature; from_image: the estimation's
+    image alone (the desired photograph)."""
     from .servo import desired_image
 
+    if from_image:
+        return desired_image(scenario, est.s_desired, 1)
     seed = scenario.seed if seed is None else int(seed)
     return desired_image(scenario, est.s_desired, scenario.control.desired_frames,
                          _stream(seed, GOAL_STREAM), estimate=(est.initial, est.desired))
@@ -123,6 +138,8 @@ def _estimate_line(est, units: str) -> str:
     tail = f"; intrinsics {intrinsics_line(est.intrinsics)}" if est.intrinsics else ""
     if not est.converged:
         return f"NOT converged: {est.reason}{tail}"
+    if not np.isfinite(est.rotation_error_deg):
+        return f"converged (no true poses to compare); residual {est.residual_px:.3g} px{tail}"
     return (f"converged; F* in F° off by {est.rotation_error_deg:.3g} deg, "
             f"{est.translation_error:.3g} {units}; residual {est.residual_px:.3g} px{tail}")
 
@@ -197,8 +214,18 @@ def solve(scenario, out_dir=None, seed: int | None = None,
     seed = sc.seed if seed is None else int(seed)
     command = "plan" if stop_after == "plan" else "solve"
     parts: dict = {}
+    views = None
+    if sc.images is not None:  # a detection failure raises before anything is written
+        t0 = time.perf_counter()
+        views = detect_views(sc)
+        timings["detect_s"] = time.perf_counter() - t0
+        say(f"{'detect':<9}{timings['detect_s']:8.2f} s  " + "; ".join(
+            f"{Path(v.image).name}: {len(v.detections)} entities ({v.matching})"
+            + (", cut: " + ", ".join(d.look.label for d in v.detections if d.blob.cut)
+               if any(d.blob.cut for d in v.detections) else "") for v in views.values()))
 
-    est = stage("estimate", lambda: estimate(sc, seed), lambda e: _estimate_line(e, sc.units))
+    est = stage("estimate", lambda: estimate(sc, seed, views),
+                lambda e: _estimate_line(e, sc.units))
     parts["estimate"] = est
     down = sc if est is None else believed_scenario(sc, est)  # every later stage believes est.K
     if est is None or not est.converged:
@@ -214,8 +241,10 @@ def solve(scenario, out_dir=None, seed: int | None = None,
             status, reason = plan.status, plan.message
         else:
             status, reason = "success", plan.message
-        if stop_after == "baseline":
-            s_star = stage("goal", lambda: goal(down, est, seed), _goal_line)
+        if stop_after == "baseline" and sc.has_truth:  # tracking needs the true scene
+            s_star = stage("goal", lambda: goal(down, est, seed, from_image=views is not None),
+                           (lambda g: "s* = the features detected in the desired image")
+                           if views else _goal_line)
             parts["s_desired"] = s_star
             if s_star is None:
                 status, reason = "tracking_failed", f"measuring s* raised {errors['goal']}"
@@ -233,7 +262,8 @@ def solve(scenario, out_dir=None, seed: int | None = None,
                     scenario_sha256=info["sha256"], seed=seed, command=command,
                     estimate=parts.get("estimate"), plan=parts.get("plan"),
                     tracking=parts.get("tracking"), baseline=parts.get("baseline"),
-                    s_desired=parts.get("s_desired"), errors=errors, timings=timings)
+                    s_desired=parts.get("s_desired"), errors=errors, timings=timings,
+                    detections=views)
     if out_dir is not None:
         t0 = time.perf_counter()
         timings["total_s"] = time.perf_counter() - t_all  # the file's: everything but writing it
