@@ -41,6 +41,7 @@ from .scenario import EstimationConfig, Noise, Scenario
 from .target import Target
 
 METHODS = ("se3", "rotvec", "rotvec_printed")
+DETECTION_STD_PX = 0.25  # assumed subpixel error of centroids detected in noise-free images
 
 
 # --- rotation-vector update (docs/math.md §5) -------------------------------------------------------
@@ -601,14 +602,16 @@ def _weights_covariance(scenario: Scenario, px, measurement: str) -> np.ndarray:
     """Noise covariance of a pixel measurement (the weights of the joint fit).
 
     Exact analytic images (std_px = 0) are weighted as if their noise were 1e-3 px: the data
-    then outweigh the prior on K, as exact data should. Features detected in images (any
-    measurement but analytic) carry at least the pixel grid's error: the rendered model.
+    then outweigh the prior on K, as exact data should. Rendered or detected features carry
+    the pixel grid's error (the rendered model) and, when the scenario states no noise, a
+    detector's subpixel error of DETECTION_STD_PX.
     """
     noise = scenario.camera.noise
+    analytic = measurement == "analytic"
     if not noise.std_px > 0:
-        noise = Noise(std_px=1e-3, clip_px=1.0)
-    model = "analytic" if measurement == "analytic" else "rendered"
-    return pixel_noise_covariance(scenario.target, px, noise, model)
+        noise = Noise(std_px=1e-3 if analytic else DETECTION_STD_PX, clip_px=1.0)
+    return pixel_noise_covariance(scenario.target, px, noise,
+                                  "analytic" if analytic else "rendered")
 
 
 def _refined(scenario: Scenario, est: Estimate, views, accept_px: float) -> Estimate:
