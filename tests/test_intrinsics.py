@@ -164,6 +164,9 @@ def test_cli_and_pipeline_use_the_refined_K(tmp_path, capsys):
     json.dumps(d)
     assert main(["estimate", "scenarios/paper_three_spheres.yaml", "--intrinsics", "refine"]) == 0
     assert "intrinsics: refined" in capsys.readouterr().out
+    main(["estimate", "scenarios/paper_sphere_points_obstacle.yaml", "--json"])
+    out = json.loads(capsys.readouterr().out, parse_constant=lambda c: pytest.fail(c))
+    assert out["intrinsics"]["refined"] is False and "not observable" in out["intrinsics"]["reason"]
 
 
 def test_a_fit_far_worse_than_its_noise_model_falls_back():

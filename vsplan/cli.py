@@ -129,8 +129,10 @@ def _cmd_estimate(args) -> int:
         est = estimate_from_images(s, views, method=args.method, accept_px=args.accept_px,
                                    intrinsics=args.intrinsics)
     if args.json:
-        print(json.dumps({**est.to_dict(), "detections": views and {
-            k: v.to_dict() for k, v in views.items()}}, indent=2))
+        from .results import plain  # NaN / inf (e.g. an unobservable K's std) become null
+
+        print(json.dumps(plain({**est.to_dict(), "detections": views and {
+            k: v.to_dict() for k, v in views.items()}}), indent=2, allow_nan=False))
     else:
         print(f"{s.name}: {est.summary(s.units)}")
     return EXIT_OK if est.converged else EXIT_FAILED
