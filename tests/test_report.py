@@ -1,15 +1,16 @@
 """The interactive report (issue #19): OUT/report.html, checked in a real browser.
 
 The two paper scenes are solved once each through the command line (no figures). Without a
-browser: the file is one self-contained page within the size budget, written atomically, by
+browser, on both: one self-contained page within the size budget, written atomically, by
 `vsplan solve` (not with --no-report) and by `vsplan report OUT` from the saved files alone;
 bad OUT exits 2, a missing plotly exits 1 naming the fix; display thinning keeps each curve's
 extremes; every trace is valid for plotly's schema. In headless Chromium (Playwright, the
-system browser): no console error and no request but the file itself; the 3-D plot has one
-trace per entity, obstacle and camera path; the slider's end puts the camera marker at the
-last row of tracking.csv (read here with the csv module) and the image panel's sphere
-outlines at the ray-cast silhouette extremes (tests/oracles.py) of that pose, points at their
-pinhole projections. The screenshot goes to VSPLAN_SCREENSHOT when set (docs/report.png).
+system browser), on the §4.1 scene and on a failed job's outputs: no console error and no
+request but the file itself; one 3-D trace per entity, obstacle and camera path; the slider's
+end puts the camera marker at the last row of tracking.csv (read here with the csv module),
+the image panel's sphere outline at the ray-cast silhouette extremes (tests/oracles.py) of
+that pose and the points at their pinhole projections. The screenshot goes to
+VSPLAN_SCREENSHOT when set (docs/report.png).
 """
 
 from __future__ import annotations
@@ -184,7 +185,9 @@ def _open(browser, html_path: Path) -> dict:
 
 
 @pytest.fixture(scope="module")
-def loaded(browser, solved):
+def loaded(browser, solved_all):
+    # the §4.1 scene: a sphere, points and a box (one page load costs 6-15 s of software WebGL)
+    solved = solved_all["obstacle"]
     log = _open(browser, solved["out"] / "report.html")
     yield {**log, **solved}
     log["page"].close()
@@ -233,7 +236,7 @@ def test_screenshot_mid_run(loaded, tmp_path):
     scene = rgb[box[1]:box[3], box[0]:box[2]]
     assert np.any(scene < 200, axis=2).mean() > 0.01  # the WebGL scene was drawn
     target = os.environ.get("VSPLAN_SCREENSHOT")
-    if target and loaded["name"] == "obstacle":
+    if target:
         shutil.copyfile(shot, target)
 
 
