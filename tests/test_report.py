@@ -5,11 +5,12 @@ browser, on both: one self-contained page within the size budget, written atomic
 `vsplan solve` (not with --no-report) and by `vsplan report OUT` from the saved files alone;
 bad OUT exits 2, a missing plotly exits 1 naming the fix; display thinning keeps each curve's
 extremes; every trace is valid for plotly's schema. In headless Chromium (Playwright, the
-system browser), on the §4.1 scene and on a failed job's outputs: no console error and no
-request but the file itself; one 3-D trace per entity, obstacle and camera path; the slider's
-end puts the camera marker at the last row of tracking.csv (read here with the csv module),
-the image panel's sphere outline at the ray-cast silhouette extremes (tests/oracles.py) of
-that pose and the points at their pinhole projections. The screenshot goes to
+system browser), on the §4.1 scene and on a failed job's outputs (the slider then scrubs the
+baseline): no console error and no request but the file itself; one 3-D trace per entity,
+obstacle and camera path; the slider's end puts the camera marker at the last row of
+tracking.csv / baseline.csv (read here with the csv module), the image panel's sphere outline
+at the ray-cast silhouette extremes (tests/oracles.py) of that pose and the points at their
+pinhole projections. The screenshot goes to
 VSPLAN_SCREENSHOT when set (docs/report.png).
 """
 
@@ -287,6 +288,11 @@ def test_failed_job_report_shows_what_it_has(browser, solved_all, tmp_path):
         paths = [t["meta"].get("id") for t in _traces(log["page"], "vsplan-scene")
                  if t["meta"].get("role") == "path"]
         assert paths == ["baseline"]
-        assert not log["page"].locator("#vsplan-slider").is_visible()
+        log["page"].locator("#vsplan-slider").press("End")  # it scrubs the baseline now
+        log["page"].wait_for_timeout(300)
+        row = _last_row(copy / "baseline.csv")
+        cam = [t for t in _traces(log["page"], "vsplan-scene") if t["meta"].get("role") == "camera"]
+        marker = np.array([cam[0]["x"][0], cam[0]["y"][0], cam[0]["z"][0]])
+        assert np.max(np.abs(marker - [row["tx"], row["ty"], row["tz"]])) <= 1e-6
     finally:
         log["page"].close()

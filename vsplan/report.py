@@ -118,6 +118,14 @@ def _lines(segments) -> tuple[list, list, list]:
     return xs, ys, zs
 
 
+def slider_run(o: Outputs):
+    """The executed run the slider scrubs: the tracking, else the baseline (no plan), or None."""
+    for run in (o.tracking, o.baseline):
+        if run is not None and len(run.t):
+            return run
+    return None
+
+
 def _paths(o: Outputs) -> dict:
     """run -> (n, 3) camera centres in the world (planned: estimated F° composed with plan)."""
     out = {}
@@ -189,13 +197,14 @@ def scene_traces(o: Outputs, paths: dict, size: float, nd: int) -> list[dict]:
                    "meta": {"role": "label"}, "hoverinfo": "skip",
                    "textfont": {"size": 16, "color": "black"},
                    **{c: [float(p[j]) for p in labels] for j, c in enumerate("xyz")}})
-    if o.tracking is not None and len(o.tracking.t) > 1:
-        P = paths["tracking"]
+    run = slider_run(o)
+    if run is not None and len(run.t) > 1:
+        P = paths[run.name]
         arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
         segs = []
         for a in np.linspace(0.0, arc[-1], FRUSTUMS_ALONG + 2)[1:-1]:
             k = min(int(np.searchsorted(arc, a)), len(P) - 1)
-            segs += _frustum_segments(o, Pose(o.tracking.R[k], o.tracking.tvec[k]), 0.7 * size)
+            segs += _frustum_segments(o, Pose(run.R[k], run.tvec[k]), 0.7 * size)
         traces.append({"type": "scatter3d", "mode": "lines", "name": "camera along the path",
                        "meta": {"role": "frustum"}, "hoverinfo": "skip",
                        "line": {"color": "rgb(140,140,140)", "width": 2},
@@ -219,12 +228,12 @@ def scene_traces(o: Outputs, paths: dict, size: float, nd: int) -> list[dict]:
                        "text": [t for t in texts for _ in range(3)],
                        "hovertemplate": "%{text}<extra></extra>",
                        "line": {"color": VIOLATION, "width": 6}})
-    if o.tracking is not None and len(o.tracking.t):
+    if run is not None:
         traces.append({"type": "scatter3d", "mode": "lines", "name": "camera at t",
                        "meta": {"role": "camera-frustum"}, "showlegend": False,
                        "hoverinfo": "skip", "line": {"color": "rgb(214,39,40)", "width": 5},
                        "x": [], "y": [], "z": []})
-        t0 = o.tracking.tvec[0]
+        t0 = run.tvec[0]
         traces.append({"type": "scatter3d", "mode": "markers", "name": "camera at t",
                        "meta": {"role": "camera"}, "x": [t0[0]], "y": [t0[1]], "z": [t0[2]],
                        "marker": {"size": 5, "color": "rgb(214,39,40)"},
@@ -325,7 +334,7 @@ def image_figure(o: Outputs) -> dict:
                            "meta": {"role": "planned-track"}, "hoverinfo": "skip",
                            "x": _r(UV[:, i, 0], 2), "y": _r(UV[:, i, 1], 2),
                            "line": {"color": entity_color(i), "dash": "dash", "width": 1}})
-    run = o.tracking if o.tracking is not None and len(o.tracking.t) else None
+    run = slider_run(o)
     goal, start = _images(o, [sc.desired, Pose(run.R[0], run.tvec[0]) if run else sc.initial])
     gx, gy = [], []
     for e, ent in zip(goal, tgt.entities):
@@ -349,9 +358,10 @@ def image_figure(o: Outputs) -> dict:
             traces.append({"type": "scatter", "mode": "markers", "name": lab, "meta": meta,
                            "x": x, "y": y, "marker": {"size": 9, "color": entity_color(i)},
                            "hovertemplate": f"{lab} u %{{x:.1f}}, v %{{y:.1f}}<extra></extra>"})
-    if o.tracking is not None and len(o.tracking.t):
-        ref = _track_pixels(o, o.tracking.s_ref[:1])[0]
-        traces.append({"type": "scatter", "mode": "markers", "name": "reference (planned)",
+    if run is not None:
+        ref = _track_pixels(o, run.s_ref[:1])[0]
+        what = "planned" if run.name == "tracking" else "s*"
+        traces.append({"type": "scatter", "mode": "markers", "name": f"reference ({what})",
                        "meta": {"role": "reference"}, "x": _r(ref[:, 0], 2),
                        "y": _r(ref[:, 1], 2),
                        "marker": {"symbol": "x-thin", "size": 12, "line": {"width": 2},
@@ -384,10 +394,10 @@ def image_figure(o: Outputs) -> dict:
 # --- the instants of the slider ----------------------------------------------------------
 
 def frames(o: Outputs, paths: dict | None = None) -> dict | None:
-    """The slider's instants (steps of the executed run): camera centre (exact, as in
-    tracking.csv), frustum corners, the image of every entity, the reference (px)."""
-    run = o.tracking
-    if run is None or not len(run.t):
+    """The slider's instants (steps of ``slider_run``): camera centre (exact, as in the CSV),
+    frustum corners, the image of every entity, the reference (px)."""
+    run = slider_run(o)
+    if run is None:
         return None
     keep = display_indices(len(run.t), MAX_FRAMES, keep=[k for _, k in _violation_steps(o, run)])
     paths = paths if paths is not None else _paths(o)
@@ -395,8 +405,8 @@ def frames(o: Outputs, paths: dict | None = None) -> dict | None:
     nd = _digits(span)
     ref = _track_pixels(o, run.s_ref[keep])
     poses = [Pose(run.R[k], run.tvec[k]) for k in keep]
-    out = {"t": [], "w": [], "phase": [], "cam": [], "corners": [], "image": _images(o, poses),
-           "ref": []}
+    out = {"run": run.name, "t": [], "w": [], "phase": [], "cam": [], "corners": [],
+           "image": _images(o, poses), "ref": []}
     for j, (k, pose) in enumerate(zip(keep, poses)):
         corners = np.array([s[1] for s in _frustum_segments(o, pose, 0.07 * span)[:4]])
         out["t"].append(float(run.t[k]))
@@ -536,9 +546,9 @@ def _summary_html(o: Outputs) -> str:
                         f"{html.escape(c)}</td>" for c in r[1:])
         out.append(f"<tr><th>{html.escape(r[0])}</th>{cells}</tr>")
     out.append("</tbody></table>")
-    if notes:
-        out.append("<ul class=\"violations\">" + "".join(f"<li>{html.escape(n)}</li>"
-                                                         for n in notes) + "</ul>")
+    if notes:  # violations in red
+        out.append("<ul>" + "".join(f'<li class="{"bad" if " violation: " in n else ""}">'
+                                    f"{html.escape(n)}</li>" for n in notes) + "</ul>")
     files = list(o.result.get("files") or [])
     links = [f'<a href="{html.escape(f)}">{html.escape(f)}</a>' for f in files]
     if (Path(o.out_dir) / "figures").is_dir():
@@ -561,7 +571,6 @@ table.summary { border-collapse: collapse; font-size: 14px; }
 table.summary th, table.summary td { border: 1px solid #ccc; padding: 3px 10px; text-align: right; }
 table.summary th:first-child { text-align: left; }
 td.neg { color: #d62728; font-weight: 600; }
-ul.violations { color: #d62728; }
 """
 
 _JS = r"""
@@ -585,9 +594,14 @@ _JS = r"""
   function show(k) {
     const cam = F.cam[k], q = F.corners[k];
     const X = [], Y = [], Z = [];
-    for (let c = 0; c < 4; c++) X.push(cam[0], q[3 * c], null), Y.push(cam[1], q[3 * c + 1], null),
-        Z.push(cam[2], q[3 * c + 2], null);
-    for (let c = 0; c <= 4; c++) { const j = 3 * (c % 4); X.push(q[j]); Y.push(q[j + 1]); Z.push(q[j + 2]); }
+    for (let c = 0; c < 4; c++) {  // centre to each corner, then around the corners
+      X.push(cam[0], q[3 * c], null); Y.push(cam[1], q[3 * c + 1], null);
+      Z.push(cam[2], q[3 * c + 2], null);
+    }
+    for (let c = 0; c <= 4; c++) {
+      const j = 3 * (c % 4);
+      X.push(q[j]); Y.push(q[j + 1]); Z.push(q[j + 2]);
+    }
     Plotly.restyle(gs, {x: [[cam[0]], X], y: [[cam[1]], Y], z: [[cam[2]], Z]},
                    [roles(gs, 'camera')[0], roles(gs, 'camera-frustum')[0]]);
     const xs = [], ys = [];
@@ -600,8 +614,8 @@ _JS = r"""
     Plotly.restyle(gi, {x: xs.concat([ref.map(p => p[0])]), y: ys.concat([ref.map(p => p[1])])},
                    roles(gi, 'image-entity').concat(roles(gi, 'reference')));
     const w = F.w[k], t = F.t[k];
-    const upd = {'title.text': 'true camera view at t = ' + t.toFixed(2) + ' s (' + F.phase[k] + ')'};
-    Plotly.relayout(gi, upd);
+    Plotly.relayout(gi, {'title.text': 'true camera view at t = ' + t.toFixed(2) + ' s ('
+                         + F.phase[k] + ')'});
     const mu = {};
     (gm.layout.shapes || []).forEach((s, i) => {
       if (!s.name || !s.name.startsWith('instant ')) return;
@@ -611,15 +625,21 @@ _JS = r"""
       mu['shapes[' + i + '].x0'] = x; mu['shapes[' + i + '].x1'] = x;
     });
     Plotly.relayout(gm, mu);
-    document.getElementById('vsplan-time').textContent = 't = ' + t.toFixed(2) + ' s, w = '
-        + (w === null ? '-' : w.toFixed(3)) + ', ' + F.phase[k] + ' (step ' + (k + 1) + '/' + F.t.length + ')';
+    document.getElementById('vsplan-time').textContent = (F.run === 'baseline' ? 'plain IBVS: '
+        : '') + 't = ' + t.toFixed(2) + ' s, w = '
+        + (w === null ? '-' : w.toFixed(3)) + ', ' + F.phase[k]
+        + ' (step ' + (k + 1) + '/' + F.t.length + ')';
   }
   Promise.all([Plotly.newPlot(gs, D.scene.data, D.scene.layout, cfg),
                Plotly.newPlot(gi, D.image.data, D.image.layout, cfg),
                Plotly.newPlot(gm, D.margins.data, D.margins.layout, cfg)]).then(() => {
     const slider = document.getElementById('vsplan-slider');
     const play = document.getElementById('vsplan-play');
-    if (!F) { document.getElementById('controls').style.display = 'none'; window.vsplanReady = true; return; }
+    if (!F) {
+      document.getElementById('controls').style.display = 'none';
+      window.vsplanReady = true;
+      return;
+    }
     slider.max = F.t.length - 1;
     let timer = null;
     slider.addEventListener('input', () => show(+slider.value));
@@ -629,7 +649,10 @@ _JS = r"""
       play.textContent = '\u275A\u275A pause';
       timer = setInterval(() => {
         const k = +slider.value + 1;
-        if (k >= F.t.length) { clearInterval(timer); timer = null; play.textContent = '\u25B6 play'; return; }
+        if (k >= F.t.length) {
+          clearInterval(timer); timer = null; play.textContent = '\u25B6 play';
+          return;
+        }
         slider.value = k; show(k);
       }, 60);
     });
