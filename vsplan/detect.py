@@ -16,8 +16,9 @@ at subpixel level:
   docs/math.md §1). Outline points on the image border are dropped and the sphere is reported
   ``cut``; too little arc left is an error. Point: the chroma-weighted centroid of its marker.
 
-Pixel coordinates follow docs/design.md §3 (pixel (i, j) spans [i, i+1) x [j, j+1)); features
-are normalized with the believed K (docs/math.md §8). Errors are ``DetectionError``, one line
+Pixel coordinates follow docs/design.md §3 (pixel (i, j) spans [i, i+1) x [j, j+1)). The output
+is the pixel measurement of ``imaging.measure_pixels`` (sphere [u, v, N20, N11, N02], point
+[u, v]), which the estimator normalizes with the believed K (docs/math.md §8). Errors are ``DetectionError``, one line
 naming the entity and the image.
 """
 
@@ -27,8 +28,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .imaging import normalized_ellipse_from_pixel, sphere_feature_from_moments
-from .camera import normalized_from_pixel
 
 MIN_CHROMA = 0.12  # of 1: below this a pixel is grey (background, sensor noise ~0.02)
 HUE_TOL_DEG = 30.0  # a pixel's hue within this of the entity's colour belongs to it
@@ -39,6 +38,10 @@ MIN_AREA_PX = 4  # blobs smaller than this are noise
 
 class DetectionError(ValueError):
     """A detection failure: one line naming the entity and the image."""
+
+
+class ImageFileError(DetectionError):
+    """An image file that is missing, unreadable or of the wrong size (invalid input)."""
 
 
 def require_image_libraries() -> None:
@@ -88,19 +91,29 @@ class Blob:
     outline: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)), repr=False)
     color: tuple = (0.0, 0.0, 0.0)  # mean colour of its pixels (RGB in [0, 1])
 
+    def pixels(self, kind: str) -> np.ndarray:
+        """The measurement of the blob as a sphere [u, v, N20, N11, N02] or a point [u, v]."""
+        if kind == "sphere":
+            return np.array([*self.center, self.N[0, 0], self.N[0, 1], self.N[1, 1]])
+        return np.asarray(self.centroid, dtype=float)
+
 
 @dataclass(frozen=True)
 class Detection:
-    """An entity found in an image: its Look, its Blob, and its feature (normalized)."""
+    """An entity found in an image: its Look and its Blob."""
 
     look: Look
     blob: Blob
-    feature: np.ndarray
+
+    @property
+    def pixels(self) -> np.ndarray:
+        """Its pixel measurement: sphere [u, v, N20, N11, N02], point [u, v] (px, px^2)."""
+        return self.blob.pixels(self.look.kind)
 
     def to_dict(self) -> dict:
         b = self.blob
         out = {"label": self.look.label, "kind": self.look.kind, "area_px": b.area_px,
-               "cut": b.cut, "feature": self.feature.tolist()}
+               "cut": b.cut, "pixels": self.pixels.tolist()}
         if self.look.kind == "sphere":
             out.update(center_px=b.center.tolist(), axes_px=list(b.axes[:2]),
                        angle_rad=b.axes[2], arc=b.arc)
@@ -124,6 +137,11 @@ def _hue_of(rgb) -> float:
     return float(hue_chroma(np.asarray(rgb, dtype=float))[0])
 
 
+def _unit(a: np.ndarray) -> np.ndarray:
+    """Image values as floats in [0, 1] (8-bit arrays are scaled by 1/255)."""
+    return a / 255.0 if a.dtype == np.uint8 else np.asarray(a, dtype=float)
+
+
 def chroma_direction(rgb) -> np.ndarray:
     """Unit RGB direction of a colour's chroma (its part orthogonal to the grey axis)."""
     v = np.asarray(rgb, dtype=float) - np.mean(rgb)
@@ -143,8 +161,8 @@ class Saturated:
     def of(cls, img: np.ndarray) -> "Saturated":
         r, g, b = img[..., 0], img[..., 1], img[..., 2]
         c = np.maximum(np.maximum(r, g), b) - np.minimum(np.minimum(r, g), b)
-        pix = np.argwhere(c > MIN_CHROMA)
-        hue = hue_chroma(img[pix[:, 0], pix[:, 1]])[0]
+        pix = np.argwhere(c > (round(255 * MIN_CHROMA) if img.dtype == np.uint8 else MIN_CHROMA))
+        hue = hue_chroma(_unit(img[pix[:, 0], pix[:, 1]]))[0]
         return cls(img.shape[:2], pix, hue)
 
     def blobs(self, rgb=None) -> list[np.ndarray]:
@@ -177,7 +195,7 @@ def _edge_ratio(img, pix, direction, pad):
     H, W = img.shape[:2]
     lo = np.maximum(pix.min(axis=0) - pad, 0)
     hi = np.minimum(pix.max(axis=0) + pad + 1, [H, W])
-    crop = img[lo[0]:hi[0], lo[1]:hi[1]]
+    crop = _unit(img[lo[0]:hi[0], lo[1]:hi[1]])
     mask = np.zeros(crop.shape[:2], bool)
     mask[pix[:, 0] - lo[0], pix[:, 1] - lo[1]] = True
     f = (crop - crop.mean(axis=-1, keepdims=True)) @ direction
@@ -206,7 +224,7 @@ def measure_blob(img: np.ndarray, pix: np.ndarray, direction, fit_ellipse: bool 
     rr, cc = np.mgrid[0:ratio.shape[0], 0:ratio.shape[1]]
     w = np.clip(ratio, 0.0, 1.0)
     centroid = np.array([(w * (cc + lo[1] + 0.5)).sum(), (w * (rr + lo[0] + 0.5)).sum()]) / w.sum()
-    colour = tuple(float(v) for v in img[pix[:, 0], pix[:, 1]].mean(axis=0))
+    colour = tuple(float(v) for v in _unit(img[pix[:, 0], pix[:, 1]]).mean(axis=0))
     area = float(w.sum())
     cut = bool(pix[:, 0].min() == 0 or pix[:, 1].min() == 0 or pix[:, 0].max() == H - 1
                or pix[:, 1].max() == W - 1)
@@ -239,13 +257,6 @@ def measure_blob(img: np.ndarray, pix: np.ndarray, direction, fit_ellipse: bool 
     return Blob(centroid, area, center, N, axes, cut, arc, xy, colour)
 
 
-def blob_feature(blob: Blob, kind: str, K_est) -> np.ndarray:
-    """The estimator's feature of a blob: [xc, yc, s3] (sphere) or [x, y] (point), normalized."""
-    if kind == "sphere":
-        return sphere_feature_from_moments(*normalized_ellipse_from_pixel(K_est, blob.center, blob.N))
-    return normalized_from_pixel(K_est, blob.centroid)
-
-
 def _hex(rgb) -> str:
     return "#" + "".join(f"{int(round(255 * v)):02x}" for v in rgb)
 
@@ -260,8 +271,9 @@ def check_blob(blob: Blob, look: Look, image: str) -> None:
         raise DetectionError(f"{image}: {look.label}: {why}")
 
 
-def detect(img: np.ndarray, looks, K_est, image: str = "image") -> list[Detection]:
-    """Detect each coloured entity (Look with a colour) in an (H, W, 3) RGB image in [0, 1].
+def detect(img: np.ndarray, looks, image: str = "image") -> list[Detection]:
+    """Detect each coloured entity (Look with a colour) in an (H, W, 3) RGB image (floats in
+    [0, 1], or uint8).
 
     Returns one Detection per look, in order; DetectionError naming the entity and the image
     when an entity is not found, when a second blob claims its colour, or when a sphere is cut
@@ -280,7 +292,7 @@ def detect(img: np.ndarray, looks, K_est, image: str = "image") -> list[Detectio
                 f"({c0:.0f}, {r0:.0f}) and {len(blobs[1])} px at ({c1:.0f}, {r1:.0f})")
         blob = measure_blob(img, blobs[0], chroma_direction(look.color), look.kind == "sphere")
         check_blob(blob, look, image)
-        out.append(Detection(look, blob, blob_feature(blob, look.kind, K_est)))
+        out.append(Detection(look, blob))
     return out
 
 
@@ -295,7 +307,7 @@ def detect_blobs(img: np.ndarray, count: int, image: str = "image") -> list[Blob
                              f"{count} entities")
     out = []
     for pix in blobs[:count]:
-        mean = img[pix[:, 0], pix[:, 1]].mean(axis=0)
+        mean = _unit(img[pix[:, 0], pix[:, 1]]).mean(axis=0)
         out.append(measure_blob(img, pix, chroma_direction(mean)))
     return out
 
@@ -303,7 +315,7 @@ def detect_blobs(img: np.ndarray, count: int, image: str = "image") -> list[Blob
 # --- image files -----------------------------------------------------------------------------------
 
 def read_image(path, size: tuple[int, int] | None = None) -> np.ndarray:
-    """(H, W, 3) float RGB in [0, 1] from a PNG/JPEG file; DetectionError naming the file.
+    """(H, W, 3) uint8 RGB from a PNG/JPEG file; ImageFileError naming the file.
 
     size: (width, height) the image must have (the scenario's camera.image_size).
     """
@@ -312,12 +324,12 @@ def read_image(path, size: tuple[int, int] | None = None) -> np.ndarray:
     try:
         with Image.open(path) as im:
             im.load()
-            arr = np.asarray(im.convert("RGB"), dtype=float)
+            arr = np.asarray(im.convert("RGB"), dtype=np.uint8)
     except FileNotFoundError:
-        raise DetectionError(f"{path}: no such image file") from None
+        raise ImageFileError(f"{path}: no such image file") from None
     except (OSError, UnidentifiedImageError, ValueError) as exc:
-        raise DetectionError(f"{path}: cannot read the image: {exc}") from None
+        raise ImageFileError(f"{path}: cannot read the image: {exc}") from None
     if size is not None and (arr.shape[1], arr.shape[0]) != tuple(size):
-        raise DetectionError(f"{path}: image is {arr.shape[1]}x{arr.shape[0]} px, "
+        raise ImageFileError(f"{path}: image is {arr.shape[1]}x{arr.shape[0]} px, "
                              f"camera.image_size is {size[0]}x{size[1]}")
-    return arr / 255.0
+    return arr

@@ -17,6 +17,7 @@ from __future__ import annotations
 import html
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -721,6 +722,9 @@ def write_report(out_dir, outputs: Outputs | None = None) -> Path:
     OutputsError (one line) when OUT is unusable, ReportError when plotly is missing.
     """
     o = outputs if outputs is not None else load_outputs(out_dir)
+    if not o.scenario.has_truth and o.est_initial is not None and o.est_desired is not None:
+        # a job from images without true poses: the estimated poses stand in for them
+        o = replace(o, scenario=replace(o.scenario, initial=o.est_initial, desired=o.est_desired))
     path = Path(out_dir) / REPORT_NAME
     write_text_atomic(path, report_html(o))
     return path
