@@ -21,7 +21,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from . import constraints as cons
+from . import constraints as cons, stopping
 from .camera import frustum_planes_expr
 from .geometry import Pose, camera_from_parent, relative, rotation_angle
 from .path import PathShape, Pivot, cayley_at, geodesic_pivot, length_objective, pose_at
@@ -454,7 +454,7 @@ def build(st: Structure) -> Built:
     Hxx, Hxs, Hss = point_hess.map("point_hess_map", "serial", N, [1, 3], [0])(
         W, Xpath, Svars, Pm, ca.reshape(lam_g, m, N))
     H_top = lam_f * hess_f + Hxx
-    jac_g = ca.vertcat(*ca.horzsplit(Jx, n_path))
+    jac_g = ca.vertcat(*ca.horzsplit(Jx, n_path)) if n_path else ca.MX(m * N, 0)  # degree 1/1
     if n_sep:
         S_blocks = ca.horzsplit(Js, 4 * n_sep)
         jac_g = ca.horzcat(jac_g, ca.diagcat(*S_blocks))
@@ -619,6 +619,7 @@ def _solve_once(built: Built, pvec: np.ndarray, values: dict, xpath0: np.ndarray
     t0 = time.perf_counter()
     with quiet:
         sol = solver(**start)
+    stopping.reraise()  # CasADi ends the solve at Ctrl-C / the time limit and drops the exception
     elapsed = time.perf_counter() - t0
     stats = solver.stats()
     g = np.array(sol["g"]).reshape(-1)
@@ -893,6 +894,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                          "variables fail); use solver: ipopt")
     dense_w = np.linspace(0.0, 1.0, int(dense_samples or cfg.dense_samples))
     clock = _Clock()
+    deadline = time.perf_counter() + cfg.max_cpu_time  # between solves; build and refinement too
     built = clock.built(st)
     rows = built.rows
     required = required_margins(rows, cfg.margins)
@@ -973,7 +975,6 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
 
     n_starts = int(n_starts if n_starts is not None else (cfg.starts if problem.obstacles else 1))
     attempts: list[Attempt] = []
-    deadline = time.perf_counter() + cfg.max_cpu_time
     # Large turns also start from an orbit round the target (the straight line of a fly-around
     # passes through or beside the target with the target out of view, issue #16).
     orbit = pivots[0].turn_deg >= ORBIT_GUESS_DEG
@@ -1044,7 +1045,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     for refinement in range(cfg.max_refinements + 1):
         M = clock.margins(built, pvecs[best.route], best.x[: st.shape.size], dense_w)
         dense = _dense_check(rows, req_dense, M, dense_w)
-        if dense.satisfied or refinement == cfg.max_refinements:
+        if dense.satisfied or refinement == cfg.max_refinements or time.perf_counter() > deadline:
             break
         # Dips between collocation points: double the grid and re-solve from the plan found.
         N *= 2
