@@ -1,0 +1,136 @@
+"""vsplan.robot against independent models: numpy DH tables of the UR5 and the Panda from their
+published parameters, finite differences of FK, and the URDF limits read by plain XML parsing."""
+
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+from vsplan.robot import RobotError, ik_seeds, inverse_kinematics, load_robot, urdf_path
+
+
+def _rz(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+
+
+def _rx(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1, 0, 0, 0], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1.0]])
+
+
+def _tr(x, y, z):
+    T = np.eye(4)
+    T[:3, 3] = x, y, z
+    return T
+
+
+def ur5_dh(q):
+    """UR5, standard DH (Universal Robots' published table; d1 = 0.089159 as in the URDF)."""
+    d = [0.089159, 0, 0, 0.10915, 0.09465, 0.0823]
+    a = [0, -0.425, -0.39225, 0, 0, 0]
+    alpha = [np.pi / 2, 0, 0, np.pi / 2, -np.pi / 2, 0]
+    T = np.eye(4)
+    for i in range(6):
+        T = T @ _rz(q[i]) @ _tr(0, 0, d[i]) @ _tr(a[i], 0, 0) @ _rx(alpha[i])
+    return _rz(np.pi) @ T  # URDF base_link = Rz(pi) * the DH base frame
+
+
+def panda_dh(q):
+    """Panda, modified (Craig) DH from Franka's FCI documentation, flange d = 0.107."""
+    a = [0, 0, 0, 0.0825, -0.0825, 0, 0.088, 0]
+    d = [0.333, 0, 0.316, 0, 0.384, 0, 0, 0.107]
+    alpha = [0, -np.pi / 2, np.pi / 2, np.pi / 2, -np.pi / 2, np.pi / 2, np.pi / 2, 0]
+    T = np.eye(4)
+    for i, th in enumerate(list(q) + [0.0]):
+        T = T @ _rx(alpha[i]) @ _tr(a[i], 0, 0) @ _rz(th) @ _tr(0, 0, d[i])
+    return T
+
+
+def _rot_angle(R):
+    """Rotation angle of R, accurate near 0 (arccos of the trace alone is not: ~1e-8)."""
+    s = np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2
+    return np.arctan2(s, (np.trace(R) - 1) / 2)
+
+
+def _xml_limits(model):
+    root = ET.parse(urdf_path(model)).getroot()
+    out = {}
+    for j in root.findall("joint"):
+        if j.get("type") == "revolute":
+            lim = j.find("limit")
+            out[j.get("name")] = tuple(float(lim.get(k)) for k in ("lower", "upper", "velocity"))
+    return out
+
+
+@pytest.fixture(scope="module", params=["ur5", "panda"])
+def arm(request):
+    return request.param, load_robot(request.param), {"ur5": ur5_dh, "panda": panda_dh}[request.param]
+
+
+def test_limits_match_the_urdf_xml(arm):
+    name, robot, _ = arm
+    xml = _xml_limits(name)
+    assert set(robot.joints) == set(xml) and robot.n == {"ur5": 6, "panda": 7}[name]
+    for j, lo, hi, v in zip(robot.joints, robot.lower, robot.upper, robot.velocity):
+        assert (lo, hi, v) == xml[j]
+
+
+def test_fk_matches_dh_at_1000_random_joint_vectors(arm):
+    _, robot, dh = arm
+    rng = np.random.default_rng(1)
+    Q = rng.uniform(robot.lower, robot.upper, size=(1000, robot.n))
+    H = np.array(robot.fk.map(1000)(Q.T)).reshape(4, 1000, 4).transpose(1, 0, 2)
+    dp = max(np.linalg.norm(H[k][:3, 3] - dh(Q[k])[:3, 3]) for k in range(1000))
+    dr = max(_rot_angle(H[k][:3, :3].T @ dh(Q[k])[:3, :3]) for k in range(1000))
+    print(f"max FK error vs DH: {dp:.2e} m, {dr:.2e} rad")
+    assert dp < 1e-9 and dr < 1e-9
+
+
+def test_jacobian_matches_finite_differences_of_fk(arm):
+    _, robot, dh = arm
+    rng = np.random.default_rng(2)
+    h, worst = 1e-6, 0.0
+    for _ in range(20):
+        q = rng.uniform(robot.lower, robot.upper)
+        J = np.array(robot.jacobian(q))
+        for i in range(robot.n):
+            e = np.zeros(robot.n)
+            e[i] = h
+            Hp, Hm = np.array(robot.fk(q + e)), np.array(robot.fk(q - e))
+            v = (Hp[:3, 3] - Hm[:3, 3]) / (2 * h)
+            W = (Hp[:3, :3] - Hm[:3, :3]) / (2 * h) @ np.array(robot.fk(q))[:3, :3].T
+            w = np.array([W[2, 1], W[0, 2], W[1, 0]])
+            worst = max(worst, np.abs(J[:, i] - np.concatenate([v, w])).max())
+    print(f"max |J - FD(FK)|: {worst:.2e}")
+    assert worst < 1e-7
+
+
+def test_ik_recovers_a_reachable_pose_inside_the_limits(arm):
+    _, robot, dh = arm
+    rng = np.random.default_rng(3)
+    lo, hi = np.array(robot.lower), np.array(robot.upper)
+    for _ in range(3):
+        q = rng.uniform(lo + 0.1, hi - 0.1)
+        T = dh(q)
+        res = inverse_kinematics(robot, T, ik_seeds(robot, lo, hi, None), lo, hi)
+        assert res.converged and np.all(res.q >= lo) and np.all(res.q <= hi)
+        assert np.linalg.norm(dh(res.q)[:3, 3] - T[:3, 3]) < 1e-8
+
+
+def test_ik_reports_how_far_an_unreachable_pose_is():
+    robot = load_robot("ur5")
+    T = np.eye(4)
+    T[:3, 3] = [2.0, 0, 0.5]  # the UR5 reaches about 0.85 m from the shoulder
+    lo, hi = np.array(robot.lower), np.array(robot.upper)
+    res = inverse_kinematics(robot, T, ik_seeds(robot, lo, hi, None, count=4), lo, hi)
+    assert not res.converged and res.position_error > 1.0
+
+
+def test_any_urdf_path_and_clear_errors(tmp_path):
+    robot = load_robot(str(urdf_path("panda")))  # a path: the flange is the deepest leaf
+    assert robot.tool == "panda_link8" and robot.n == 7
+    with pytest.raises(RobotError, match="cannot read the URDF"):
+        load_robot(str(tmp_path / "missing.urdf"))
+    with pytest.raises(RobotError, match="no link 'flange'"):
+        load_robot("ur5", tool="flange")

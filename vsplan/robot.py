@@ -1,0 +1,187 @@
+"""A serial robot arm from its URDF: joint limits, forward kinematics and the geometric Jacobian.
+
+``load_robot('ur5' | 'panda' | path)`` reads a URDF (the UR5 and the Panda ship as
+kinematic-only package data, vsplan/robots/) with adam-robotics (extra ``robot``) and returns a
+``Robot``: the actuated joints from the root link to the flange (``tool``) in chain order, their
+position limits (rad) and velocity limits (rad/s), ``fk``: q -> (4, 4) flange pose in the robot's
+root frame (metres), and ``jacobian``: q -> (6, n) geometric Jacobian [v; omega] of the flange
+origin, both in the root frame, as casadi.Functions (callable on numbers and on symbols).
+``inverse_kinematics`` is damped least squares kept inside the limits (docs/design.md §15).
+Poses follow docs/design.md §3; lengths here are the URDF's metres, scaling to a scenario's
+unit is the caller's (``scaled_pose``).
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from .geometry import rotvec_from_matrix
+
+#: name -> (URDF file in vsplan/robots, flange link)
+BUILTIN = {"ur5": ("ur5.urdf", "tool0"), "panda": ("panda.urdf", "panda_link8")}
+
+
+class RobotError(ValueError):
+    """A URDF that cannot be used (unreadable, no chain to the flange, missing library)."""
+
+
+@dataclass(frozen=True)
+class Robot:
+    """A serial arm: joint names and limits (rad, rad/s), fk and jacobian in the root frame (m)."""
+
+    name: str
+    root: str
+    tool: str
+    joints: tuple[str, ...]
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+    velocity: tuple[float, ...]
+    fk: ca.Function
+    jacobian: ca.Function
+
+    @property
+    def n(self) -> int:
+        """Number of actuated joints."""
+        return len(self.joints)
+
+
+def urdf_path(model: str) -> Path:
+    """The URDF file of a built-in model name, or ``model`` itself as a path."""
+    if model in BUILTIN:
+        return Path(str(importlib.resources.files("vsplan") / "robots" / BUILTIN[model][0]))
+    return Path(model)
+
+
+def _chain(root_el: ET.Element, tool: str | None) -> tuple[str, str, list[ET.Element]]:
+    """(root link, flange link, joint elements from root to flange) of a URDF tree."""
+    joints = root_el.findall("joint")
+    parent_of = {j.find("child").get("link"): j for j in joints}
+    links = [l.get("name") for l in root_el.findall("link")]
+    roots = [l for l in links if l not in parent_of]
+    if len(roots) != 1:
+        raise RobotError(f"the URDF must have one root link, it has {len(roots)}")
+
+    def path_to(link: str) -> list[ET.Element]:
+        out = []
+        while link in parent_of:
+            out.append(parent_of[link])
+            link = parent_of[link].find("parent").get("link")
+        return out[::-1]
+
+    if tool is None:  # the leaf behind the most actuated joints
+        leaves = [l for l in links if l not in {j.find("parent").get("link") for j in joints}]
+        depth = {l: sum(j.get("type") != "fixed" for j in path_to(l)) for l in leaves}
+        best = max(depth.values(), default=0)
+        deepest = [l for l in leaves if depth[l] == best]
+        if len(deepest) != 1:
+            raise RobotError(f"name the flange link: the leaves {deepest} are equally deep")
+        tool = deepest[0]
+    if tool not in links:
+        raise RobotError(f"the URDF has no link {tool!r}")
+    return roots[0], tool, path_to(tool)
+
+
+def load_robot(model: str, tool: str | None = None) -> Robot:
+    """The arm of a built-in model ('ur5', 'panda') or of a URDF path; fk/jacobian via adam."""
+    try:
+        import adam.casadi as adam_casadi
+    except ImportError:
+        raise RobotError("robot kinematics need adam-robotics: pip install 'vsplan[robot]'") from None
+    path = urdf_path(model)
+    if model in BUILTIN and tool is None:
+        tool = BUILTIN[model][1]
+    try:
+        tree = ET.parse(path).getroot()
+    except (OSError, ET.ParseError) as exc:
+        raise RobotError(f"cannot read the URDF {path}: {exc}") from None
+    root, tool, chain = _chain(tree, tool)
+    moving = [j for j in chain if j.get("type") != "fixed"]
+    for j in moving:
+        if j.get("type") not in ("revolute", "continuous"):
+            raise RobotError(f"joint {j.get('name')!r}: only revolute/continuous joints are supported")
+    if not moving:
+        raise RobotError(f"no actuated joint between {root!r} and {tool!r}")
+    names = tuple(j.get("name") for j in moving)
+    lower, upper, velocity = [], [], []
+    for j in moving:
+        lim = j.find("limit")
+        bounded = j.get("type") == "revolute" and lim is not None
+        lower.append(float(lim.get("lower", "-inf")) if bounded else -np.inf)
+        upper.append(float(lim.get("upper", "inf")) if bounded else np.inf)
+        velocity.append(float(lim.get("velocity", "inf")) if lim is not None else np.inf)
+    kd = adam_casadi.KinDynComputations(str(path), list(names))
+    q = ca.SX.sym("q", len(names))
+    H = kd.forward_kinematics(tool, ca.SX.eye(4), q)
+    J = kd.jacobian(tool, ca.SX.eye(4), q)[:, 6:]  # fixed base: drop the 6 floating-base columns
+    return Robot(
+        name=model if model in BUILTIN else tree.get("name", path.stem), root=root, tool=tool,
+        joints=names, lower=tuple(lower), upper=tuple(upper), velocity=tuple(velocity),
+        fk=ca.Function("fk", [q], [H], ["q"], ["H"]),
+        jacobian=ca.Function("jacobian", [q], [J], ["q"], ["J"]),
+    )
+
+
+def scaled_pose(H, scale: float):
+    """A (4, 4) pose with its translation multiplied by ``scale`` (metres -> scenario unit)."""
+    return ca.vertcat(ca.horzcat(H[:3, :3], scale * H[:3, 3]), H[3, :]) if isinstance(
+        H, (ca.SX, ca.MX)) else np.vstack([np.hstack([H[:3, :3], scale * H[:3, 3:4]]), H[3:]])
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """Closest pose found: joints q (rad), position error (m) and rotation error (rad) left."""
+
+    q: np.ndarray
+    position_error: float
+    rotation_error: float
+    converged: bool
+
+
+def _pose_error(H: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """6-vector [target - p; rotvec(R_target R^T)], root frame (m, rad)."""
+    return np.concatenate([target[:3, 3] - H[:3, 3], rotvec_from_matrix(target[:3, :3] @ H[:3, :3].T)])
+
+
+def inverse_kinematics(robot: Robot, target: np.ndarray, seeds: list[np.ndarray],
+                       lower: np.ndarray, upper: np.ndarray, iterations: int = 200,
+                       damping: float = 0.05, tol: float = 1e-9) -> IKResult:
+    """Damped least squares from each seed, projected onto [lower, upper]; best result kept.
+
+    target is the flange pose in the root frame (m); stops at ``tol`` (m and rad) per seed.
+    """
+    best = None
+    for seed in seeds:
+        q = np.clip(np.asarray(seed, float), lower, upper)
+        for _ in range(iterations):
+            e = _pose_error(np.array(robot.fk(q)), target)
+            if np.linalg.norm(e) < tol:
+                break
+            J = np.array(robot.jacobian(q))
+            lam2 = damping**2 * min(1.0, np.linalg.norm(e))  # less damping close to the goal
+            dq = J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(6), e)
+            q = np.clip(q + dq, lower, upper)
+        e = _pose_error(np.array(robot.fk(q)), target)
+        cand = IKResult(q, float(np.linalg.norm(e[:3])), float(np.linalg.norm(e[3:])),
+                        bool(np.linalg.norm(e) < 1e-6))
+        if best is None or (cand.position_error + cand.rotation_error
+                            < best.position_error + best.rotation_error):
+            best = cand
+        if best.converged:
+            break
+    return best
+
+
+def ik_seeds(robot: Robot, lower: np.ndarray, upper: np.ndarray, first: np.ndarray | None,
+             count: int = 12, seed: int = 0) -> list[np.ndarray]:
+    """``first`` (if given) then ``count`` deterministic uniform draws inside finite limits."""
+    rng = np.random.default_rng(seed)
+    lo = np.where(np.isfinite(lower), lower, -np.pi)
+    hi = np.where(np.isfinite(upper), upper, np.pi)
+    out = [] if first is None else [np.asarray(first, float)]
+    return out + [rng.uniform(lo, hi) for _ in range(count)]
