@@ -6,45 +6,8 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
+from robot_oracle import panda_dh, ur5_dh
 from vsplan.robot import RobotError, ik_seeds, inverse_kinematics, load_robot, urdf_path
-
-
-def _rz(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
-
-
-def _rx(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[1, 0, 0, 0], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1.0]])
-
-
-def _tr(x, y, z):
-    T = np.eye(4)
-    T[:3, 3] = x, y, z
-    return T
-
-
-def ur5_dh(q):
-    """UR5, standard DH (Universal Robots' published table; d1 = 0.089159 as in the URDF)."""
-    d = [0.089159, 0, 0, 0.10915, 0.09465, 0.0823]
-    a = [0, -0.425, -0.39225, 0, 0, 0]
-    alpha = [np.pi / 2, 0, 0, np.pi / 2, -np.pi / 2, 0]
-    T = np.eye(4)
-    for i in range(6):
-        T = T @ _rz(q[i]) @ _tr(0, 0, d[i]) @ _tr(a[i], 0, 0) @ _rx(alpha[i])
-    return _rz(np.pi) @ T  # URDF base_link = Rz(pi) * the DH base frame
-
-
-def panda_dh(q):
-    """Panda, modified (Craig) DH from Franka's FCI documentation, flange d = 0.107."""
-    a = [0, 0, 0, 0.0825, -0.0825, 0, 0.088, 0]
-    d = [0.333, 0, 0.316, 0, 0.384, 0, 0, 0.107]
-    alpha = [0, -np.pi / 2, np.pi / 2, np.pi / 2, -np.pi / 2, np.pi / 2, np.pi / 2, 0]
-    T = np.eye(4)
-    for i, th in enumerate(list(q) + [0.0]):
-        T = T @ _rx(alpha[i]) @ _tr(a[i], 0, 0) @ _rz(th) @ _tr(0, 0, d[i])
-    return T
 
 
 def _rot_angle(R):

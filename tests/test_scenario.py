@@ -439,5 +439,6 @@ def test_dump_is_atomic(tmp_path, monkeypatch):
 def test_spec_top_level_keys_match_design_section_4():
     assert list(SCENARIO_SPEC.fields) == ["name", "description", "units", "seed", "camera", "poses",
                                           "images",
-                                          "target", "obstacles", "planner", "estimation", "control"]
+                                          "target", "obstacles", "planner", "estimation", "control",
+                                          "robot"]
     assert json.loads(json.dumps(json_schema()))["$schema"].endswith("2020-12/schema")

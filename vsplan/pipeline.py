@@ -214,6 +214,11 @@ def solve(scenario, out_dir=None, seed: int | None = None,
             status, reason = plan.status, plan.message
         else:
             status, reason = "success", plan.message
+        if sc.robot is not None and plan is not None and plan.success:
+            from .arm import check_plan, verdict_line
+
+            # a reported check of the free-camera plan; it changes neither the plan nor the status
+            parts["robot"] = stage("robot", lambda: check_plan(sc, plan), verdict_line)
         if stop_after == "baseline":
             s_star = stage("goal", lambda: goal(down, est, seed), _goal_line)
             parts["s_desired"] = s_star
@@ -233,7 +238,7 @@ def solve(scenario, out_dir=None, seed: int | None = None,
                     scenario_sha256=info["sha256"], seed=seed, command=command,
                     estimate=parts.get("estimate"), plan=parts.get("plan"),
                     tracking=parts.get("tracking"), baseline=parts.get("baseline"),
-                    s_desired=parts.get("s_desired"), errors=errors, timings=timings)
+                    s_desired=parts.get("s_desired"), robot=parts.get("robot"), errors=errors, timings=timings)
     if out_dir is not None:
         t0 = time.perf_counter()
         timings["total_s"] = time.perf_counter() - t_all  # the file's: everything but writing it

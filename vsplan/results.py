@@ -88,6 +88,7 @@ class Result:
     tracking: object = field(default=None, repr=False)  # servo.Execution
     baseline: object = field(default=None, repr=False)  # servo.Execution
     s_desired: object = field(default=None, repr=False)  # servo.GoalImage: s* used by the servo
+    robot: dict | None = None  # arm.path_verdict of the plan (scenarios with a robot)
     errors: dict = field(default_factory=dict)  # stage -> unexpected exception text
     timings: dict = field(default_factory=dict)  # stage -> seconds
     out_dir: str | None = None
@@ -120,6 +121,7 @@ class Result:
             "features": feature_labels(sc),
             "estimation": est.to_dict() if est is not None else None,
             "plan": plan.to_dict() if plan is not None else None,
+            "robot": self.robot,
             "desired_features": goal,
             "tracking": self.tracking.to_dict() if self.tracking is not None else None,
             "baseline": self.baseline.to_dict() if self.baseline is not None else None,

@@ -195,6 +195,25 @@ class ControlConfig:
                              "depth) or planned", choices=("current", "planned"))
 
 
+#: scenario length units a robot accepts, in units per metre (URDFs are in metres)
+ROBOT_UNITS = {"m": 1.0, "cm": 100.0, "mm": 1000.0}
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """The arm carrying the camera (docs/design.md §15): URDF model, frames (scenario lengths),
+    initial joints (rad), margin kept from the position limits (rad), velocity-limit fraction."""
+
+    model: str  # ur5 | panda | a URDF path (resolved against the scenario file)
+    base: Pose  # robot root frame in the world
+    hand_eye: Pose  # camera in the flange frame
+    q_initial: tuple
+    joint_margin: float = 0.05
+    speed_scale: float = 1.0
+    tool: str | None = None  # flange link (default: the model's, or the deepest leaf)
+    scale: float = 1000.0  # scenario length units per metre (from `units`)
+
+
 @dataclass(frozen=True)
 class Scenario:
     """One planning problem: camera, true poses F° and F*, target, obstacles, settings.
@@ -217,6 +236,7 @@ class Scenario:
     control: ControlConfig = ControlConfig()
     source: str = ""  # the file it was loaded from ('' when built in code)
     images: tuple[str, str] | None = None  # (initial, desired) image files
+    robot: RobotSpec | None = None  # the arm carrying the camera (eye-in-hand)
 
     @property
     def has_truth(self) -> bool:
@@ -264,6 +284,37 @@ _POSE = Object(
     "a camera pose: give exactly one of rotvec or R, and t",
     one_of=(("rotvec", "R"),),
 )
+
+def _frame(doc: str) -> Object:
+    return Object(
+        {"rotvec": Field(_VEC3, _ROTVEC, default_note="give rotvec or R"),
+         "R": Field(_MATRIX, _R, default_note="give rotvec or R"),
+         "t": Field(_VEC3, "origin (length)", required=True)},
+        doc, one_of=(("rotvec", "R"),),
+    )
+
+
+_ROBOT = Object(
+    {
+        "model": Field(String(nonempty=True), "`ur5`, `panda` (shipped kinematic URDFs) or a "
+                       "URDF file (relative to the scenario file)", required=True),
+        "tool": Field(String(nonempty=True), "flange link of the URDF",
+                      default_note="tool0 (ur5), panda_link8 (panda), else the deepest leaf"),
+        "base": Field(_frame("robot root frame in the world (length)"),
+                      "pose of the robot's root link in the world (length)", required=True),
+        "hand_eye": Field(_frame("camera in the flange frame (length)"),
+                          "camera pose in the flange frame (length)", required=True),
+        "q_initial": Field(ListOf(Number()), "joint angles at F° (rad), one per actuated joint "
+                           "from the root to the flange; poses.initial = base·FK(q)·hand_eye",
+                           required=True),
+        "joint_margin": Field(Number(minimum=0), "distance kept from every joint position "
+                              "limit (rad)", default=0.05),
+        "speed_scale": Field(Number(exclusive_minimum=0, maximum=1), "fraction of the URDF "
+                             "velocity limits the motion may use", default=1.0),
+    },
+    "the arm carrying the camera; the URDF is in metres and `units` must be m, cm or mm "
+    "(lengths are converted)",
+)
 _SPHERE = Object(
     {
         "center": Field(_VEC3, "centre in the world frame (length)", required=True),
@@ -304,7 +355,8 @@ SCENARIO_SPEC = Object(
                       default_note="the file name without extension"),
         "description": Field(String(), "what the scene is and why it exists",
                              default=_default("description")),
-        "units": Field(String(nonempty=True), "length unit of every length in the file (a label)",
+        "units": Field(String(nonempty=True), "length unit of every length in the file (a label; "
+                       "with a robot m, cm or mm)",
                        default=_default("units")),
         "seed": Field(Number(integer=True, minimum=0), "seed of the image-noise generator",
                       default=_default("seed")),
@@ -328,7 +380,8 @@ SCENARIO_SPEC = Object(
             Object(
                 {
                     "initial": Field(_POSE, "true camera pose F° where the motion starts",
-                                     required=True),
+                                     default_note="required without a robot; with one "
+                                     "base·FK(q_initial)·hand_eye, checked if given"),
                     "desired": Field(_POSE, "true camera pose F* to reach", required=True),
                 },
                 "camera poses in the world frame",
@@ -369,6 +422,8 @@ SCENARIO_SPEC = Object(
         "planner": Field(object_from_dataclass(PlannerConfig), "path planner settings"),
         "estimation": Field(object_from_dataclass(EstimationConfig), "pose estimation settings"),
         "control": Field(object_from_dataclass(ControlConfig), "tracking control settings"),
+        "robot": Field(_ROBOT, "eye-in-hand: the camera rides on this arm",
+                       default_note="none: a free-flying camera"),
     },
     "A vsplan scenario (docs/design.md §4): lengths in `units`, angles in radians, world frame.",
 )
@@ -410,9 +465,34 @@ def _point(p) -> Point:
 
 
 def _pose(data: dict, which: str) -> Pose | None:
-    if "poses" not in data:
+    if which not in data.get("poses", {}):
         return None
     return Pose(_rotation(data["poses"][which], f"poses.{which}"), data["poses"][which]["t"])
+
+
+def _robot(data: dict, source: str) -> RobotSpec | None:
+    """The robot section (its model path resolved against the scenario file), or None."""
+    if "robot" not in data:
+        if "poses" in data and "initial" not in data["poses"]:
+            raise FieldError("poses.initial", "required key is missing (it may be omitted "
+                             "only with a robot)")
+        return None
+    units = data.get("units", _default("units"))
+    if units not in ROBOT_UNITS:
+        raise FieldError("units", f"with a robot must be m, cm or mm (the URDF is in metres), "
+                         f"got {units!r}")
+    r = data["robot"]
+    model = r["model"]
+    if model not in ("ur5", "panda") and source and not Path(model).is_absolute():
+        model = str(Path(source).parent / model)
+    return RobotSpec(
+        model=model, base=Pose(_rotation(r["base"], "robot.base"), r["base"]["t"]),
+        hand_eye=Pose(_rotation(r["hand_eye"], "robot.hand_eye"), r["hand_eye"]["t"]),
+        q_initial=tuple(float(v) for v in r["q_initial"]),
+        joint_margin=float(r.get("joint_margin", 0.05)),
+        speed_scale=float(r.get("speed_scale", 1.0)), tool=r.get("tool"),
+        scale=ROBOT_UNITS[units],
+    )
 
 
 def _images(data: dict, source: str, images) -> tuple[str, str] | None:
@@ -439,6 +519,12 @@ def _build(data: dict, source: str, images=None) -> Scenario:
         else:
             obstacles.append(SphereObstacle(np.array(ob["center"], float), float(ob["radius"])))
     target = data["target"]
+    robot = _robot(data, source)
+    initial = _pose(data, "initial")
+    if robot is not None:
+        from .arm import initial_camera_pose
+
+        initial = initial_camera_pose(robot, initial)  # derived, or checked against FK
     return Scenario(
         name=data.get("name", Path(source).stem if source else "scenario"),
         camera=CameraSpec(
@@ -448,7 +534,7 @@ def _build(data: dict, source: str, images=None) -> Scenario:
             height=int(cam["image_size"][1]),
             noise=dataclass_from_data(Noise, cam.get("noise", {})),
         ),
-        initial=_pose(data, "initial"),
+        initial=initial,
         desired=_pose(data, "desired"),
         target=Target(
             [Sphere(s["center"], s["radius"], _rgb(s.get("color")))
@@ -464,6 +550,7 @@ def _build(data: dict, source: str, images=None) -> Scenario:
         control=dataclass_from_data(ControlConfig, data.get("control", {})),
         source=str(source),
         images=_images(data, source, images),
+        robot=robot,
     )
 
 
@@ -678,6 +765,10 @@ def _check_geometry(s: Scenario) -> None:
     if angle > _MAX_ROTATION:
         raise FieldError("poses", f"the rotation from the initial to the desired pose is "
                          f"{np.degrees(angle):.6g} deg; the Cayley path needs less than 180 deg")
+    if s.robot is not None:  # first: a wrong unit or base shows as F* out of reach
+        from .arm import check_reach
+
+        check_reach(s.robot, s.desired)
     for which in _POSES:
         _check_pose(s, which)
 
@@ -785,7 +876,15 @@ def scenario_to_dict(s: Scenario, rotations: str = "rotvec") -> dict:
         "planner": data_from_dataclass(s.planner),
         "estimation": data_from_dataclass(s.estimation),
         "control": data_from_dataclass(s.control),
+        **({"robot": _robot_dict(s.robot, rotations)} if s.robot is not None else {}),
     }
+
+
+def _robot_dict(r: RobotSpec, rotations: str) -> dict:
+    frame = lambda p: {**_rotation_dict(p.R, rotations), "t": _plain(p.t)}  # noqa: E731
+    return {"model": r.model, **({"tool": r.tool} if r.tool else {}), "base": frame(r.base),
+            "hand_eye": frame(r.hand_eye), "q_initial": _plain(r.q_initial),
+            "joint_margin": float(r.joint_margin), "speed_scale": float(r.speed_scale)}
 
 
 def scenario_yaml(data: dict, comments: bool = True, header: str = "") -> str:

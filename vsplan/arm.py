@@ -1,0 +1,185 @@
+"""The arm carrying the camera in a scenario: camera pose of joints, reach of F*, path verdict.
+
+The camera pose in the world is ``base · S(FK(q)) · hand_eye`` where S scales the URDF's metres
+to the scenario's unit (``RobotSpec.scale``; docs/design.md §15). Scenario validation uses
+``initial_camera_pose`` (F° derived from q_initial, or checked against it) and ``check_reach``
+(F* reachable by inverse kinematics inside the limits less joint_margin); both raise FieldError
+naming the field. ``path_verdict`` follows a camera path with resolved-rate inverse kinematics
+from q_initial (the continuous joint motion a robot executing it would make) and checks every
+sample against the position limits less joint_margin, the velocity limits times speed_scale
+(under the servo's timing w = 1 - exp(-lambda2 t)) and the reach; the first violation is named
+like ``joint q3 (elbow_joint) upper: -0.02 rad at w≈0.41``. It reports; it changes no plan.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+from .geometry import Pose, compose, invert, rotation_angle
+from .robot import Robot, RobotError, ik_seeds, inverse_kinematics, load_robot
+from .spec import FieldError
+
+#: camera poses given and derived from q_initial must agree to this (relative length, rad)
+CONSISTENCY_TOL = 1e-6
+
+
+@lru_cache(maxsize=8)
+def _kinematics(model: str, tool: str | None) -> Robot:
+    return load_robot(model, tool)
+
+
+def kinematics(spec) -> Robot:
+    """The Robot of a RobotSpec (loaded once per model and flange); FieldError on robot.model."""
+    try:
+        return _kinematics(spec.model, spec.tool)
+    except RobotError as exc:
+        raise FieldError("robot.tool" if "no link" in str(exc) else "robot.model", str(exc)) from None
+
+
+def limits(spec, robot: Robot) -> tuple[np.ndarray, np.ndarray]:
+    """Joint position limits less joint_margin (rad)."""
+    return (np.array(robot.lower) + spec.joint_margin, np.array(robot.upper) - spec.joint_margin)
+
+
+def camera_pose(spec, robot: Robot, q) -> Pose:
+    """Camera pose in the world (scenario lengths) at joints q (rad)."""
+    H = np.array(robot.fk(np.asarray(q, float)))
+    return compose(compose(spec.base, Pose(H[:3, :3], H[:3, 3] * spec.scale)), spec.hand_eye)
+
+
+def flange_target(spec, camera: Pose) -> np.ndarray:
+    """(4, 4) flange pose in the robot root frame (metres) that puts the camera at ``camera``."""
+    F = compose(compose(invert(spec.base), camera), invert(spec.hand_eye))
+    H = np.eye(4)
+    H[:3, :3], H[:3, 3] = F.R, F.t / spec.scale
+    return H
+
+
+def initial_camera_pose(spec, given: Pose | None) -> Pose:
+    """F° = base·FK(q_initial)·hand_eye after checking q_initial; ``given`` must agree with it."""
+    robot = kinematics(spec)
+    q = np.asarray(spec.q_initial, float)
+    if len(q) != robot.n:
+        raise FieldError("robot.q_initial", f"has {len(q)} values, the {robot.name} has "
+                         f"{robot.n} joints ({', '.join(robot.joints)})")
+    for i, (lo, hi) in enumerate(zip(robot.lower, robot.upper)):
+        if hi - lo <= 2 * spec.joint_margin:
+            raise FieldError("robot.joint_margin", f"{spec.joint_margin:g} rad leaves no room "
+                             f"in joint q{i + 1} ({robot.joints[i]}): limits [{lo:g}, {hi:g}]")
+    lo, hi = limits(spec, robot)
+    for i in range(robot.n):
+        if not lo[i] <= q[i] <= hi[i]:
+            raise FieldError(f"robot.q_initial[{i}]", f"{q[i]:.6g} rad is outside joint "
+                             f"q{i + 1} ({robot.joints[i]}) limits [{robot.lower[i]:.6g}, "
+                             f"{robot.upper[i]:.6g}] less robot.joint_margin "
+                             f"{spec.joint_margin:g}")
+    pose = camera_pose(spec, robot, q)
+    if given is not None:
+        dt = float(np.linalg.norm(given.t - pose.t))
+        dr = rotation_angle(given.R.T @ pose.R)
+        if dt > CONSISTENCY_TOL * max(1.0, spec.scale) or dr > CONSISTENCY_TOL:
+            raise FieldError("poses.initial", f"differs from base·FK(robot.q_initial)·hand_eye "
+                             f"by {dt:.4g} (length) and {np.degrees(dr):.4g} deg; omit it (it "
+                             f"is derived) or correct it to t = {np.round(pose.t, 6).tolist()}")
+    return pose
+
+
+def reach(spec, robot: Robot, camera: Pose):
+    """robot.IKResult of the camera pose (world) inside the limits less joint_margin."""
+    lo, hi = limits(spec, robot)
+    seeds = ik_seeds(robot, lo, hi, np.asarray(spec.q_initial, float))
+    return inverse_kinematics(robot, flange_target(spec, camera), seeds, lo, hi)
+
+
+def check_reach(spec, desired: Pose) -> None:
+    """FieldError on poses.desired when no joints inside the limits put the camera at F*."""
+    robot = kinematics(spec)
+    res = reach(spec, robot, desired)
+    if not res.converged:
+        raise FieldError("poses.desired", f"out of the {robot.name}'s reach inside its joint "
+                         f"limits (less robot.joint_margin {spec.joint_margin:g} rad): the "
+                         f"closest camera pose is {res.position_error * spec.scale:.4g} (length) "
+                         f"and {np.degrees(res.rotation_error):.3g} deg away")
+
+
+def follow(robot: Robot, targets: list[np.ndarray], q0: np.ndarray, iterations: int = 50,
+           tol: float = 1e-10) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Resolved-rate IK along flange poses (metres) from q0, no limits: (Q, pos err m, rot err rad)."""
+    unbounded = np.full(robot.n, np.inf)
+    Q, ep, er = [], [], []
+    q = np.asarray(q0, float)
+    for T in targets:
+        res = inverse_kinematics(robot, T, [q], -unbounded, unbounded, iterations=iterations,
+                                 damping=0.01, tol=tol)
+        q = res.q
+        Q.append(q)
+        ep.append(res.position_error)
+        er.append(res.rotation_error)
+    return np.array(Q), np.array(ep), np.array(er)
+
+
+def manipulability(robot: Robot, q) -> float:
+    """Yoshikawa's sqrt(det(J J^T)) of the geometric Jacobian (m-based units)."""
+    J = np.array(robot.jacobian(np.asarray(q, float)))
+    return float(np.sqrt(max(np.linalg.det(J @ J.T), 0.0)))
+
+
+def path_verdict(spec, poses: list[Pose], w: np.ndarray, lambda2: float,
+                 reach_tol: float = 1e-6) -> dict:
+    """Joint-space check of camera poses (world) at path parameters w (docs/design.md §15).
+
+    Joint speeds assume the servo's timing w(t) = 1 - exp(-lambda2 t), dw/dt = lambda2 (1 - w).
+    """
+    robot = kinematics(spec)
+    Q, ep, er = follow(robot, [flange_target(spec, p) for p in poses], np.array(spec.q_initial))
+    lo, hi = limits(spec, robot)
+    dq_dw = np.gradient(Q, w, axis=0)
+    speed = np.abs(dq_dw) * (lambda2 * (1.0 - w))[:, None]
+    vmax = spec.speed_scale * np.array(robot.velocity)
+    checks = []  # (name, joint index or None, margins along w, unit)
+    for i in range(robot.n):
+        checks.append((f"joint q{i + 1} lower", i, Q[:, i] - lo[i], "rad"))
+        checks.append((f"joint q{i + 1} upper", i, hi[i] - Q[:, i], "rad"))
+        checks.append((f"joint q{i + 1} speed", i, vmax[i] - speed[:, i], "rad/s"))
+    checks.append(("reach", None, reach_tol - np.maximum(ep, er), "m|rad"))
+    margins, first = {}, None
+    for name, i, m, unit in checks:
+        m = np.where(np.isfinite(m), m, np.inf)
+        k = int(np.argmin(m))
+        margins[name] = {"min_margin": float(m[k]), "unit": unit, "w": float(w[k])}
+        bad = np.flatnonzero(m < 0)
+        if bad.size and (first is None or w[bad[0]] < first["w_first"]):
+            label = name if i is None else name.replace(f"q{i + 1}", f"q{i + 1} ({robot.joints[i]})")
+            value = (f"{ep[k] * spec.scale:.3g} (length) / {np.degrees(er[k]):.3g} deg off the "
+                     "path" if i is None else f"{m[k]:.3g} {unit}")
+            first = {"constraint": name, "joint": None if i is None else robot.joints[i],
+                     "margin": float(m[k]), "unit": unit, "w": float(w[k]),
+                     "w_first": float(w[bad[0]]),
+                     "message": f"{label}: {value} at w≈{w[k]:.2f} (violated from "
+                                f"w≈{w[bad[0]]:.2f})"}
+    mu = np.array([manipulability(robot, q) for q in Q[:: max(1, len(Q) // 200)]])
+    return {
+        "model": robot.name, "joints": list(robot.joints), "samples": int(len(w)),
+        "satisfied": first is None, "first_violation": first,
+        "violated": sorted({n for n, _, m, _ in checks if np.nanmin(m) < 0}),
+        "margins": margins, "min_manipulability": float(mu.min()),
+        "max_speed_ratio": float(np.max(speed / vmax)),
+        "q_final": Q[-1].tolist(),
+    }
+
+
+def check_plan(scenario, plan, samples: int = 501) -> dict:
+    """path_verdict of a Plan (in F°) executed from the true F°: poses F°·plan(w)."""
+    w = np.linspace(0.0, 1.0, samples)
+    poses = [compose(scenario.initial, plan.pose(x)) for x in w]
+    return path_verdict(scenario.robot, poses, w, scenario.control.lambda2)
+
+
+def verdict_line(v: dict) -> str:
+    """One progress line of a path_verdict."""
+    head = (f"{v['model']}: joint limits, speeds and reach hold along the free-camera plan"
+            if v["satisfied"] else f"{v['model']} cannot follow the free-camera plan: "
+            f"{v['first_violation']['message']}")
+    return f"{head} (min manipulability {v['min_manipulability']:.3g}, {v['samples']} samples)"
