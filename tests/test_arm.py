@@ -70,15 +70,19 @@ def test_initial_pose_is_derived_when_omitted_and_required_without_robot(ur5_dat
 def test_a_scene_in_metres_is_the_same_scene(ur5_data, ur5_scene):
     d = copy.deepcopy(dict(ur5_data))
     d["units"] = "m"
-    d["poses"]["desired"]["t"] = [v / 1000 for v in d["poses"]["desired"]["t"]]
+    for which in ("initial", "desired"):
+        d["poses"][which]["t"] = [v / 1000 for v in d["poses"][which]["t"]]
     d["target"]["spheres"] = [{"center": [v / 1000 for v in s["center"]], "radius": s["radius"] / 1000}
                               for s in d["target"]["spheres"]]
     d["planner"]["margins"]["clearance"] = d["planner"]["margins"]["clearance"] / 1000
     d["robot"]["hand_eye"]["t"] = [v / 1000 for v in d["robot"]["hand_eye"]["t"]]
     s_m = scenario_from_dict(d)
     assert np.abs(1000 * s_m.initial.t - ur5_scene.initial.t).max() < 1e-9
-    # a UR5 in mm that were read as metres would put F* 1000x out of reach
-    assert "out of the ur5's reach" in str(_error(_with(ur5_data, ("units",), "m")))
+    # the mm numbers read as metres: F° no longer matches the arm, F* is out of its reach
+    wrong = _with(ur5_data, ("units",), "m")
+    assert _error(wrong).path == "poses.initial"
+    del wrong["poses"]["initial"]
+    assert "out of the ur5's reach" in _error(wrong).problem
 
 
 @pytest.mark.parametrize("path, value, field, words", [
