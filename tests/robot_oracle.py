@@ -31,15 +31,22 @@ def ur5_dh(q):
     return _rz(np.pi) @ T  # URDF base_link = Rz(pi) * the DH base frame
 
 
-def panda_dh(q):
-    """Panda, modified (Craig) DH from Franka's FCI documentation, flange d = 0.107."""
+def panda_frames(q):
+    """Panda, modified (Craig) DH from Franka's FCI documentation: frames 1..7 and the flange
+    (d = 0.107) in panda_link0; frame i's origin is on joint i's axis."""
     a = [0, 0, 0, 0.0825, -0.0825, 0, 0.088, 0]
     d = [0.333, 0, 0.316, 0, 0.384, 0, 0, 0.107]
     alpha = [0, -np.pi / 2, np.pi / 2, np.pi / 2, -np.pi / 2, np.pi / 2, np.pi / 2, 0]
-    T = np.eye(4)
+    T, out = np.eye(4), []
     for i, th in enumerate(list(q) + [0.0]):
         T = T @ _rx(alpha[i]) @ _tr(a[i], 0, 0) @ _rz(th) @ _tr(0, 0, d[i])
-    return T
+        out.append(T)
+    return out
+
+
+def panda_dh(q):
+    """Panda flange pose in panda_link0 (metres) from the DH table."""
+    return panda_frames(q)[-1]
 
 
 def ur5_shoulder_pan(flange: np.ndarray) -> tuple[float, float]:

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_oracle import ur5_dh, ur5_shoulder_pan
+from robot_oracle import panda_dh, panda_frames, ur5_dh, ur5_shoulder_pan
 from vsplan import arm
 from vsplan.cli import main
 from vsplan.geometry import Pose, compose, invert, matrix_from_rotvec
@@ -18,6 +18,7 @@ from vsplan.spec import load_yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 UR5_FILE = ROOT / "scenarios" / "ur5_three_spheres.yaml"
+PANDA_FILE = ROOT / "scenarios" / "panda_sphere_points.yaml"
 
 
 @pytest.fixture(scope="module")
@@ -174,3 +175,39 @@ def test_reachable_desired_pose_is_found_inside_the_limits(ur5_scene):
     H = ur5_dh(res.q)  # independent FK of the IK solution
     cam = compose(compose(spec.base, Pose(H[:3, :3], 1000 * H[:3, 3])), spec.hand_eye)
     assert np.linalg.norm(cam.t - ur5_scene.desired.t) < 1e-5  # mm
+
+
+def test_panda_free_camera_plan_leaves_every_joint_path_s_reach():
+    scene = load_scenario(PANDA_FILE)
+    spec = scene.robot
+    # F° is base·FK(q_initial)·hand_eye with the DH table (the scene is in metres)
+    H = panda_dh(spec.q_initial)
+    assert np.abs(compose(compose(spec.base, Pose(H[:3, :3], H[:3, 3])), spec.hand_eye).t
+                  - scene.initial.t).max() < 1e-12
+    plan = plan_scenario(scene)
+    assert plan.success
+    v = arm.check_plan(scene, plan, samples=251)
+    assert not v["satisfied"]
+    # Independent: the distance from the shoulder (frame 2) to the wrist (frame 6) depends on
+    # q4 alone; inside q4's limits (Franka: [-3.0718, -0.0698], less joint_margin) it is at
+    # most d_max. The wrist lies on a circle of radius 0.088 about frame 7's origin (0.107
+    # behind the flange, in the plane normal to the flange axis), so where even the nearest
+    # point of that circle is farther than d_max no joint vector inside the limits reaches.
+    q4 = np.linspace(-3.0718, -0.0698 - spec.joint_margin, 4001)
+    shoulder = np.array([0, 0, 0.333])
+    d_max = max(np.linalg.norm(panda_frames([0, 0, 0, x, 0, 0, 0])[5][:3, 3] - shoulder)
+                for x in q4)
+    w = np.linspace(0, 1, 251)
+    d_min = []
+    for x in w:
+        F = compose(compose(invert(spec.base), compose(scene.initial, plan.pose(x))),
+                    invert(spec.hand_eye))
+        z = F.R[:, 2]
+        c = F.t - 0.107 * z - shoulder
+        along = c @ z
+        d_min.append(np.hypot(max(np.linalg.norm(c - along * z) - 0.088, 0.0), along))
+    d_min = np.array(d_min)
+    assert d_min[0] < d_max and d_min[-1] < d_max
+    proven = w[np.argmax(d_min > d_max)]
+    assert d_min.max() > d_max + 0.01 and 0 < proven < 1
+    assert v["reachable_until_w"] <= proven and v["first_violation"]["w_first"] <= proven

@@ -104,20 +104,21 @@ def check_reach(spec, desired: Pose) -> None:
                          f"and {np.degrees(res.rotation_error):.3g} deg away")
 
 
-def follow(robot: Robot, targets: list[np.ndarray], q0: np.ndarray, iterations: int = 50,
-           tol: float = 1e-10) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Resolved-rate IK along flange poses (metres) from q0, no limits: (Q, pos err m, rot err rad)."""
+def follow(robot: Robot, targets: list[np.ndarray], q0: np.ndarray, lost_tol: float = 1e-6,
+           iterations: int = 50) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Resolved-rate IK along flange poses (metres) from q0, no limits: (Q, pos err m, rot err
+    rad) per pose; NaN after the first pose missed by more than lost_tol (m and rad)."""
     unbounded = np.full(robot.n, np.inf)
-    Q, ep, er = [], [], []
+    Q = np.full((len(targets), robot.n), np.nan)
+    ep, er = np.full(len(targets), np.nan), np.full(len(targets), np.nan)
     q = np.asarray(q0, float)
-    for T in targets:
+    for k, T in enumerate(targets):
         res = inverse_kinematics(robot, T, [q], -unbounded, unbounded, iterations=iterations,
-                                 damping=0.01, tol=tol)
-        q = res.q
-        Q.append(q)
-        ep.append(res.position_error)
-        er.append(res.rotation_error)
-    return np.array(Q), np.array(ep), np.array(er)
+                                 damping=0.01, tol=1e-10)
+        q, Q[k], ep[k], er[k] = res.q, res.q, res.position_error, res.rotation_error
+        if max(ep[k], er[k]) > lost_tol:
+            break
+    return Q, ep, er
 
 
 def manipulability(robot: Robot, q) -> float:
@@ -133,20 +134,24 @@ def path_verdict(spec, poses: list[Pose], w: np.ndarray, lambda2: float,
     Joint speeds assume the servo's timing w(t) = 1 - exp(-lambda2 t), dw/dt = lambda2 (1 - w).
     """
     robot = kinematics(spec)
-    Q, ep, er = follow(robot, [flange_target(spec, p) for p in poses], np.array(spec.q_initial))
+    Q, ep, er = follow(robot, [flange_target(spec, p) for p in poses], np.array(spec.q_initial),
+                       reach_tol)
     lo, hi = limits(spec, robot)
-    dq_dw = np.gradient(Q, w, axis=0)
-    speed = np.abs(dq_dw) * (lambda2 * (1.0 - w))[:, None]
+    reach_margin = reach_tol - np.maximum(ep, er)  # NaN after the first pose out of reach
+    lost = np.flatnonzero(reach_margin < 0)
+    if lost.size:  # from the first pose the arm cannot reach its joints mean nothing
+        Q[lost[0]] = np.nan
+    speed = np.abs(np.gradient(Q, w, axis=0)) * (lambda2 * (1.0 - w))[:, None]
     vmax = spec.speed_scale * np.array(robot.velocity)
     checks = []  # (name, joint index or None, margins along w, unit)
     for i in range(robot.n):
         checks.append((f"joint q{i + 1} lower", i, Q[:, i] - lo[i], "rad"))
         checks.append((f"joint q{i + 1} upper", i, hi[i] - Q[:, i], "rad"))
         checks.append((f"joint q{i + 1} speed", i, vmax[i] - speed[:, i], "rad/s"))
-    checks.append(("reach", None, reach_tol - np.maximum(ep, er), "m|rad"))
+    checks.append(("reach", None, reach_margin, "m|rad"))
     margins, first = {}, None
     for name, i, m, unit in checks:
-        m = np.where(np.isfinite(m), m, np.inf)
+        m = np.where(np.isnan(m) | (m == np.inf), np.inf, m)
         k = int(np.argmin(m))
         margins[name] = {"min_margin": float(m[k]), "unit": unit, "w": float(w[k])}
         bad = np.flatnonzero(m < 0)
@@ -159,14 +164,15 @@ def path_verdict(spec, poses: list[Pose], w: np.ndarray, lambda2: float,
                      "w_first": float(w[bad[0]]),
                      "message": f"{label}: {value} at w≈{w[k]:.2f} (violated from "
                                 f"w≈{w[bad[0]]:.2f})"}
-    mu = np.array([manipulability(robot, q) for q in Q[:: max(1, len(Q) // 200)]])
+    mu = np.array([manipulability(robot, q) if np.all(np.isfinite(q)) else np.nan
+                   for q in Q[:: max(1, len(Q) // 200)]])
     return {
         "model": robot.name, "joints": list(robot.joints), "samples": int(len(w)),
         "satisfied": first is None, "first_violation": first,
-        "violated": sorted({n for n, _, m, _ in checks if np.nanmin(m) < 0}),
-        "margins": margins, "min_manipulability": float(mu.min()),
-        "max_speed_ratio": float(np.max(speed / vmax)),
-        "q_final": Q[-1].tolist(),
+        "violated": sorted(n for n, m in margins.items() if m["min_margin"] < 0),
+        "margins": margins, "min_manipulability": float(np.nanmin(mu)),
+        "max_speed_ratio": float(np.nanmax(speed / vmax)),
+        "reachable_until_w": float(w[lost[0]]) if lost.size else 1.0,
     }
 
 
