@@ -206,7 +206,7 @@ ROBOT_UNITS = {"m": 1.0, "cm": 100.0, "mm": 1000.0}
 
 @dataclass(frozen=True)
 class RobotSpec:
-    """The arm carrying the camera (docs/design.md §15): URDF model, frames (scenario lengths),
+    """The arm carrying the camera (docs/design.md §16): URDF model, frames (scenario lengths),
     initial joints (rad), margin kept from the position limits (rad), velocity-limit fraction."""
 
     model: str  # ur5 | panda | a URDF path (resolved against the scenario file)
