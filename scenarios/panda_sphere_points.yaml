@@ -18,7 +18,7 @@ camera:
   noise: {std_px: 0.5, clip_px: 1.0}
 poses:
   # base·FK(robot.q_initial)·hand_eye (may be omitted: it is derived; checked when given)
-  initial: {rotvec: [1.5707963069, -2.7206990118, -3.25e-08], t: [0.6199999908, -2e-09, 0.2999999794]}
+  initial: {rotvec: [1.5707963068651423, -2.720699011752399, -0.000000032527384496426615], t: [0.6199999908379619, -0.0000000019618362490092522, 0.2999999794333954]}
   desired: {rotvec: [1.5707963268, 2.7206990464, 0.0], t: [0.62, 0.0, 0.3]}
 target:
   spheres:

@@ -17,7 +17,7 @@ camera:
   noise: {std_px: 0.5, clip_px: 1.0}
 poses:
   # base·FK(robot.q_initial)·hand_eye (may be omitted: it is derived; checked when given)
-  initial: {rotvec: [-2.008879991, 2.415234003, 0.00176152], t: [444.709303, 28.726635, 378.241256]}
+  initial: {rotvec: [-2.0088799909277686, 2.415234003048683, 0.0017615203772769629], t: [444.7093028089297, 28.726635216520187, 378.24125601535155]}
   desired: {rotvec: [-2.221248, 2.184183, -0.019783], t: [356.093, 231.726, 436.49]}
 target:
   spheres:

@@ -238,7 +238,8 @@ def solve(scenario, out_dir=None, seed: int | None = None,
                     scenario_sha256=info["sha256"], seed=seed, command=command,
                     estimate=parts.get("estimate"), plan=parts.get("plan"),
                     tracking=parts.get("tracking"), baseline=parts.get("baseline"),
-                    s_desired=parts.get("s_desired"), robot=parts.get("robot"), errors=errors, timings=timings)
+                    s_desired=parts.get("s_desired"), robot=parts.get("robot"), errors=errors,
+                    timings=timings)
     if out_dir is not None:
         t0 = time.perf_counter()
         timings["total_s"] = time.perf_counter() - t_all  # the file's: everything but writing it

@@ -290,6 +290,7 @@ _POSE = Object(
     one_of=(("rotvec", "R"),),
 )
 
+
 def _frame(doc: str) -> Object:
     return Object(
         {"rotvec": Field(_VEC3, _ROTVEC, default_note="give rotvec or R"),
@@ -773,8 +774,9 @@ def _check_geometry(s: Scenario) -> None:
     if not s.has_truth:
         return  # only the images are known: the end poses are checked after estimation
     if s.robot is not None:  # first: a wrong unit or base shows as F* out of reach
-        from .arm import check_reach
+        from .arm import check_reach, initial_camera_pose
 
+        initial_camera_pose(s.robot, s.initial)  # q_initial and F° (a scenario built in code)
         check_reach(s.robot, s.desired)
     for which in _POSES:
         _check_pose(s, which)
