@@ -14,6 +14,7 @@ import pytest
 from oracles import project_point_pixel, raycast_sphere_mask, silhouette_moments
 from vsplan import detect, render
 from vsplan.geometry import Pose
+from vsplan.imaging import features_from_pixels
 from vsplan.target import Point, Sphere, Target
 
 K = np.array([[420.0, 0.0, 161.0], [0.0, 400.0, 118.0], [0.0, 0.0, 1.0]])
@@ -48,7 +49,7 @@ BALLS = [  # camera frame: on axis, off axis (elongated), small, large
 def test_sphere_on_oracle_image_matches_exact_conic(c, r):
     rng = np.random.default_rng(3)
     img = oracle_image([(np.array(c), r, RED)], rng)
-    det = detect.detect(img, [detect.Look("sphere[0]", "sphere", RED)], K, "oracle.png")[0]
+    det = detect.detect(img, [detect.Look("sphere[0]", "sphere", RED)], "oracle.png")[0]
     centre, axes = exact_conic_px(c, r)
     assert not det.blob.cut and det.blob.arc == 1.0
     assert np.abs(det.blob.center - centre).max() < 0.03
@@ -59,7 +60,8 @@ def test_features_are_normalized_with_the_believed_K():
     c, r = np.array([-5.0, 3.5, 25.0]), 2.5
     img = oracle_image([(c, r, RED)], np.random.default_rng(4))
     K_est = K * [[1.03, 1, 1.01], [1, 0.98, 0.99], [1, 1, 1]]
-    f = detect.detect(img, [detect.Look("sphere[0]", "sphere", RED)], K_est, "x")[0].feature
+    px = detect.detect(img, [detect.Look("sphere[0]", "sphere", RED)], "x")[0].pixels
+    f = features_from_pixels(Target([Sphere(c, r)], []), K_est, px)
     centre, _ = exact_conic_px(c, r)
     m = silhouette_moments(c, r)
     A, Ae = K[:2, :2], np.linalg.inv(K_est[:2, :2])
@@ -76,7 +78,7 @@ def test_vsplan_renderer_shaded_blurred_noisy_matches_exact_conic():
     opt = render.RenderOptions(blur_px=0.7, noise_grey=2.0)
     img = render.render_view(tgt, K, W, H, Pose.identity(), np.random.default_rng(5), opt) / 255.0
     looks = [detect.Look(f"sphere[{i}]", "sphere", s.color) for i, s in enumerate(spheres)]
-    for d, (c, r) in zip(detect.detect(img, looks, K, "render.png"), BALLS[:2]):
+    for d, (c, r) in zip(detect.detect(img, looks, "render.png"), BALLS[:2]):
         centre, axes = exact_conic_px(c, r)
         assert np.abs(d.blob.center - centre).max() < 0.1
         assert np.abs(np.array(d.blob.axes[:2]) - axes).max() < 0.2
@@ -88,14 +90,14 @@ def test_point_marker_centroid_matches_projection():
     opt = render.RenderOptions(blur_px=0.7, noise_grey=2.0)
     img = render.render_view(tgt, K, W, H, Pose.identity(), np.random.default_rng(6), opt) / 255.0
     looks = [detect.Look("point[0]", "point", RED), detect.Look("point[1]", "point", BLUE)]
-    for d, p in zip(detect.detect(img, looks, K, "points.png"), P):
+    for d, p in zip(detect.detect(img, looks, "points.png"), P):
         assert np.abs(d.blob.centroid - project_point_pixel(K, p)).max() < 0.08
 
 
 def test_cut_sphere_is_reported_cut_and_fitted_from_its_arc():
     c, r = np.array([-10.7, 0.0, 30.0]), 2.0  # about 30 % of its width beyond the left border
     img = oracle_image([(c, r, RED)], np.random.default_rng(7))
-    det = detect.detect(img, [detect.Look("sphere[0]", "sphere", RED)], K, "cut.png")[0]
+    det = detect.detect(img, [detect.Look("sphere[0]", "sphere", RED)], "cut.png")[0]
     centre, axes = exact_conic_px(c, r)
     assert det.blob.cut and 0.5 <= det.blob.arc < 1.0
     assert np.abs(det.blob.center - centre).max() < 0.2
@@ -108,15 +110,15 @@ def test_bad_inputs_name_the_entity_and_the_image(tmp_path):
     far_cut = oracle_image([(np.array([-12.9, 0.0, 30.0]), 2.0, RED)], rng)
     with pytest.raises(detect.DetectionError, match=r"^cut\.png: sphere\[1\]: cut by the image "
                        r"border, \d+ % of its outline left"):
-        detect.detect(far_cut, [look], K, "cut.png")
+        detect.detect(far_cut, [look], "cut.png")
     empty = oracle_image([(np.array([0.0, 0.0, 30.0]), 2.0, BLUE)], rng)
     with pytest.raises(detect.DetectionError, match=r"^a\.png: sphere\[1\] \(#e6261a\): not found"):
-        detect.detect(empty, [look], K, "a.png")
+        detect.detect(empty, [look], "a.png")
     two = oracle_image([(np.array([-5.0, 0.0, 30.0]), 2.0, RED), (np.array([5.0, 0, 30.0]), 1.5, RED)],
                        rng)
     with pytest.raises(detect.DetectionError, match=r"^b\.png: sphere\[1\] \(#e6261a\): two blobs "
                        r"claim its colour"):
-        detect.detect(two, [look], K, "b.png")
+        detect.detect(two, [look], "b.png")
     with pytest.raises(detect.DetectionError, match="no such image file"):
         detect.read_image(tmp_path / "missing.png")
     (tmp_path / "junk.png").write_bytes(b"not a png")
@@ -131,4 +133,4 @@ def test_bad_inputs_name_the_entity_and_the_image(tmp_path):
 def test_png_roundtrip_is_exact(tmp_path):
     img = np.random.default_rng(9).integers(0, 256, (5, 7, 3), dtype=np.uint8)
     render.write_png(tmp_path / "x.png", img)
-    assert np.array_equal(np.round(detect.read_image(tmp_path / "x.png", (7, 5)) * 255), img)
+    assert np.array_equal(detect.read_image(tmp_path / "x.png", (7, 5)), img)

@@ -1,7 +1,7 @@
 """The arm carrying the camera in a scenario: camera pose of joints, reach of F*, path verdict.
 
 The camera pose in the world is ``base · S(FK(q)) · hand_eye`` where S scales the URDF's metres
-to the scenario's unit (``RobotSpec.scale``; docs/design.md §16). Scenario validation uses
+to the scenario's unit (``RobotSpec.scale``; docs/design.md §17). Scenario validation uses
 ``initial_camera_pose`` (F° derived from q_initial, or checked against it) and ``check_reach``
 (F* reachable by inverse kinematics inside the limits less joint_margin); both raise FieldError
 naming the field. ``path_verdict`` follows a camera path with resolved-rate inverse kinematics
@@ -129,7 +129,7 @@ def manipulability(robot: Robot, q) -> float:
 
 def path_verdict(spec, poses: list[Pose], w: np.ndarray, lambda2: float,
                  reach_tol: float = 1e-6) -> dict:
-    """Joint-space check of camera poses (world) at path parameters w (docs/design.md §16).
+    """Joint-space check of camera poses (world) at path parameters w (docs/design.md §17).
 
     Joint speeds assume the servo's timing w(t) = 1 - exp(-lambda2 t), dw/dt = lambda2 (1 - w).
     """

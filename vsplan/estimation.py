@@ -41,6 +41,7 @@ from .scenario import EstimationConfig, Noise, Scenario
 from .target import Target
 
 METHODS = ("se3", "rotvec", "rotvec_printed")
+_MAX_DAMPING_TRIES = 40  # per step; > the 21 a finite mu_max needs (fit_view)
 
 
 # --- rotation-vector update (docs/math.md §5) -------------------------------------------------------
@@ -170,6 +171,13 @@ def orbit_candidates(target: Target, around: Pose) -> list[Pose]:
     return out
 
 
+def nominal_pose(target: Target) -> Pose:
+    """A start when no pose is known: world axes, 3 target spans behind the target centroid."""
+    C = target.centers
+    span = max(float(np.ptp(C, axis=0).max()), 4.0 * float(target.radii.max()), 1e-9)
+    return Pose(np.eye(3), C.mean(axis=0) - np.array([0.0, 0.0, 3.0 * span]))
+
+
 # --- one view ----------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -271,6 +279,9 @@ def fit_view(
                        "start pose does not see every entity in front of the camera", start_label)
     e, J = out
     cost = float(e @ e)
+    if not np.isfinite(cost):
+        return ViewFit(start, False, 0, float("inf"), float("inf"),
+                       "non-finite feature residual at the start pose", start_label)
     history, costs = [float(np.max(np.abs(e)))], [cost]
     mu, n, status = config.damping, 0, ""
     while True:
@@ -282,8 +293,14 @@ def fit_view(
             break
         JtJ, g = J.T @ J, J.T @ e
         mu_max = 1e8 * max(float(np.max(np.diag(JtJ))), 1e-300)
+        if not (np.isfinite(mu_max) and np.all(np.isfinite(g))):
+            status = "non-finite Jacobian (the pose is degenerate for the image model)"
+            break
         kept = False
-        while mu <= mu_max:
+        # mu grows tenfold from at least 1e-12 mu_max: at most 21 tries reach mu_max.
+        for _ in range(_MAX_DAMPING_TRIES):
+            if not mu <= mu_max:
+                break
             try:
                 xi = -config.gain * np.linalg.solve(JtJ + mu * np.eye(6), g)
                 cand = _update(pose, xi, method)
@@ -558,7 +575,8 @@ def estimate_from_pixels(
     s_init = features_from_pixels(target, K_est, px_init)
     s_des = features_from_pixels(target, K_est, px_des)
 
-    fit_d = fit_view_robust(target, s_des, K_est, scenario.desired, cfg, method, accept_px,
+    start = scenario.desired if scenario.desired is not None else nominal_pose(target)
+    fit_d = fit_view_robust(target, s_des, K_est, start, cfg, method, accept_px,
                             "nominal desired pose", restart, ambiguity_px)
     fit_i = fit_view_robust(target, s_init, K_est, fit_d.pose, cfg, method, accept_px,
                             "desired estimate", restart, ambiguity_px)

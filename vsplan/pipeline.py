@@ -6,15 +6,18 @@ public function that takes the previous stage's output (``validate``, ``estimate
 replace any of them. Each stage draws from its own random stream derived from ``seed``, so
 every stage is reproducible on its own.
 
-Status: ``estimation_failed``, ``infeasible`` / ``plan_failed``, ``tracking_failed``, else
-``success``; the baseline never changes it. An unexpected exception inside a stage is recorded
+Status: ``estimation_failed``, ``infeasible`` / ``plan_failed``, ``tracking_failed``,
+``timeout`` (the time limit ran out; what was done is kept), else ``success``; the baseline
+never changes it. An unexpected exception inside a stage is recorded
 (``errors``) as that stage's failure, so a job always ends with a result.json that says what
-happened; only invalid input raises (``scenario.ScenarioError``).
+happened; only invalid input (``scenario.ScenarioError``), an unwritable OUT (OSError) and
+Ctrl-C / SIGTERM (``stopping.Interrupted``, OUT left as it was) raise.
 Data flow, streams and status rules: docs/design.md §1, §13; files: docs/design.md §5.
 """
 
 from __future__ import annotations
 
+import hashlib
 import time
 from pathlib import Path
 from typing import Callable
@@ -22,8 +25,8 @@ from typing import Callable
 import numpy as np
 
 from .geometry import camera_from_parent
-from .results import Result, file_sha256, write_result
-from .scenario import Scenario, ScenarioError, load_scenario, validate_scenario
+from .results import Result, file_sha256
+from .scenario import Scenario, ScenarioError, read_source, scenario_from_bytes, validate_scenario
 
 TRACKING_STREAM, BASELINE_STREAM, GOAL_STREAM = 1, 2, 3
 
@@ -34,22 +37,39 @@ def _stream(seed: int, k: int) -> np.random.Generator:
 
 # --- stages ------------------------------------------------------------------------------------
 
-def validate(scenario) -> tuple[Scenario, dict]:
-    """Load (a path) or check (a Scenario) and return it with {file, sha256}; ScenarioError."""
+def validate(scenario, images=None) -> tuple[Scenario, dict]:
+    """Load (a path, read once; images as in scenario.load_scenario) or check (a Scenario) and
+    return it with {file, sha256, time_s}; ScenarioError. solve() also takes this pair."""
+    t0 = time.perf_counter()
     if isinstance(scenario, Scenario):
         validate_scenario(scenario)
         src = scenario.source or None
-        return scenario, {"file": src, "sha256": file_sha256(src) if src else None}
-    path = str(scenario)
-    digest = file_sha256(path)  # of the bytes that are about to be loaded
-    return load_scenario(path), {"file": path, "sha256": digest}
+        info = {"file": src, "sha256": file_sha256(src) if src else None}
+    else:
+        path = str(scenario)
+        raw = read_source(path)
+        info = {"file": path, "sha256": hashlib.sha256(raw).hexdigest()}  # of the bytes loaded
+        scenario = scenario_from_bytes(raw, path, images)
+    return scenario, {**info, "time_s": time.perf_counter() - t0}
 
 
-def estimate(scenario: Scenario, seed: int | None = None):
-    """Simulate both images and estimate F* in F° (estimation.estimate_relative_pose)."""
+def estimate(scenario: Scenario, seed: int | None = None, views: dict | None = None):
+    """Estimate F* in F° from simulated images (estimation.estimate_relative_pose), or from
+    the detections in the scenario's images (views of from_images.measure_images)."""
     from .estimation import estimate_relative_pose
 
+    if views is not None:
+        from .from_images import estimate_from_images
+
+        return estimate_from_images(scenario, views)
     return estimate_relative_pose(scenario, scenario.seed if seed is None else int(seed))
+
+
+def detect_views(scenario: Scenario) -> dict:
+    """Both views detected in scenario.images (from_images.measure_images); DetectionError."""
+    from .from_images import measure_images
+
+    return measure_images(scenario)
 
 
 def believed_scenario(scenario: Scenario, est) -> Scenario:
@@ -74,11 +94,14 @@ def plan_path(scenario: Scenario, est):
                          desired=est.desired)
 
 
-def goal(scenario: Scenario, est, seed: int | None = None):
+def goal(scenario: Scenario, est, seed: int | None = None, from_image: bool = False):
     """The goal image (servo.GoalImage): s*, the mean of control.desired_frames images at F*
-    (the estimation's image first), and its noise per feature."""
+    (the estimation's image first), and its noise per feature; from_image: the estimation's
+    image alone (the desired photograph)."""
     from .servo import desired_image
 
+    if from_image:
+        return desired_image(scenario, est.s_desired, 1)
     seed = scenario.seed if seed is None else int(seed)
     return desired_image(scenario, est.s_desired, scenario.control.desired_frames,
                          _stream(seed, GOAL_STREAM), estimate=(est.initial, est.desired))
@@ -123,6 +146,8 @@ def _estimate_line(est, units: str) -> str:
     tail = f"; intrinsics {intrinsics_line(est.intrinsics)}" if est.intrinsics else ""
     if not est.converged:
         return f"NOT converged: {est.reason}{tail}"
+    if not np.isfinite(est.rotation_error_deg):
+        return f"converged (no true poses to compare); residual {est.residual_px:.3g} px{tail}"
     return (f"converged; F* in F° off by {est.rotation_error_deg:.3g} deg, "
             f"{est.translation_error:.3g} {units}; residual {est.residual_px:.3g} px{tail}")
 
@@ -157,8 +182,10 @@ def _run_line(run) -> str:
 
 def solve(scenario, out_dir=None, seed: int | None = None,
           progress: Callable[[str], None] | None = print, *, stop_after: str = "baseline",
-          figures: str | None = None, animate: bool = False, report: bool = False) -> Result:
-    """Run the whole job on a scenario (path or Scenario); write OUT if out_dir is given.
+          figures: str | None = None, animate: bool = False, report: bool = False,
+          time_limit: float | None = None) -> Result:
+    """Run the whole job on a scenario (path, Scenario, or validate()'s pair); write OUT if
+    out_dir is given.
 
     seed: None for the scenario's seed. progress: called with one line per stage (None for
     silence). stop_after: 'plan' runs estimation and planning only (`vsplan plan`).
@@ -166,103 +193,141 @@ def solve(scenario, out_dir=None, seed: int | None = None,
     (vsplan.plots.write_figures; animate adds the GIFs); figures of an earlier run in OUT are
     removed either way. report: also write OUT/report.html (vsplan.report; an earlier one is
     removed either way). A plotting error is printed, never changes the result.
-    Returns the Result (also when the job failed); raises ScenarioError for invalid input.
+    time_limit: seconds (wall clock, main thread) for estimation, planning and tracking; when
+    they run out the job ends with status 'timeout' and what was done so far.
+    OUT is made and checked writable before any work; the outputs are staged and moved in
+    together (results.commit_stage), so an interrupted job leaves OUT as it was.
+    Returns the Result (also when the job failed); raises ScenarioError for invalid input,
+    OSError when OUT cannot be written, stopping.Interrupted on SIGINT / SIGTERM.
     """
+    from . import stopping
+    from .results import commit_stage, discard_stage, open_stage, write_stage
+
     if stop_after not in ("plan", "baseline"):
         raise ValueError(f"stop_after must be 'plan' or 'baseline', got {stop_after!r}")
     say = progress or (lambda line: None)
     timings: dict = {}
     errors: dict = {}
     t_all = time.perf_counter()
+    running = [""]  # the stage under way, for the timeout message
 
     def stage(name, fn, describe):
         t0 = time.perf_counter()
+        running[0] = name
+        failure = None
         try:
             out = fn()
         except ScenarioError:
             raise
         except Exception as exc:  # recorded in result.json, never a traceback (docs/design.md §5)
+            stopping.reraise()  # a stop that a library turned into an ordinary error
+            out, failure = None, f"{type(exc).__name__}: {exc}"
+            errors[name] = failure
+        finally:
             timings[f"{name}_s"] = time.perf_counter() - t0
-            errors[name] = f"{type(exc).__name__}: {exc}"
-            say(f"{name:<9}{timings[f'{name}_s']:8.2f} s  error: {errors[name]}")
-            return None
-        timings[f"{name}_s"] = time.perf_counter() - t0
-        say(f"{name:<9}{timings[f'{name}_s']:8.2f} s  {describe(out)}")
+        say(f"{name:<9}{timings[f'{name}_s']:8.2f} s  "
+            + (f"error: {failure}" if failure else describe(out)))
         return out
 
-    t0 = time.perf_counter()
-    sc, info = validate(scenario)
-    timings["validate_s"] = time.perf_counter() - t0
+    sc, info = scenario if isinstance(scenario, tuple) else validate(scenario)
+    timings["validate_s"] = info["time_s"]
     say(f"{'validate':<9}{timings['validate_s']:8.2f} s  {sc.name}: {sc.summary()}")
     seed = sc.seed if seed is None else int(seed)
     command = "plan" if stop_after == "plan" else "solve"
     parts: dict = {}
+    staged = open_stage(out_dir) if out_dir is not None else None  # OUT writable, before work
+    try:
+        views = None
+        if sc.images is not None:  # a detection failure raises before anything is written
+            t0 = time.perf_counter()
+            views = detect_views(sc)
+            timings["detect_s"] = time.perf_counter() - t0
+            say(f"{'detect':<9}{timings['detect_s']:8.2f} s  " + "; ".join(
+                f"{Path(v.image).name}: {len(v.detections)} entities ({v.matching})"
+                + (", cut: " + ", ".join(d.look.label for d in v.detections if d.blob.cut)
+                   if any(d.blob.cut for d in v.detections) else "") for v in views.values()))
+        try:
+            with stopping.time_limit(time_limit):
+                status, reason = _run_stages(sc, seed, stop_after, stage, parts, errors, views)
+        except stopping.TimeLimitReached as exc:
+            status, reason = "timeout", f"{exc} during {running[0] or 'the job'}"
+            say(f"{running[0]:<9}{timings.get(f'{running[0]}_s', 0.0):8.2f} s  stopped: {exc}")
+        result = Result(status=status, reason=reason, scenario=sc, scenario_file=info["file"],
+                        scenario_sha256=info["sha256"], seed=seed, command=command,
+                        estimate=parts.get("estimate"), plan=parts.get("plan"),
+                        tracking=parts.get("tracking"), baseline=parts.get("baseline"),
+                        s_desired=parts.get("s_desired"), errors=errors, timings=timings,
+                        detections=views, robot=parts.get("robot"))
+        if staged is not None:
+            t0 = time.perf_counter()
+            timings["total_s"] = time.perf_counter() - t_all  # the file's: all but writing it
+            result = write_stage(result, staged, out_dir)
+            if figures is not None:
+                from .plots import write_figures
 
-    est = stage("estimate", lambda: estimate(sc, seed), lambda e: _estimate_line(e, sc.units))
+                # a plotting error is printed and kept in result.errors (result.json is written)
+                stage("figures", lambda: write_figures(staged, figures, animate),
+                      lambda paths: f"{Path(out_dir) / 'figures'}/: {len(paths)} files")
+            if report:
+                from .report import REPORT_NAME, write_report
+
+                stage("report", lambda: write_report(staged),
+                      lambda path: f"{Path(out_dir) / REPORT_NAME} "
+                      f"({path.stat().st_size / 1e6:.1f} MB)")
+            commit_stage(staged, out_dir)
+            timings["write_s"] = time.perf_counter() - t0
+            say(f"{'write':<9}{timings['write_s']:8.2f} s  {Path(out_dir)}/: "
+                f"{', '.join(result.files)}")
+    finally:
+        if staged is not None:
+            discard_stage(staged)
+    timings["total_s"] = time.perf_counter() - t_all
+    return result
+
+
+def _run_stages(sc: Scenario, seed: int, stop_after: str, stage, parts: dict, errors: dict,
+                views: dict | None) -> tuple[str, str]:
+    """Estimate (from the detections `views`, if any), plan, and (stop_after 'baseline',
+    with a true scene) measure s*, track and run the baseline; fills parts and returns
+    (status, reason)."""
+    est = stage("estimate", lambda: estimate(sc, seed, views),
+                lambda e: _estimate_line(e, sc.units))
     parts["estimate"] = est
     down = sc if est is None else believed_scenario(sc, est)  # every later stage believes est.K
     if est is None or not est.converged:
-        status = "estimation_failed"
-        reason = (f"estimation: {est.reason}" if est is not None
-                  else f"estimation raised {errors['estimate']}")
+        return "estimation_failed", (f"estimation: {est.reason}" if est is not None
+                                     else f"estimation raised {errors['estimate']}")
+    plan = stage("plan", lambda: plan_path(down, est), _plan_line)
+    parts["plan"] = plan
+    if plan is None:
+        status, reason = "plan_failed", f"planning raised {errors['plan']}"
+    elif not plan.success:
+        status, reason = plan.status, plan.message
     else:
-        plan = stage("plan", lambda: plan_path(down, est), _plan_line)
-        parts["plan"] = plan
-        if plan is None:
-            status, reason = "plan_failed", f"planning raised {errors['plan']}"
-        elif not plan.success:
-            status, reason = plan.status, plan.message
-        else:
-            status, reason = "success", plan.message
-        if sc.robot is not None and plan is not None and plan.success:
-            from .arm import check_plan, verdict_line
+        status, reason = "success", plan.message
+    if sc.robot is not None and plan is not None and plan.success:
+        from .arm import check_plan, verdict_line
 
-            # a reported check of the free-camera plan; it changes neither the plan nor the status
-            parts["robot"] = stage("robot", lambda: check_plan(sc, plan), verdict_line)
-        if stop_after == "baseline":
-            s_star = stage("goal", lambda: goal(down, est, seed), _goal_line)
-            parts["s_desired"] = s_star
-            if s_star is None:
-                status, reason = "tracking_failed", f"measuring s* raised {errors['goal']}"
-            elif plan is not None and plan.success:
-                run = stage("track", lambda: track(down, plan, s_star, seed), _run_line)
-                parts["tracking"] = run
-                if run is None:
-                    status, reason = "tracking_failed", f"tracking raised {errors['track']}"
-                else:
-                    status, reason = tracking_status(run)
-            if s_star is not None:
-                parts["baseline"] = stage("baseline", lambda: baseline(down, est, s_star, seed),
-                                          _run_line)
-    result = Result(status=status, reason=reason, scenario=sc, scenario_file=info["file"],
-                    scenario_sha256=info["sha256"], seed=seed, command=command,
-                    estimate=parts.get("estimate"), plan=parts.get("plan"),
-                    tracking=parts.get("tracking"), baseline=parts.get("baseline"),
-                    s_desired=parts.get("s_desired"), robot=parts.get("robot"), errors=errors,
-                    timings=timings)
-    if out_dir is not None:
-        t0 = time.perf_counter()
-        timings["total_s"] = time.perf_counter() - t_all  # the file's: everything but writing it
-        result = write_result(result, out_dir)
-        timings["write_s"] = time.perf_counter() - t0
-        say(f"{'write':<9}{timings['write_s']:8.2f} s  {Path(out_dir)}/: {', '.join(result.files)}")
-        from .plots import remove_figures, write_figures
-
-        remove_figures(Path(out_dir) / "figures")  # they would show an earlier run
-        if figures is not None:
-            # a plotting error is printed and kept in result.errors (result.json is written)
-            stage("figures", lambda: write_figures(out_dir, figures, animate),
-                  lambda paths: f"{Path(out_dir) / 'figures'}/: {len(paths)} files")
-        from .report import REPORT_NAME, write_report
-
-        (Path(out_dir) / REPORT_NAME).unlink(missing_ok=True)  # it would show an earlier run
-        if report:
-            stage("report", lambda: write_report(out_dir),
-                  lambda path: f"{path} ({path.stat().st_size / 1e6:.1f} MB)")
-        timings["total_s"] = time.perf_counter() - t_all
-    else:
-        timings["total_s"] = time.perf_counter() - t_all
-    return result
+        # a reported check of the free-camera plan; it changes neither the plan nor the status
+        parts["robot"] = stage("robot", lambda: check_plan(sc, plan), verdict_line)
+    if stop_after == "baseline" and sc.has_truth:  # tracking needs the true scene
+        s_star = stage("goal", lambda: goal(down, est, seed, from_image=views is not None),
+                       (lambda g: "s* = the features detected in the desired image")
+                       if views else _goal_line)
+        parts["s_desired"] = s_star
+        if s_star is None:
+            status, reason = "tracking_failed", f"measuring s* raised {errors['goal']}"
+        elif plan is not None and plan.success:
+            run = stage("track", lambda: track(down, plan, s_star, seed), _run_line)
+            parts["tracking"] = run
+            if run is None:
+                status, reason = "tracking_failed", f"tracking raised {errors['track']}"
+            else:
+                status, reason = tracking_status(run)
+        if s_star is not None:
+            parts["baseline"] = stage("baseline", lambda: baseline(down, est, s_star, seed),
+                                      _run_line)
+    return status, reason
 
 
 def default_out_dir(name: str) -> Path:

@@ -2,10 +2,11 @@
 
 ``Result`` gathers what the stages returned (``Estimate``, ``Plan``, the tracking and baseline
 ``Execution``), the status and its reason, and timings; ``Result.to_dict()`` is the content of
-``result.json``. Every file is written to a temporary file in the same directory and moved in
-place with ``os.replace`` (``scenario.write_text_atomic``), and ``result.json`` last: when it
-exists, the CSV files it lists are complete and belong to it. Output files of an earlier run
-that this run did not produce are removed, so a directory never mixes two runs.
+``result.json``. The files of a run are written in a staging directory inside OUT and moved
+in together with signals held back (``open_stage``, ``write_stage``, ``commit_stage``), and
+``result.json`` last: when it exists, the CSV files it lists are complete and belong to it.
+Output files of an earlier run that this run did not produce are removed, so OUT holds one
+run, never a mix, whether the job ends, fails or is interrupted.
 
 Files: ``result.json`` (NaN written as null; carries the scenario), ``plan.csv`` (planned pose
 in F°), ``tracking.csv`` / ``baseline.csv`` (true pose in the world, twist in the camera frame,
@@ -18,6 +19,8 @@ import hashlib
 import json
 import math
 import os
+import shutil
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,7 +29,8 @@ import numpy as np
 from . import __version__
 from .scenario import Scenario, scenario_to_dict, write_text_atomic
 
-STATUSES = ("success", "infeasible", "plan_failed", "estimation_failed", "tracking_failed")
+STATUSES = ("success", "infeasible", "plan_failed", "estimation_failed", "tracking_failed",
+            "timeout")
 PLAN_ROWS = 201
 OUTPUT_FILES = ("result.json", "plan.csv", "tracking.csv", "baseline.csv")
 FIGURE_FORMATS = ("png", "pdf", "svg")  # here, not in plots.py: the CLI parser needs no matplotlib
@@ -93,6 +97,7 @@ class Result:
     timings: dict = field(default_factory=dict)  # stage -> seconds
     out_dir: str | None = None
     files: tuple = ()
+    detections: dict | None = field(default=None, repr=False)  # view -> from_images.ViewDetection
 
     def __post_init__(self):
         if self.status not in STATUSES:
@@ -125,6 +130,8 @@ class Result:
             "desired_features": goal,
             "tracking": self.tracking.to_dict() if self.tracking is not None else None,
             "baseline": self.baseline.to_dict() if self.baseline is not None else None,
+            "detections": ({k: v.to_dict() for k, v in self.detections.items()}
+                           if self.detections else None),
             "errors": dict(self.errors),
             "timings": dict(self.timings),
             "files": list(self.files),
@@ -179,16 +186,39 @@ def tracking_csv(execution) -> str:
 
 
 def write_result(result: Result, out_dir) -> Result:
-    """Write OUT/result.json and the CSV files the result has; returns it with files set.
+    """Write OUT/result.json and the CSV files the result has, as one set; returns it with
+    files set. The files are written in a staging directory and moved in by commit_stage, so
+    OUT holds the earlier run or this one, never a mix (write_stage and commit_stage)."""
+    stage = open_stage(out_dir)
+    try:
+        result = write_stage(result, stage, out_dir)
+        commit_stage(stage, out_dir)
+    finally:
+        discard_stage(stage)
+    return result
 
-    Every text is made before any file is touched (an error there changes nothing). Then the
-    old result.json and any output file this result does not have are removed, the CSVs are
-    written, and result.json last, each atomically: after a failure half-way (a full disk)
-    there is no result.json, never one that describes files that are not there.
-    """
-    from dataclasses import replace
+
+def open_stage(out_dir) -> Path:
+    """Make OUT (and parents) and a fresh staging directory in it: OUT/.vsplan-*.tmp/ (those
+    a killed run left are removed: a run owns its OUT).
+
+    Called before any work, so an unwritable OUT is found at once (OSError)."""
+    from .stopping import register_scratch
 
     out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in (*out.glob(".vsplan-*.tmp"), *out.glob(".figures-*.tmp")):
+        shutil.rmtree(stale, ignore_errors=True)  # left by a killed run (SIGKILL, power loss)
+    stage = Path(tempfile.mkdtemp(prefix=".vsplan-", suffix=".tmp", dir=out))
+    register_scratch(stage)
+    return stage
+
+
+def write_stage(result: Result, stage, out_dir) -> Result:
+    """Write result.json and the result's CSV files into the staging directory (every text
+    is made before any file is written); returns the result with out_dir and files set."""
+    from dataclasses import replace
+
     texts = {}
     if result.plan is not None and getattr(result.plan, "success", False):
         texts["plan.csv"] = plan_csv(result.plan)
@@ -196,16 +226,66 @@ def write_result(result: Result, out_dir) -> Result:
         texts["tracking.csv"] = tracking_csv(result.tracking)
     if result.baseline is not None:
         texts["baseline.csv"] = tracking_csv(result.baseline)
-    result = replace(result, out_dir=str(out), files=tuple(texts) + ("result.json",))
-    summary = json_text(result.to_dict())
-    out.mkdir(parents=True, exist_ok=True)
-    for name in OUTPUT_FILES:
-        if (name == "result.json" or name not in texts) and (out / name).exists():
-            os.unlink(out / name)
+    result = replace(result, out_dir=str(Path(out_dir)), files=tuple(texts) + ("result.json",))
+    texts["result.json"] = json_text(result.to_dict())
     for name, text in texts.items():
-        write_text_atomic(out / name, text)
-    write_text_atomic(out / "result.json", summary)
+        write_text_atomic(Path(stage) / name, text)
     return result
+
+
+def commit_stage(stage, out_dir) -> None:
+    """Move the staged outputs into OUT with signals held back (stopping.deferred).
+
+    The old result.json goes first and the new one comes last, and output files of an
+    earlier run that the stage does not have are removed: even a SIGKILL half-way leaves no
+    result.json that describes files which are not its own. OUT/figures/ is replaced whole
+    (plots.install_figures; without new figures the old ones are removed: they would show an
+    earlier run)."""
+    from .plots import install_figures, remove_figures
+    from .report import REPORT_NAME
+    from .stopping import deferred
+
+    stage, out = Path(stage), Path(out_dir)
+    names = (*OUTPUT_FILES[1:], REPORT_NAME)  # result.json comes last
+    with deferred():
+        if (out / "result.json").exists():
+            os.unlink(out / "result.json")
+        for name in names:
+            if (stage / name).exists():
+                os.replace(stage / name, out / name)
+            elif (out / name).exists():
+                os.unlink(out / name)
+        if (stage / "figures").is_dir():
+            install_figures(stage / "figures", out / "figures")
+        else:
+            remove_figures(out / "figures")
+        os.replace(stage / "result.json", out / "result.json")
+
+
+def discard_stage(stage) -> None:
+    """Remove a staging directory and whatever is left in it (after a commit: nothing)."""
+    from .stopping import release_scratch
+
+    release_scratch(stage)
+
+
+def replace_dir(new, target) -> None:
+    """Put directory `new` in place of `target` (which may not exist); the old one is removed.
+
+    Two renames in the same directory, with signals held back: a reader finds the old
+    directory or the new one, whole."""
+    from .stopping import deferred
+
+    new, target = Path(new), Path(target)
+    with deferred():
+        old = None
+        if target.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{target.name}-old-", suffix=".tmp",
+                                        dir=target.parent))
+            os.replace(target, old / target.name)
+        os.replace(new, target)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
 
 
 # --- human-readable summary ----------------------------------------------------------------------

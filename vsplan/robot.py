@@ -6,7 +6,7 @@ kinematic-only package data, vsplan/robots/) with adam-robotics (extra ``robot``
 position limits (rad) and velocity limits (rad/s), ``fk``: q -> (4, 4) flange pose in the robot's
 root frame (metres), and ``jacobian``: q -> (6, n) geometric Jacobian [v; omega] of the flange
 origin, both in the root frame, as casadi.Functions (callable on numbers and on symbols).
-``inverse_kinematics`` is damped least squares kept inside the limits (docs/design.md §16).
+``inverse_kinematics`` is damped least squares kept inside the limits (docs/design.md §17).
 Poses follow docs/design.md §3; lengths here are the URDF's metres, scaling to a scenario's
 unit is the caller's (``scaled_pose``).
 """
