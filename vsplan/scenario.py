@@ -323,8 +323,9 @@ def _frame(doc: str) -> Object:
 
 _ROBOT = Object(
     {
-        "model": Field(String(nonempty=True, one_line=True), "`ur5`, `panda` (shipped kinematic URDFs) or a "
-                       "URDF file (relative to the scenario file)", required=True),
+        "model": Field(String(nonempty=True, one_line=True), "`ur5`, `panda` (shipped "
+                       "kinematic URDFs) or a URDF file (relative to the scenario file)",
+                       required=True),
         "tool": Field(String(nonempty=True, one_line=True), "flange link of the URDF",
                       default_note="tool0 (ur5), panda_link8 (panda), else the deepest leaf"),
         "base": Field(_frame("robot root frame in the world (length)"),
