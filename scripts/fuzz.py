@@ -1,6 +1,7 @@
 """Run the whole fuzz corpus (tests/fuzz_corpus.py) through `vsplan solve`, one subprocess per case.
 
 Usage: python scripts/fuzz.py [--cases 320] [--seed 20] [--time-limit 20] [--jobs 1] [--keep DIR]
+       python scripts/fuzz.py --stop-trials 10     (Ctrl-C / SIGTERM stop times)
 
 Each case runs as `vsplan solve FILE -o OUT --no-figures --time-limit T` under a memory cap
 (RLIMIT_AS, --memory-gib) and a wall-clock bound (T + 60 s). Prints the counts by outcome
@@ -70,6 +71,31 @@ def run_case(case, work: Path, time_limit: float, memory: int) -> dict:
             "problems": problems, "stderr": err.strip().splitlines()[-1:] if err else []}
 
 
+def stop_times(trials: int, work: Path) -> list[tuple[str, float, float, int]]:
+    """(signal, delay s, stop time s, exit code) of `vsplan solve` on the obstacle course,
+    SIGINT and SIGTERM in turn, sent `delay` after the estimate line (during planning)."""
+    import signal
+
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
+    scene = ROOT / "scenarios" / "obstacle_course.yaml"
+    out = []
+    for k in range(trials):
+        signum = (signal.SIGINT, signal.SIGTERM)[k % 2]
+        delay = 0.2 + 2.8 * k / max(trials - 1, 1)
+        proc = subprocess.Popen([sys.executable, "-m", "vsplan", "solve", str(scene), "-o",
+                                 str(work / f"stop{k}"), "--no-figures"], stdout=subprocess.PIPE,
+                                stderr=subprocess.DEVNULL, text=True, env=env)
+        for line in proc.stdout:
+            if line.startswith("estimate"):
+                break
+        time.sleep(delay)
+        t0 = time.perf_counter()
+        proc.send_signal(signum)
+        proc.communicate(timeout=120)
+        out.append((signal.Signals(signum).name, delay, time.perf_counter() - t0, proc.returncode))
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=320)
@@ -78,10 +104,21 @@ def main() -> int:
     ap.add_argument("--memory-gib", type=float, default=3.0)
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--keep", metavar="DIR", help="keep the files and outputs in DIR")
+    ap.add_argument("--stop-trials", type=int, default=0, metavar="N",
+                    help="instead: measure the stop time of N interrupted solves (SIGINT and "
+                    "SIGTERM in turn, during planning)")
     args = ap.parse_args()
-    cases = corpus(args.cases, args.seed)
     work = Path(args.keep or tempfile.mkdtemp(prefix="vsplan-fuzz-"))
     work.mkdir(parents=True, exist_ok=True)
+    if args.stop_trials:
+        rows = stop_times(args.stop_trials, work)
+        for name, delay, stop, code in rows:
+            print(f"{name} {delay:.2f} s into planning: stopped in {stop:.3f} s, exit {code}")
+        worst = max(r[2] for r in rows)
+        print(f"stop time: max {worst:.3f} s, median {sorted(r[2] for r in rows)[len(rows) // 2]:.3f}"
+              f" s over {len(rows)} trials (load average {os.getloadavg()[0]:.1f})")
+        return 0 if all(r[3] in (130, 143) for r in rows) and worst < 2.0 else 1
+    cases = corpus(args.cases, args.seed)
     memory = int(args.memory_gib * 2**30)
     t0 = time.perf_counter()
     rows = []

@@ -93,3 +93,16 @@ def test_overflow_and_long_values_are_shown_short():
     assert len(str(e)) < 200
     e = _error(name="two\nlines")
     assert e.path == "name" and "\n" not in str(e)
+
+
+def test_degree_one_is_the_straight_line():
+    # Documented as the straight line; it failed to build ("incr>=1"). With no free
+    # coefficient the plan is the straight line, and its verdict is the straight line's.
+    data = copy.deepcopy(THREE)
+    data["planner"]["degree"] = {"rotation": 1, "translation": 1}
+    s = scenario_from_dict(data)
+    plan = planner.plan_scenario(s)
+    problem = planner.problem_from_scenario(s, s.initial, s.desired)
+    violations, _ = planner.straight_line_margins(problem)
+    assert plan.status == "infeasible" and violations  # two spheres overlap on the line
+    assert {v["constraint"] for v in plan.violations} <= {v["constraint"] for v in violations}

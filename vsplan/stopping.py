@@ -71,7 +71,7 @@ def _check_main_thread(what: str) -> None:
         raise RuntimeError(f"{what} needs the main thread (signal handlers run there)")
 
 
-HARD_STOP_S = 1.5  # grace for the main thread to stop by itself after SIGINT / SIGTERM
+HARD_STOP_S = 1.0  # grace for the main thread to stop by itself after SIGINT / SIGTERM
 _scratch: set[str] = set()  # temporary directories to remove on a hard stop
 
 
