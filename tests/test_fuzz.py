@@ -76,8 +76,8 @@ def _solve(path: Path, out: Path) -> tuple[int, str, float, int]:
     return proc.returncode, err, time.perf_counter() - t0, usage.ru_maxrss * 1024
 
 
-@pytest.mark.parametrize("name", ["noise_50_50", "degree_1_1", "lambda1_1e308", "dense_2",
-                                  "merge_key"])
+# Valid files of issue 20 that reach the solver (its invalid ones are checked above).
+@pytest.mark.parametrize("name", ["noise_50_50", "degree_1_1", "merge_key"])
 def test_solve_is_bounded(name, tmp_path):
     case = next(c for c in CASES if c.name == name)
     code, err, elapsed, peak = _solve(_write(tmp_path, case), tmp_path / "out")
