@@ -1,4 +1,4 @@
-"""Documented limits (vsplan.limits) and the YAML edge cases of issue 20, one assertion each.
+"""Documented limits (vsplan.limits), YAML and CLI edge cases of issue 20, one assertion each.
 
 The work estimates are held against what they estimate: the planner's own row counts of the
 shipped scenes must never exceed planner_rows (an upper bound). Messages name the key to change.
@@ -106,3 +106,42 @@ def test_degree_one_is_the_straight_line():
     violations, _ = planner.straight_line_margins(problem)
     assert plan.status == "infeasible" and violations  # two spheres overlap on the line
     assert {v["constraint"] for v in plan.violations} <= {v["constraint"] for v in violations}
+
+
+# --- CLI arguments and streams ----------------------------------------------------------------
+
+@pytest.mark.parametrize("argv, needle", [
+    (["estimate", "SCENE", "--seed", "-1"], "--seed"),
+    (["estimate", "SCENE", "--accept-px", "nan"], "--accept-px"),
+    (["estimate", "SCENE", "--accept-px", "-1"], "--accept-px"),
+    (["solve", "SCENE", "--time-limit", "0"], "--time-limit"),
+    (["schema", "-o", "NODIR/x.json"], "cannot write"),
+    (["init", ""], "must not be empty"),
+    (["validate", "/dev/zero"], "larger than"),
+])
+def test_bad_arguments_exit_2(argv, needle, tmp_path, capsys):
+    from vsplan.cli import main
+
+    argv = [a.replace("SCENE", str(ROOT / "scenarios" / "paper_three_spheres.yaml"))
+             .replace("NODIR", str(tmp_path / "missing")) for a in argv]
+    code = main(argv)
+    err = capsys.readouterr().err
+    assert code == 2 and needle in err and "internal error" not in err, err
+
+
+def test_stdin_is_read_once_and_a_full_stdout_is_one_line():
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    text = (ROOT / "scenarios" / "paper_three_spheres.yaml").read_bytes()
+    proc = subprocess.run([sys.executable, "-m", "vsplan", "validate", "/dev/stdin"], input=text,
+                          capture_output=True, env=env, timeout=120)
+    assert proc.returncode == 0 and proc.stdout.startswith(b"OK paper-three-spheres")
+    with open("/dev/full", "w") as full:
+        proc = subprocess.run([sys.executable, "-m", "vsplan", "validate",
+                               str(ROOT / "scenarios")], stdout=full, stderr=subprocess.PIPE,
+                              env=env, timeout=120, text=True)
+    assert proc.returncode == 1 and proc.stderr.splitlines() == [
+        "vsplan validate: cannot write the output: No space left on device"]
