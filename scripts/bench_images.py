@@ -7,8 +7,9 @@ Tables printed:
    (vsplan.features at the true K): vsplan's renderer (Lambertian, noise 2 grey levels, blur
    0.7 px) and the test oracle's flat ray-cast images (tests/oracles.py);
 2. per scene (the paper's two and 20 generated scenes, entities coloured): detection error of
-   the scene's own images (no jitter) and the pose error of F* in F° from images (jitter =
-   the scenario's camera noise) against the analytic features at the same noise, mean over seeds;
+   the scene's own images and the pose error of F* in F° from images against that from the
+   exact analytic features, both with the same pixel offsets on every entity's image (the
+   scenario's camera noise: the same noise level, even the same draws), RMS over seeds;
 3. time to detect both 800x600 images (median of 7), with the load average.
 """
 
@@ -30,10 +31,13 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 from oracles import raycast_sphere_mask  # noqa: E402
 from vsplan import features, from_images, render  # noqa: E402
 from vsplan.detect import Look, detect  # noqa: E402
-from vsplan.estimation import estimate_relative_pose  # noqa: E402
+from vsplan.estimation import estimate_from_pixels  # noqa: E402
 from vsplan.generate import generate_scenario  # noqa: E402
-from vsplan.geometry import Pose  # noqa: E402
-from vsplan.imaging import features_from_pixels, measure_exact, pixel_ellipse_from_normalized  # noqa: E402
+from vsplan.geometry import Pose, pose_error, relative  # noqa: E402
+from vsplan.imaging import (  # noqa: E402
+    clipped_normal, features_from_pixels, measure_exact, measure_pixels,
+    pixel_ellipse_from_normalized,
+)  # noqa: E402
 from vsplan.scenario import load_scenario  # noqa: E402
 from vsplan.target import Point, Sphere, Target  # noqa: E402
 
@@ -108,14 +112,38 @@ def coloured(sc):
     return dataclasses.replace(sc, target=Target(sph, pts))
 
 
+def _offsets(sc, rng):
+    """Clipped Gaussian pixel offsets (n, 2) of every entity's image (the scenario's noise)."""
+    return clipped_normal(rng, sc.camera.noise, (len(sc.target.entities), 2))
+
+
+def _shifted(px, target, off):
+    """A pixel measurement with each entity's centroid moved by its offset."""
+    px = np.array(px, dtype=float)
+    for sl, o in zip(target.image_slices(), off):
+        px[sl.start:sl.start + 2] += o
+    return px
+
+
 def scene_row(name, sc, seeds, tmp):
+    """Detection error (no offsets) and the pose errors from images and from the exact
+    analytic features, both with the same clipped-Gaussian offsets of every entity's image."""
     opt = render.RenderOptions(blur_px=0.7, noise_grey=2.0)
     sc = coloured(sc)
-    f = np.sqrt(sc.camera.K_estimated[0, 0] * sc.camera.K_estimated[1, 1])
-    det, pose_img, pose_ana, fails = [], [], [], 0
+    cam = sc.camera
+    f = np.sqrt(cam.K_estimated[0, 0] * cam.K_estimated[1, 1])
+    det, pose_img, pose_ana, diff, fails = [], [], [], [], 0
     for seed in range(seeds):
+        rng = np.random.default_rng([seed, 14])
+        offs = {w: _offsets(sc, rng) for w in ("initial", "desired")}
         for jitter in (False, True):
-            paths = render.render_pair(sc, tmp, seed, opt, jitter=jitter)
+            paths = []
+            for w in ("initial", "desired"):
+                img = render.render_view(sc.target, cam.K, cam.width, cam.height,
+                                         getattr(sc, w), rng, opt,
+                                         offs[w] if jitter else np.zeros_like(offs[w]))
+                paths.append(Path(tmp) / f"{w}.png")
+                render.write_png(paths[-1], img)
             s2 = dataclasses.replace(sc, images=tuple(str(p) for p in paths))
             try:
                 views = from_images.measure_images(s2)
@@ -125,21 +153,26 @@ def scene_row(name, sc, seeds, tmp):
                 continue
             if not jitter:  # detection error alone: against the exact images (true K)
                 for which, pose in (("initial", sc.initial), ("desired", sc.desired)):
-                    exact = measure_exact(sc.target, sc.camera.K, sc.camera.K_estimated, pose)
-                    err = features_from_pixels(sc.target, sc.camera.K_estimated,
+                    exact = measure_exact(sc.target, cam.K, cam.K_estimated, pose)
+                    err = features_from_pixels(sc.target, cam.K_estimated,
                                                views[which].pixels) - exact
                     det += [np.hypot(*err[sl][:2]) * f for sl in sc.target.feature_slices()]
                 continue
             est = from_images.estimate_from_images(s2, views)
-            ana = estimate_relative_pose(sc, seed)
+            px = {w: _shifted(measure_pixels(sc.target, cam.true, getattr(sc, w)), sc.target,
+                              offs[w]) for w in ("initial", "desired")}
+            ana = estimate_from_pixels(sc, px["initial"], px["desired"])
+            ana_err = pose_error(relative(sc.initial, sc.desired), ana.relative)
             if not (est.converged and ana.converged):
                 fails += 1
             pose_img.append((est.rotation_error_deg, est.translation_error))
-            pose_ana.append((ana.rotation_error_deg, ana.translation_error))
-    pi, pa = np.mean(pose_img, axis=0), np.mean(pose_ana, axis=0)
+            pose_ana.append(ana_err)
+            diff.append(pose_error(est.relative, ana.relative))
+    pi, pa, dd = (np.sqrt(np.mean(np.square(x), axis=0)) for x in (pose_img, pose_ana, diff))
     ratio = max(pi[0] / pa[0], pi[1] / pa[1])
-    print(f"{name:<34}{sc.summary():<30}{np.sqrt(np.mean(np.square(det))):9.3f}{np.max(det):8.3f}"
-          f"{pi[0]:9.3f}{pa[0]:9.3f}{pi[1]:9.3f}{pa[1]:9.3f}{ratio:7.2f}"
+    print(f"{name:<34}{f"{len(sc.target.spheres)} spheres + {len(sc.target.points)} points":<22}"
+          f"{np.sqrt(np.mean(np.square(det))):8.3f}{np.max(det):8.3f}"
+          f"{pi[0]:8.3f}{pa[0]:8.3f}{pi[1]:8.3f}{pa[1]:8.3f}{dd[0]:8.3f}{dd[1]:8.3f}{ratio:7.2f}"
           f"{'  met' if ratio <= 1.5 else '  NOT met'}{f'  ({fails} not converged)' if fails else ''}")
     return ratio
 
@@ -151,14 +184,16 @@ def scenes_table(seeds: int, generated: int) -> None:
     for k in range(generated):
         ns, npnt = kinds[k % len(kinds)]
         scenes.append((f"generated {ns}s+{npnt}p seed {k}", generate_scenario(ns, npnt, 0, k)))
-    print(f"\n2. per scene, {seeds} seeds: detection error (no jitter, px, vs exact image) and "
-          "error of F* in F° (deg, mm), images (jitter = camera noise, blur 0.7, noise 2) vs "
-          "analytic features at the same noise")
-    print(f"{'scene':<34}{'target':<30}{'det RMS':>9}{'det max':>8}{'rot img':>9}{'rot ana':>9}"
-          f"{'tr img':>9}{'tr ana':>9}{'ratio':>7}  goal <= 1.5")
+    print(f"\n2. per scene, {seeds} seeds: detection error (px, images without offsets, vs the "
+          "exact image); RMS error of F* in F° (deg, length) from images (blur 0.7, noise 2 "
+          "grey levels) and from the exact analytic features, both with the same clipped "
+          "Gaussian offsets (the scenario's camera noise) on every entity's image; img-ana: RMS "
+          "difference of the two estimates")
+    print(f"{'scene':<34}{'target':<22}{'det RMS':>8}{'det max':>8}{'rot img':>8}{'rot ana':>8}"
+          f"{'tr img':>8}{'tr ana':>8}{'d rot':>8}{'d tr':>8}{'ratio':>7}  goal <= 1.5")
     with tempfile.TemporaryDirectory() as tmp:
         ratios = [scene_row(name, sc, seeds, tmp) for name, sc in scenes]
-    print(f"{'all':<64}{'':>17}{'':>36}{np.median(ratios):7.2f} median, worst "
+    print(f"{'all':<56}{'':>80}{np.median(ratios):7.2f} median, worst "
           f"{np.max(ratios):.2f}; met on {sum(r <= 1.5 for r in ratios)}/{len(ratios)}")
 
 

@@ -46,12 +46,16 @@ BALLS = [  # camera frame: on axis, off axis (elongated), small, large
 
 
 @pytest.mark.parametrize("c, r", BALLS)
-def test_sphere_on_oracle_image_matches_exact_conic(c, r):
+def test_sphere_on_oracle_image_matches_exact_conic(c, r, record_error):
     rng = np.random.default_rng(3)
     img = oracle_image([(np.array(c), r, RED)], rng)
     det = detect.detect(img, [detect.Look("sphere[0]", "sphere", RED)], "oracle.png")[0]
     centre, axes = exact_conic_px(c, r)
     assert not det.blob.cut and det.blob.arc == 1.0
+    record_error("detect: oracle image, centre vs exact conic (px)",
+                 np.abs(det.blob.center - centre).max())
+    record_error("detect: oracle image, axes vs exact conic (px)",
+                 np.abs(np.array(det.blob.axes[:2]) - axes).max())
     assert np.abs(det.blob.center - centre).max() < 0.03
     assert np.abs(np.array(det.blob.axes[:2]) - axes).max() < 0.04
 
@@ -82,6 +86,20 @@ def test_vsplan_renderer_shaded_blurred_noisy_matches_exact_conic():
         centre, axes = exact_conic_px(c, r)
         assert np.abs(d.blob.center - centre).max() < 0.1
         assert np.abs(np.array(d.blob.axes[:2]) - axes).max() < 0.2
+
+
+def test_render_jitter_moves_each_image_by_its_offset():
+    """Given offsets move each entity's image by exactly that much (detected vs exact)."""
+    c, r = np.array(BALLS[0][0]), BALLS[0][1]
+    P = np.array([2.0, -3.0, 20.0])
+    tgt = Target([Sphere(c, r, RED)], [Point(P, color=BLUE, size_px=8)])
+    off = np.array([[1.3, -0.7], [-0.6, 0.9]])
+    img = render.render_view(tgt, K, W, H, Pose.identity(), np.random.default_rng(2),
+                             render.RenderOptions(noise_grey=1.0), off)
+    looks = [detect.Look("sphere[0]", "sphere", RED), detect.Look("point[0]", "point", BLUE)]
+    sph, pnt = detect.detect(img, looks, "jitter.png")
+    assert np.abs(sph.blob.center - exact_conic_px(c, r)[0] - off[0]).max() < 0.05
+    assert np.abs(pnt.blob.centroid - project_point_pixel(K, P) - off[1]).max() < 0.05
 
 
 def test_point_marker_centroid_matches_projection():

@@ -286,6 +286,11 @@ def _add_figure_options(p, solve: bool) -> None:
                    "available): figures/animation.gif, figures/animation_baseline.gif")
 
 
+_IMAGES_EXIT = (" With images: 1 also when an entity is not found, two blobs claim its colour "
+                "or a cut sphere leaves too little outline; 2 for a missing, unreadable or "
+                "wrong-size image (nothing is written either way).")
+
+
 def _add_images_option(p) -> None:
     p.add_argument("--images", nargs=2, metavar=("INITIAL", "DESIRED"), default=None,
                    help="camera images (PNG) at F° and F*: the features are detected in them "
@@ -429,7 +434,7 @@ def build_parser() -> argparse.ArgumentParser:
         "of F* in F° by virtual visual servoing (paper §3.1), and print it with its errors "
         "against the scenario's true poses.",
         epilog="Exit codes: 0 converged, 1 not converged (local minimum, ambiguous, "
-        "iteration limit), 2 invalid input.",
+        "iteration limit), 2 invalid input." + _IMAGES_EXIT,
     )
     p.add_argument("file", metavar="FILE", help="scenario YAML file")
     p.add_argument("--seed", type=int, default=None, help="noise seed (default: the scenario's)")
@@ -458,7 +463,7 @@ def build_parser() -> argparse.ArgumentParser:
         "a summary table.",
         epilog="Exit codes: 0 success, 1 the job failed (estimation, infeasible plan, solver "
         "or tracking failure; the reason is printed and recorded in result.json), 2 invalid "
-        "input.",
+        "input." + _IMAGES_EXIT,
     )
     p.add_argument("file", metavar="FILE", help="scenario YAML file")
     p.add_argument("-o", "--output", metavar="OUT",
@@ -528,7 +533,7 @@ def build_parser() -> argparse.ArgumentParser:
         "print a compact report and write OUT/plan.csv and OUT/result.json (tracking and "
         "baseline left empty).",
         epilog="Exit codes: 0 a plan was found and verified, 1 estimation or planning "
-        "failed, 2 invalid input.",
+        "failed, 2 invalid input." + _IMAGES_EXIT,
     )
     p.add_argument("file", metavar="FILE", help="scenario YAML file")
     p.add_argument("-o", "--output", metavar="OUT",

@@ -24,7 +24,7 @@ naming the entity and the image.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -88,8 +88,6 @@ class Blob:
     axes: tuple = ()
     cut: bool = False
     arc: float = 1.0
-    outline: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)), repr=False)
-    color: tuple = (0.0, 0.0, 0.0)  # mean colour of its pixels (RGB in [0, 1])
 
     def pixels(self, kind: str) -> np.ndarray:
         """The measurement of the blob as a sphere [u, v, N20, N11, N02] or a point [u, v]."""
@@ -189,7 +187,7 @@ class Saturated:
 # --- one blob ------------------------------------------------------------------------------------
 
 def _edge_ratio(img, pix, direction, pad):
-    """Crop around a blob: the coverage-like ratio field, its origin, and the blob mask."""
+    """Crop around a blob: the coverage-like ratio field and its origin [row, col]."""
     from scipy import ndimage
 
     H, W = img.shape[:2]
@@ -211,7 +209,7 @@ def _edge_ratio(img, pix, direction, pad):
     ratio = f / np.maximum(level[ri, ci], 1e-6)
     ratio = np.where(inner, 1.0, ratio)
     ratio = np.where(dist > pad - 0.5, 0.0, ratio)  # far from the blob: background
-    return np.clip(ratio, -0.5, 1.5), lo, mask, f
+    return np.clip(ratio, -0.5, 1.5), lo
 
 
 def measure_blob(img: np.ndarray, pix: np.ndarray, direction, fit_ellipse: bool = True) -> Blob:
@@ -219,30 +217,27 @@ def measure_blob(img: np.ndarray, pix: np.ndarray, direction, fit_ellipse: bool 
     measure = _skimage()
     H, W = img.shape[:2]
     pad = 3
-    ratio, lo, mask, f = _edge_ratio(img, pix, direction, pad)
+    ratio, lo = _edge_ratio(img, pix, direction, pad)
     # Centroid (points): weights clip(ratio) ~ coverage, over the blob and its band.
     rr, cc = np.mgrid[0:ratio.shape[0], 0:ratio.shape[1]]
     w = np.clip(ratio, 0.0, 1.0)
     centroid = np.array([(w * (cc + lo[1] + 0.5)).sum(), (w * (rr + lo[0] + 0.5)).sum()]) / w.sum()
-    colour = tuple(float(v) for v in _unit(img[pix[:, 0], pix[:, 1]]).mean(axis=0))
     area = float(w.sum())
     cut = bool(pix[:, 0].min() == 0 or pix[:, 1].min() == 0 or pix[:, 0].max() == H - 1
                or pix[:, 1].max() == W - 1)
     if not fit_ellipse:
-        return Blob(centroid, area, cut=cut, color=colour)
+        return Blob(centroid, area, cut=cut)
     # Zero padding closes outlines cut by the image border; those border points are dropped.
     padded = np.pad(ratio, 1)
     contours = measure.find_contours(padded, 0.5)
     if not contours:
-        return Blob(centroid, area, cut=cut, color=colour)
+        return Blob(centroid, area, cut=cut)
     rc = max(contours, key=len) - 1.0 + lo  # (row, col) of pixel centres in the image
     keep = (rc[:, 0] > 0) & (rc[:, 0] < H - 1) & (rc[:, 1] > 0) & (rc[:, 1] < W - 1)
     xy = rc[keep][:, ::-1] + 0.5  # (u, v), pixel centre (i + 0.5, j + 0.5)
-    if len(xy) < 6:
-        return Blob(centroid, area, cut=cut, arc=0.0, outline=xy, color=colour)
-    model = measure.EllipseModel.from_estimate(xy)
+    model = measure.EllipseModel.from_estimate(xy) if len(xy) >= 6 else None
     if not model:
-        return Blob(centroid, area, cut=cut, arc=0.0, outline=xy, color=colour)
+        return Blob(centroid, area, cut=cut, arc=0.0)
     center = np.asarray(model.center, dtype=float)
     a, b = (float(v) for v in model.axis_lengths)
     th = float(model.theta)
@@ -254,7 +249,7 @@ def measure_blob(img: np.ndarray, pix: np.ndarray, direction, fit_ellipse: bool 
     ang = np.arctan2(loc[:, 1] / max(b, 1e-9), loc[:, 0] / max(a, 1e-9))
     arc = len(np.unique(np.floor((ang + np.pi) / (2 * np.pi) * 36).astype(int) % 36)) / 36.0
     axes = (max(a, b), min(a, b), th if a >= b else th + np.pi / 2)
-    return Blob(centroid, area, center, N, axes, cut, arc, xy, colour)
+    return Blob(centroid, area, center, N, axes, cut, arc)
 
 
 def _hex(rgb) -> str:

@@ -111,7 +111,7 @@ def _by_permutations(scenario, blobs, start, accept_px, ambiguity_px):
         scored.append((_score(target, W, s), perm, s))
     scored.sort(key=lambda x: x[0])
     return [(perm, _fit(scenario, s, start, accept_px, ambiguity_px))
-            for _, perm, s in scored[:3] if np.isfinite(_)]
+            for score, perm, s in scored[:3] if np.isfinite(score)]
 
 
 def _cost(target, blobs, pose, K_est) -> np.ndarray:

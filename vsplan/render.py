@@ -123,7 +123,8 @@ def render_view(target, K, width: int, height: int, pose: Pose, rng: np.random.G
     """(H, W, 3) uint8 image of a target (vsplan.target.Target) seen from a world pose.
 
     K: true intrinsics; rng draws the background, the jitter offsets (entity order; jitter:
-    a scenario Noise or None) and the sensor noise, in that order. Entities without a colour
+    a scenario Noise, or an (n, 2) array of the offsets in px, or None) and the sensor noise,
+    in that order. Entities without a colour
     are drawn in DEFAULT_COLOR; points without size_px as DEFAULT_MARKER_PX discs.
     """
     from scipy import ndimage
@@ -132,9 +133,14 @@ def render_view(target, K, width: int, height: int, pose: Pose, rng: np.random.G
     img = np.repeat(background(width, height, rng, options)[..., None], 3, axis=-1)
     C = camera_from_parent(pose, target.centers)
     layers = []
-    for e, c in zip(target.entities, C):
-        offset = (clipped_normal(rng, jitter, 2) if jitter is not None and jitter.std_px > 0
-                  else np.zeros(2))
+    given = jitter if isinstance(jitter, np.ndarray) else None
+    for k, (e, c) in enumerate(zip(target.entities, C)):
+        if given is not None:
+            offset = np.asarray(given[k], dtype=float)
+        elif jitter is not None and jitter.std_px > 0:
+            offset = clipped_normal(rng, jitter, 2)
+        else:
+            offset = np.zeros(2)
         if c[2] <= e.radius:
             continue  # behind the camera: not in the picture
         rgb = getattr(e, "color", None) or DEFAULT_COLOR
