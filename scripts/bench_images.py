@@ -170,7 +170,7 @@ def scene_row(name, sc, seeds, tmp):
             diff.append(pose_error(est.relative, ana.relative))
     pi, pa, dd = (np.sqrt(np.mean(np.square(x), axis=0)) for x in (pose_img, pose_ana, diff))
     ratio = max(pi[0] / pa[0], pi[1] / pa[1])
-    print(f"{name:<34}{f"{len(sc.target.spheres)} spheres + {len(sc.target.points)} points":<22}"
+    print(f"{name:<34}{f'{len(sc.target.spheres)} spheres + {len(sc.target.points)} points':<22}"
           f"{np.sqrt(np.mean(np.square(det))):8.3f}{np.max(det):8.3f}"
           f"{pi[0]:8.3f}{pa[0]:8.3f}{pi[1]:8.3f}{pa[1]:8.3f}{dd[0]:8.3f}{dd[1]:8.3f}{ratio:7.2f}"
           f"{'  met' if ratio <= 1.5 else '  NOT met'}{f'  ({fails} not converged)' if fails else ''}")
