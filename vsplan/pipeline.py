@@ -257,7 +257,7 @@ def solve(scenario, out_dir=None, seed: int | None = None,
                         estimate=parts.get("estimate"), plan=parts.get("plan"),
                         tracking=parts.get("tracking"), baseline=parts.get("baseline"),
                         s_desired=parts.get("s_desired"), errors=errors, timings=timings,
-                        detections=views)
+                        detections=views, robot=parts.get("robot"))
         if staged is not None:
             t0 = time.perf_counter()
             timings["total_s"] = time.perf_counter() - t_all  # the file's: all but writing it
@@ -305,6 +305,11 @@ def _run_stages(sc: Scenario, seed: int, stop_after: str, stage, parts: dict, er
         status, reason = plan.status, plan.message
     else:
         status, reason = "success", plan.message
+    if sc.robot is not None and plan is not None and plan.success:
+        from .arm import check_plan, verdict_line
+
+        # a reported check of the free-camera plan; it changes neither the plan nor the status
+        parts["robot"] = stage("robot", lambda: check_plan(sc, plan), verdict_line)
     if stop_after == "baseline" and sc.has_truth:  # tracking needs the true scene
         s_star = stage("goal", lambda: goal(down, est, seed, from_image=views is not None),
                        (lambda g: "s* = the features detected in the desired image")
