@@ -271,7 +271,8 @@ def campaign_from_dict(data, source: str = "") -> Campaign:
         runs = int(entry.get("runs", spec["runs"]))
         if "generator" in entry:
             g = {k: entry["generator"].get(k, f.default) for k, f in _GENERATOR.fields.items()}
-            g = {k: int(v) if k in ("spheres", "points", "obstacles") else float(v)
+            g = {k: int(v) if k in ("spheres", "points", "obstacles") else
+                 tuple(float(x) for x in v) if k == "rotation_deg" else float(v)
                  for k, v in g.items()}
             try:  # impossible counts fail here, not in every run
                 from .generate import check_counts
