@@ -428,7 +428,7 @@ def figure_scene(o: Outputs, runs=("plan", "tracking", "baseline"), *, title: st
 
     sc = o.scenario
     fig = _new_figure("scene", layout=None)  # constrained layout cuts 3-D axis labels
-    ax = fig.add_axes((0.025, 0.0, 0.48, 0.95), projection="3d")
+    ax = fig.add_axes((0.02, 0.0, 0.47, 0.95), projection="3d")
     pts = [sc.initial.t, sc.desired.t]
     handles = []
     tgt = sc.target
@@ -544,7 +544,8 @@ def _orthographic_views(fig, o: Outputs, paths: dict, along: list, ends: list, m
                         pts: np.ndarray) -> None:
     """Top, front and side views of the scene (orthographic, equal scales): does a path pass
     above, beside or through an obstacle? A sphere's projection is a circle of its radius."""
-    from matplotlib.patches import Circle, Polygon
+    from matplotlib.collections import LineCollection, PolyCollection
+    from matplotlib.patches import Circle
 
     sc = o.scenario
     lo, hi = pts.min(axis=0), pts.max(axis=0)
@@ -560,19 +561,21 @@ def _orthographic_views(fig, o: Outputs, paths: dict, along: list, ends: list, m
                         zorder=3)
         for ob in sc.obstacles:
             if ob.kind == "box":
-                for f in _box_faces(ob):
-                    ax.add_patch(Polygon(f[:, [i, j]], closed=True, facecolor=OBSTACLE,
-                                         alpha=0.08, edgecolor="0.3", linewidth=0.6, zorder=2))
+                ax.add_collection(PolyCollection([f[:, [i, j]] for f in _box_faces(ob)],
+                                                 facecolor=OBSTACLE, alpha=0.08, edgecolor="0.3",
+                                                 linewidth=0.6, zorder=2))
             else:
                 ax.add_patch(Circle((ob.center[i], ob.center[j]), ob.radius, alpha=0.25,
                                     facecolor=OBSTACLE, edgecolor="0.3", zorder=2))
         for name, P in paths.items():
             ax.plot(P[:, i], P[:, j], zorder=4, **PATH_STYLES[name][1])
         for segs, col, lw in ((along, "0.5", 0.6), (ends, "black", 1.0)):
-            for s_ in segs:
-                ax.plot(s_[:, i], s_[:, j], color=col, linewidth=lw, zorder=4)
-        for m in marks:
-            ax.plot(m[i], m[j], "x", color=VIOLATION, markersize=8, markeredgewidth=2, zorder=6)
+            ax.add_collection(LineCollection([s_[:, [i, j]] for s_ in segs], colors=col,
+                                             linewidths=lw, zorder=4))
+        if marks:
+            M = np.array(marks)
+            ax.plot(M[:, i], M[:, j], "x", color=VIOLATION, markersize=8, markeredgewidth=2,
+                    linestyle="none", zorder=6)
         ax.set_xlim(lo[i] - pad, hi[i] + pad)
         ax.set_ylim(*((hi[j] + pad, lo[j] - pad) if down else (lo[j] - pad, hi[j] + pad)))
         ax.set_aspect("equal", adjustable="box")
