@@ -260,6 +260,7 @@ def _views() -> dict:
 
 
 def scene_figure(o: Outputs, paths: dict | None = None) -> dict:
+    """The 3-D figure (plotly data and layout; world coordinates, o.units) with view buttons."""
     paths = paths if paths is not None else _paths(o)
     span = _scene_span(o, paths)
     nd = _digits(span)
@@ -528,8 +529,7 @@ def margins_figure(o: Outputs) -> dict:
                             "yanchor": "bottom", "showarrow": False, "font": {"size": 12},
                             "text": f"<b>{titles[cname]}</b>"})
     layout["shapes"], layout["annotations"] = shapes, annotations
-    return {"data": traces, "layout": layout,
-            "columns": [c[0] for c in cols]}
+    return {"data": traces, "layout": layout}
 
 
 # --- the page ----------------------------------------------------------------------------------
@@ -695,10 +695,9 @@ def report_html(o: Outputs) -> str:
     js = _plotly_js()
     sc = o.scenario
     paths = _paths(o)
-    margins = margins_figure(o)
     data = {
         "scene": scene_figure(o, paths), "image": image_figure(o),
-        "margins": {"data": margins["data"], "layout": margins["layout"]},
+        "margins": margins_figure(o),
         "frames": frames(o, paths), "ellipse_samples": ELLIPSE_SAMPLES,
         "radii": [float(e.radius) for e in sc.target.entities],
         "baseline_end": float(o.baseline.t[-1]) if o.baseline is not None and len(o.baseline.t)
