@@ -98,6 +98,19 @@ def test_report_command_rewrites_it_from_the_saved_files_alone(solved, tmp_path)
     assert (copy / "report.html").read_bytes() == (solved["out"] / "report.html").read_bytes()
 
 
+def test_report_states_the_robots_verdict(solved, tmp_path):
+    copy = _copy_data(solved["out"], tmp_path / "arm")
+    js = json.loads((copy / "result.json").read_text())
+    js["robot"] = {"model": "ur5", "satisfied": False, "samples": 501,
+                   "min_manipulability": 0.012,
+                   "first_violation": {"message": "joint q1 (shoulder_pan_joint) upper: -0.26 "
+                                       "rad at w≈1.00 (violated from w≈0.39)"}}
+    (copy / "result.json").write_text(json.dumps(js))
+    assert _run(["report", str(copy)])[0] == 0
+    text = (copy / "report.html").read_text(encoding="utf-8")
+    assert "ur5 cannot follow the free-camera plan: joint q1 (shoulder_pan_joint) upper" in text
+
+
 def test_no_report_removes_an_earlier_one(tmp_path):
     out = tmp_path / "out"
     out.mkdir()

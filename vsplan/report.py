@@ -7,8 +7,8 @@ plotly.js embedded, no network request. `vsplan solve` writes it after the figur
 -y) with target, obstacles, planned / executed / baseline paths, frustums, violations; a time
 slider and play button moving the camera along the executed path with its true image (exact
 ellipses, points, reference, border margin) in sync; margins along w and t with the instant;
-the summary of `vsplan solve` (``results.summary_rows``) and the files beside it. A robot's
-joints panel goes into ``_sections``. Curves are thinned for display only
+the summary of `vsplan solve` (``results.summary_rows``, the arm's verdict) and the files
+beside it. A robot's joints panel goes into ``_sections``. Curves are thinned for display only
 (``display_indices``); every check ran on the full data before.
 """
 
@@ -547,6 +547,12 @@ def _summary_html(o: Outputs) -> str:
                         f"{html.escape(c)}</td>" for c in r[1:])
         out.append(f"<tr><th>{html.escape(r[0])}</th>{cells}</tr>")
     out.append("</tbody></table>")
+    robot = o.result.get("robot")
+    if robot:  # the arm's verdict on the plan (a joints-along-w panel needs q(w) saved)
+        from .arm import verdict_line
+
+        out.append(f'<p class="{"ok" if robot.get("satisfied") else "bad"}">robot '
+                   f"{html.escape(verdict_line(robot))}</p>")
     if notes:  # violations in red
         out.append("<ul>" + "".join(f'<li class="{"bad" if " violation: " in n else ""}">'
                                     f"{html.escape(n)}</li>" for n in notes) + "</ul>")
