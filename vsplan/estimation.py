@@ -36,11 +36,12 @@ from .geometry import (
 )
 from .imaging import (features_from_pixels, measure_scenario_pixels, pixel_error_matrix,
                       pixel_noise_covariance)
-from .intrinsics import MIN_INFORMATION_SV, NAMES, JointFit, condition, fit_joint
+from .intrinsics import MIN_INFORMATION_SV, NAMES, condition, fit_joint
 from .scenario import EstimationConfig, Noise, Scenario
 from .target import Target
 
 METHODS = ("se3", "rotvec", "rotvec_printed")
+DETECTION_STD_PX = 0.25  # assumed subpixel error of centroids detected in noise-free images
 _MAX_DAMPING_TRIES = 40  # per step; > the 21 a finite mu_max needs (fit_view)
 
 
@@ -527,12 +528,12 @@ def estimate_relative_pose(
                                accept_px=accept_px, ambiguity_px=ambiguity_px, restart=restart,
                                intrinsics=intrinsics)
     rot_err, trans_err = pose_error(relative(scenario.initial, scenario.desired), est.relative)
-    out = replace(est, rotation_error_deg=rot_err, translation_error=trans_err)
-    if out.intrinsics.get("refined"):  # in simulation: the refined K against the true one
-        out.intrinsics["error_vs_true"] = _k_errors(out.K, scenario.camera.K)
-        out.intrinsics["K_estimated_error_vs_true"] = _k_errors(scenario.camera.K_estimated,
-                                                                 scenario.camera.K)
-    return out
+    info = est.intrinsics
+    if info.get("refined"):  # in simulation: the refined K against the true one
+        K = scenario.camera.K
+        info = {**info, "error_vs_true": _k_errors(est.K, K),
+                "K_estimated_error_vs_true": _k_errors(scenario.camera.K_estimated, K)}
+    return replace(est, rotation_error_deg=rot_err, translation_error=trans_err, intrinsics=info)
 
 
 def _k_errors(K, K_true) -> dict:
@@ -611,12 +612,16 @@ def _weights_covariance(scenario: Scenario, px, measurement: str) -> np.ndarray:
     """Noise covariance of a pixel measurement (the weights of the joint fit).
 
     Exact analytic images (std_px = 0) are weighted as if their noise were 1e-3 px: the data
-    then outweigh the prior on K, as exact data should.
+    then outweigh the prior on K, as exact data should. Rendered or detected features carry
+    the pixel grid's error (the rendered model) and, when the scenario states no noise, a
+    detector's subpixel error of DETECTION_STD_PX.
     """
     noise = scenario.camera.noise
+    analytic = measurement == "analytic"
     if not noise.std_px > 0:
-        noise = Noise(std_px=1e-3, clip_px=1.0)
-    return pixel_noise_covariance(scenario.target, px, noise, measurement)
+        noise = Noise(std_px=1e-3 if analytic else DETECTION_STD_PX, clip_px=1.0)
+    return pixel_noise_covariance(scenario.target, px, noise,
+                                  "analytic" if analytic else "rendered")
 
 
 def _refined(scenario: Scenario, est: Estimate, views, accept_px: float) -> Estimate:
