@@ -73,8 +73,8 @@ def test_a_scene_in_metres_is_the_same_scene(ur5_data, ur5_scene):
     d["units"] = "m"
     for which in ("initial", "desired"):
         d["poses"][which]["t"] = [v / 1000 for v in d["poses"][which]["t"]]
-    d["target"]["spheres"] = [{"center": [v / 1000 for v in s["center"]], "radius": s["radius"] / 1000}
-                              for s in d["target"]["spheres"]]
+    d["target"]["spheres"] = [{"center": [v / 1000 for v in s["center"]],
+                               "radius": s["radius"] / 1000} for s in d["target"]["spheres"]]
     d["planner"]["margins"]["clearance"] = d["planner"]["margins"]["clearance"] / 1000
     d["robot"]["hand_eye"]["t"] = [v / 1000 for v in d["robot"]["hand_eye"]["t"]]
     s_m = scenario_from_dict(d)

@@ -28,7 +28,8 @@ def _xml_limits(model):
 
 @pytest.fixture(scope="module", params=["ur5", "panda"])
 def arm(request):
-    return request.param, load_robot(request.param), {"ur5": ur5_dh, "panda": panda_dh}[request.param]
+    dh = {"ur5": ur5_dh, "panda": panda_dh}[request.param]
+    return request.param, load_robot(request.param), dh
 
 
 def test_limits_match_the_urdf_xml(arm):

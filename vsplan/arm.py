@@ -35,7 +35,8 @@ def kinematics(spec) -> Robot:
     try:
         return _kinematics(spec.model, spec.tool)
     except RobotError as exc:
-        raise FieldError("robot.tool" if "no link" in str(exc) else "robot.model", str(exc)) from None
+        field = "robot.tool" if "no link" in str(exc) else "robot.model"
+        raise FieldError(field, str(exc)) from None
 
 
 def limits(spec, robot: Robot) -> tuple[np.ndarray, np.ndarray]:
@@ -156,7 +157,8 @@ def path_verdict(spec, poses: list[Pose], w: np.ndarray, lambda2: float,
         margins[name] = {"min_margin": float(m[k]), "unit": unit, "w": float(w[k])}
         bad = np.flatnonzero(m < 0)
         if bad.size and (first is None or w[bad[0]] < first["w_first"]):
-            label = name if i is None else name.replace(f"q{i + 1}", f"q{i + 1} ({robot.joints[i]})")
+            label = (name if i is None
+                     else name.replace(f"q{i + 1}", f"q{i + 1} ({robot.joints[i]})"))
             value = (f"{ep[k] * spec.scale:.3g} (length) / {np.degrees(er[k]):.3g} deg off the "
                      "path" if i is None else f"{m[k]:.3g} {unit}")
             first = {"constraint": name, "joint": None if i is None else robot.joints[i],

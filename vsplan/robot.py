@@ -92,7 +92,8 @@ def load_robot(model: str, tool: str | None = None) -> Robot:
     try:
         import adam.casadi as adam_casadi
     except ImportError:
-        raise RobotError("robot kinematics need adam-robotics: pip install 'vsplan[robot]'") from None
+        raise RobotError("robot kinematics need adam-robotics: "
+                         "pip install 'vsplan[robot]'") from None
     path = urdf_path(model)
     if model in BUILTIN and tool is None:
         tool = BUILTIN[model][1]
@@ -104,7 +105,8 @@ def load_robot(model: str, tool: str | None = None) -> Robot:
     moving = [j for j in chain if j.get("type") != "fixed"]
     for j in moving:
         if j.get("type") not in ("revolute", "continuous"):
-            raise RobotError(f"joint {j.get('name')!r}: only revolute/continuous joints are supported")
+            raise RobotError(f"joint {j.get('name')!r}: only revolute/continuous joints are "
+                             "supported")
     if not moving:
         raise RobotError(f"no actuated joint between {root!r} and {tool!r}")
     names = tuple(j.get("name") for j in moving)
@@ -145,7 +147,8 @@ class IKResult:
 
 def _pose_error(H: np.ndarray, target: np.ndarray) -> np.ndarray:
     """6-vector [target - p; rotvec(R_target R^T)], root frame (m, rad)."""
-    return np.concatenate([target[:3, 3] - H[:3, 3], rotvec_from_matrix(target[:3, :3] @ H[:3, :3].T)])
+    rot = rotvec_from_matrix(target[:3, :3] @ H[:3, :3].T)
+    return np.concatenate([target[:3, 3] - H[:3, 3], rot])
 
 
 def inverse_kinematics(robot: Robot, target: np.ndarray, seeds: list[np.ndarray],
