@@ -6,7 +6,7 @@ Gauss-Newton (Levenberg-Marquardt) fit over (pose of F°, pose of F*, fx, fy, cx
 kept) minimises |W (p(pose, k) - p_meas)|^2 + |(k - k_est) / sigma_prior|^2, with W the
 whitening of the covariance, so every row counts by its own noise. p is the one image model
 (``Entity.image_expr`` then ``camera.pixel_ellipse_expr``) and its derivatives are CasADi AD.
-Before and after the fit, the information the data give about k once the poses are
+At the optimum, the information the data give about k once the poses are
 marginalised (a Schur complement, in units of the prior std) decides observability: below
 ``MIN_INFORMATION_SV`` in some direction the data cannot support K and the caller keeps it.
 """
@@ -250,16 +250,3 @@ def fit_joint(target: Target, views, K_estimated, initial: Pose, desired: Pose,
     return JointFit(st.initial, st.desired, intrinsics_matrix(st.k), converged, reason, n, res,
                     rms, std, np.sqrt(np.clip(np.diag(data_cov), 0.0, None)), sv, corr)
 
-
-def observability(target: Target, views, K_estimated, initial: Pose, desired: Pose,
-                  prior_pct: float = 5.0) -> tuple[np.ndarray, np.ndarray]:
-    """(data-only std of fx, fy, cx, cy in px; singular values in prior units) at given poses."""
-    k0 = intrinsics_vector(K_estimated)
-    sigma_k = 0.01 * prior_pct * np.maximum(np.abs(k0[:4]), 1.0)
-    views = [(np.asarray(p, dtype=float), np.asarray(c, dtype=float)) for p, c in views]
-    out = _evaluate(target, views, [whitening(c) for _, c in views], k0, sigma_k,
-                    _State(initial, desired, k0))
-    if out is None:
-        raise ValueError("the poses do not see every entity in front of the camera")
-    cov, sv = _information(out[1][:out[2]], sigma_k)
-    return np.sqrt(np.clip(np.diag(cov), 0.0, None)), sv
