@@ -15,8 +15,6 @@ making images: the estimator never sees this module (detection: vsplan.detect).
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +23,7 @@ import numpy as np
 from . import features
 from .geometry import Pose, camera_from_parent
 from .imaging import clipped_normal, pixel_ellipse_from_normalized
+from .scenario import write_bytes_atomic
 
 DEFAULT_COLOR = (0.85, 0.35, 0.1)  # entities without a colour (RGB in [0, 1])
 DEFAULT_MARKER_PX = 8.0
@@ -181,19 +180,11 @@ def render_pair(scenario, out_dir, seed: int, options: RenderOptions = RenderOpt
 
 
 def write_png(path, image: np.ndarray) -> None:
-    """Write an (H, W, 3) uint8 image as PNG atomically (temporary file + os.replace)."""
+    """Write an (H, W, 3) uint8 image as PNG atomically (scenario.write_bytes_atomic)."""
+    import io
+
     from PIL import Image
 
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent or ".")
-    os.close(fd)
-    try:
-        Image.fromarray(np.asarray(image, dtype=np.uint8), "RGB").save(tmp, format="PNG")
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    buf = io.BytesIO()
+    Image.fromarray(np.asarray(image, dtype=np.uint8), "RGB").save(buf, format="PNG")
+    write_bytes_atomic(path, buf.getvalue())

@@ -968,13 +968,18 @@ def scenario_yaml(data: dict, comments: bool = True, header: str = "") -> str:
 
 def write_text_atomic(path, text: str) -> None:
     """Write text to path atomically (a temporary file in the same directory + os.replace)."""
+    write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def write_bytes_atomic(path, data: bytes) -> None:
+    """Write bytes to path atomically (a temporary file in the same directory + os.replace)."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
     try:
         # mkstemp makes the file 0600; a result or scenario file is an ordinary file.
         os.chmod(tmp, path.stat().st_mode & 0o777 if path.exists() else 0o644)
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
