@@ -8,7 +8,10 @@ description: >-
   the pure turn; halfway through it the bracket points outwards and would need the flange
   0.82 m out: the wrist is then 0.736 m from the shoulder, more than the 0.719 m the elbow
   (joint q4) reaches inside its limits, so every joint path following the free-camera plan
-  leaves the arm's reach. The robot check in result.json says where it is lost.
+  leaves the arm's reach. The robot check in result.json says where it is lost (its first
+  violation is joint q4's speed as the arm stretches for it). The joint-aware plan turns the
+  camera the other way round, -240 deg about its optical axis (the wrist q7 from 2.43 rad
+  towards its lower limit), inside the reach, the limits and the speeds.
 units: m
 seed: 5
 camera:

@@ -31,6 +31,21 @@ def ur5_scene():
     return load_scenario(UR5_FILE)
 
 
+@pytest.fixture(scope="module")
+def ur5_q1_scene(ur5_data):
+    """The UR5 scene with the shoulder pan wound up instead of the wrist: q1 = 6.1 rad, F*
+    further round the base (the joint-aware plan of this one needs long solves, so: camera)."""
+    d = copy.deepcopy(dict(ur5_data))
+    del d["poses"]["initial"]
+    d["poses"]["desired"] = {"rotvec": [-2.221248, 2.184183, -0.019783],
+                             "t": [356.093, 231.726, 436.49]}
+    d["target"]["spheres"] = [{"center": c, "radius": 20}
+                              for c in ([362, 97, 100], [426, 163, 130], [423, 93, 70])]
+    d["robot"]["q_initial"] = [6.1, -1.7, 1.7, -1.57, -1.57, 0.0]
+    d["robot"]["planning"] = "camera"
+    return scenario_from_dict(d)
+
+
 def _with(data, path, value):
     d = copy.deepcopy(dict(data))
     node = d
@@ -130,7 +145,8 @@ def _plain(x):
     return x
 
 
-def test_free_camera_plan_crosses_the_shoulder_pan_limit(ur5_scene):
+def test_free_camera_plan_crosses_the_shoulder_pan_limit(ur5_q1_scene):
+    ur5_scene = ur5_q1_scene
     plan = plan_scenario(ur5_scene)
     assert plan.success
     v = arm.check_plan(ur5_scene, plan, samples=251)
@@ -158,13 +174,14 @@ def test_free_camera_plan_crosses_the_shoulder_pan_limit(ur5_scene):
     assert abs(v["margins"]["joint q1 upper"]["min_margin"] - (upper - q1.max())) < 1e-6
 
 
-def test_solve_reports_the_verdict_and_keeps_the_plan_status(ur5_scene):
+def test_solve_reports_the_verdict_and_keeps_the_plan_status(ur5_q1_scene):
     from vsplan.pipeline import solve
 
-    res = solve(ur5_scene, progress=None, stop_after="plan")
+    res = solve(ur5_q1_scene, progress=None, stop_after="plan")  # robot.planning: camera
     d = res.to_dict()
     assert d["plan"]["success"] and d["status"] == "success"
     assert d["robot"]["first_violation"]["constraint"] == "joint q1 upper"
+    assert "joint_path" not in d["plan"] and "plan_used" not in d["robot"]
 
 
 def test_reachable_desired_pose_is_found_inside_the_limits(ur5_scene):

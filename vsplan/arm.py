@@ -17,6 +17,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from .constraints import manipulability_squared
 from .geometry import Pose, compose, invert, rotation_angle
 from .robot import Robot, RobotError, ik_seeds, inverse_kinematics, load_robot
 from .spec import FieldError
@@ -124,8 +125,8 @@ def follow(robot: Robot, targets: list[np.ndarray], q0: np.ndarray, lost_tol: fl
 
 def manipulability(robot: Robot, q) -> float:
     """Yoshikawa's sqrt(det(J J^T)) of the geometric Jacobian (m-based units)."""
-    J = np.array(robot.jacobian(np.asarray(q, float)))
-    return float(np.sqrt(max(np.linalg.det(J @ J.T), 0.0)))
+    return float(np.sqrt(max(float(manipulability_squared(robot.jacobian(np.asarray(q, float)))),
+                             0.0)))
 
 
 def path_verdict(spec, poses: list[Pose], w: np.ndarray, lambda2: float,
@@ -137,8 +138,14 @@ def path_verdict(spec, poses: list[Pose], w: np.ndarray, lambda2: float,
     robot = kinematics(spec)
     Q, ep, er = follow(robot, [flange_target(spec, p) for p in poses], np.array(spec.q_initial),
                        reach_tol)
+    return _verdict(spec, robot, Q, w, lambda2, reach_tol - np.maximum(ep, er), ep, er)
+
+
+def _verdict(spec, robot: Robot, Q: np.ndarray, w: np.ndarray, lambda2: float,
+             reach_margin: np.ndarray, ep: np.ndarray, er: np.ndarray) -> dict:
+    """The checks of path_verdict on joints Q (len(w), n) rad; reach_margin (NaN after the
+    first pose out of reach), ep, er: position (m) and rotation (rad) residuals per sample."""
     lo, hi = limits(spec, robot)
-    reach_margin = reach_tol - np.maximum(ep, er)  # NaN after the first pose out of reach
     lost = np.flatnonzero(reach_margin < 0)
     if lost.size:  # from the first pose the arm cannot reach its joints mean nothing
         Q[lost[0]] = np.nan
@@ -179,15 +186,43 @@ def path_verdict(spec, poses: list[Pose], w: np.ndarray, lambda2: float,
 
 
 def check_plan(scenario, plan, samples: int = 501) -> dict:
-    """path_verdict of a Plan (in F°) executed from the true F°: poses F°·plan(w)."""
+    """path_verdict of a Plan (in F°) executed from the true F°: poses F°·plan(w); for a joint
+    plan the same checks on its planned joints q(w) (reach holds by construction)."""
     w = np.linspace(0.0, 1.0, samples)
+    if plan.problem.robot is not None:
+        spec = scenario.robot
+        Q = np.array([plan.joints(x) for x in w])
+        zero = np.zeros(samples)
+        return _verdict(spec, kinematics(spec), Q, w, scenario.control.lambda2, zero + 1e-6,
+                        zero, zero)
     poses = [compose(scenario.initial, plan.pose(x)) for x in w]
     return path_verdict(scenario.robot, poses, w, scenario.control.lambda2)
 
 
-def verdict_line(v: dict) -> str:
+def joint_problem(scenario, problem, free=None, samples: int = 101):
+    """The planning problem (planner.Problem in the frame of the estimated F°) with the arm's
+    joint polynomials (joint_path.ArmProblem); free: a free-camera Plan whose followed joints
+    start the solver. The camera moves by FK relative to the true F° = base·FK(q_initial)·
+    hand_eye, which the arm knows exactly."""
+    from dataclasses import replace
+
+    from .joint_path import arm_problem
+
+    spec = scenario.robot
+    robot = kinematics(spec)
+    guess = None
+    if free is not None and free.success:
+        w = np.linspace(0.0, 1.0, samples)
+        Q = follow(robot, [flange_target(spec, compose(scenario.initial, free.pose(x)))
+                           for x in w], np.asarray(spec.q_initial, float))[0]
+        guess = (w, Q)
+    return replace(problem, robot=arm_problem(spec, robot, scenario.initial, problem.end,
+                                              scenario.control.lambda2, guess))
+
+
+def verdict_line(v: dict, which: str = "free-camera plan") -> str:
     """One progress line of a path_verdict."""
-    head = (f"{v['model']}: joint limits, speeds and reach hold along the free-camera plan"
-            if v["satisfied"] else f"{v['model']} cannot follow the free-camera plan: "
+    head = (f"{v['model']}: joint limits, speeds and reach hold along the {which}"
+            if v["satisfied"] else f"{v['model']} cannot follow the {which}: "
             f"{v['first_violation']['message']}")
     return f"{head} (min manipulability {v['min_manipulability']:.3g}, {v['samples']} samples)"

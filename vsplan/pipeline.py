@@ -310,6 +310,8 @@ def _run_stages(sc: Scenario, seed: int, stop_after: str, stage, parts: dict, er
 
         # a reported check of the free-camera plan; it changes neither the plan nor the status
         parts["robot"] = stage("robot", lambda: check_plan(sc, plan), verdict_line)
+    if sc.robot is not None and sc.robot.planning == "joints":
+        plan, status, reason = _joint_stage(sc, down, est, plan, stage, parts, errors)
     if stop_after == "baseline" and sc.has_truth:  # tracking needs the true scene
         s_star = stage("goal", lambda: goal(down, est, seed, from_image=views is not None),
                        (lambda g: "s* = the features detected in the desired image")
@@ -328,6 +330,29 @@ def _run_stages(sc: Scenario, seed: int, stop_after: str, stage, parts: dict, er
             parts["baseline"] = stage("baseline", lambda: baseline(down, est, s_star, seed),
                                       _run_line)
     return status, reason
+
+
+def _joint_stage(sc: Scenario, down: Scenario, est, free, stage, parts: dict, errors: dict):
+    """Plan the joint polynomials (from the free-camera plan `free`, if it succeeded), check
+    them and make the joint plan the plan; result.json `robot` keeps the free plan's verdict
+    and adds `plan_used`, `free_plan` and `joint_plan` (docs/design.md §17). Returns (plan,
+    status, reason)."""
+    from .arm import check_plan, joint_problem, verdict_line
+    from .planner import plan_path as solve_nlp, problem_from_scenario
+
+    problem = problem_from_scenario(down, est.initial, est.desired)
+    plan = stage("joints", lambda: solve_nlp(joint_problem(sc, problem, free)), _plan_line)
+    verdict = dict(parts.get("robot") or {})
+    verdict["free_plan"] = None if free is None else {"status": free.status,
+                                                      "message": free.message}
+    verdict["plan_used"] = "joints"
+    if plan is not None and plan.success:
+        verdict["joint_plan"] = stage("arm", lambda: check_plan(sc, plan),
+                                      lambda v: verdict_line(v, "joint plan"))
+    parts["robot"], parts["plan"] = verdict, plan
+    if plan is None:
+        return None, "plan_failed", f"joint planning raised {errors['joints']}"
+    return plan, ("success" if plan.success else plan.status), plan.message
 
 
 def default_out_dir(name: str) -> Path:

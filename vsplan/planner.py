@@ -23,11 +23,12 @@ import numpy as np
 
 from . import constraints as cons, stopping
 from .camera import frustum_planes_expr
-from .geometry import Pose, camera_from_parent, relative, rotation_angle
+from .geometry import Pose, camera_from_parent, cayley_from_matrix, relative, rotation_angle
 from .path import PathShape, Pivot, cayley_at, geodesic_pivot, length_objective, pose_at
 from .scenario import BoxObstacle, PlannerConfig, Scenario, SphereObstacle
 from .target import Point, Sphere, Target, stacked_feature_expr
-from . import transcription
+from . import joint_path, transcription
+from .joint_path import JointShape
 from .transcription import Selection
 
 # The NLP asks for this much more than each required margin so that the dense check can ask
@@ -56,6 +57,7 @@ class Problem:
     height: int
     obstacles: tuple = ()  # in F°
     config: PlannerConfig = PlannerConfig()
+    robot: joint_path.ArmProblem | None = None  # plan joint polynomials (docs/design.md §17)
 
 
 def _obstacle_in(pose: Pose, ob):
@@ -111,7 +113,7 @@ class Structure:
     n_points: int
     boxes: int
     balls: int
-    shape: PathShape
+    shape: PathShape | JointShape  # JointShape: the camera pose by FK of joint polynomials
     collocation: int
     objective: str
     point_occlusion: str
@@ -128,7 +130,9 @@ class Structure:
         if self.point_occlusion == "off":
             pairs -= self.n_spheres * self.n_points
         return (5 * n + pairs + self.n_spheres + self.balls + self.boxes
-                + (n * (self.boxes + self.balls) if self.visibility else 0))
+                + (n * (self.boxes + self.balls) if self.visibility else 0)
+                + (len(joint_path.row_names(self.shape)) if isinstance(self.shape, JointShape)
+                   else 0))
 
 
 def _structure(problem: Problem, collocation: int | None = None, solver: str | None = None) -> Structure:
@@ -138,7 +142,8 @@ def _structure(problem: Problem, collocation: int | None = None, solver: str | N
         n_points=len(problem.target.points),
         boxes=sum(ob.kind == "box" for ob in problem.obstacles),
         balls=sum(ob.kind != "box" for ob in problem.obstacles),
-        shape=PathShape(cfg.degree_rotation, cfg.degree_translation),
+        shape=(PathShape(cfg.degree_rotation, cfg.degree_translation) if problem.robot is None
+               else problem.robot.shape),
         collocation=int(collocation or cfg.collocation),
         objective=cfg.objective,
         point_occlusion=cfg.point_occlusion,
@@ -163,7 +168,7 @@ class _Params:
             ("pivot", (3, 3)), ("q_0", (3, 1)),
             # NLP requirement of each report row in its unit: inside, at w = 0 and at w = 1.
             ("req", (st.n_rows, 1)), ("req_start", (st.n_rows, 1)), ("req_end", (st.n_rows, 1)),
-        ]
+        ] + (joint_path.layout(st.shape) if isinstance(st.shape, JointShape) else [])
         self.size = sum(r * c for _, (r, c) in self.layout)
 
     def unpack(self, p) -> dict:
@@ -182,10 +187,10 @@ class _Params:
 
 
 def _param_values(problem: Problem, st: Structure, pivot: Pivot | None = None,
-                  ends: np.ndarray | None = None) -> dict:
+                  ends: np.ndarray | None = None, route: int = 0) -> dict:
     """Numbers of the parameter vector. pivot: of the path (default: halfway along the short
     turn); ends: report margins (n_rows, 2) at w = 0, 1, which cap the NLP requirement there
-    (``end_requirements``)."""
+    (``end_requirements``); route: a joint path's end q* (``ArmProblem.q_ends``)."""
     cfg = problem.config
     end = problem.end
     pivot = pivot or geodesic_pivot(end.R)
@@ -207,6 +212,7 @@ def _param_values(problem: Problem, st: Structure, pivot: Pivot | None = None,
         "box_frames": np.array(
             [[*b.center, *(0.5 * np.asarray(b.size)), *np.asarray(b.R).reshape(-1, order="F")]
              for b in boxes]).T.reshape(15, len(boxes)),
+        **(problem.robot.values(route) if isinstance(st.shape, JointShape) else {}),
     }
 
 
@@ -221,7 +227,8 @@ def _labels(st: Structure) -> list[str]:
     return [f"sphere[{i}]" for i in range(st.n_spheres)] + [f"point[{j}]" for j in range(st.n_points)]
 
 
-def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None = None):
+def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None = None,
+             extra: tuple = ()):
     """(nlp margins, report margins, rows) of the camera pose (R, t) in F°.
 
     S: separating-plane variables (4, boxes) [normal; offset] of this collocation point.
@@ -229,6 +236,7 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None
     layout: if a list, gets (first, stop, separator column or -1) of each report row's NLP rows.
     Report margins are in the units of docs/design.md §5 and aligned with ``rows``; each NLP
     margin is >= 0 iff its report margin is >= its requirement in req.
+    extra: (Row, report margin, nlp(requirement)) rows added last (a joint path's rows).
     """
     req = P["req"] if req is None else req
     labels = _labels(st)
@@ -311,6 +319,8 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None
                 add(Row("visibility", f"visibility {lab}/{name}", "length"),
                     cons.sight_clearance(t, ci, r[i], dist), plane if S is not None else None, col)
                 col += 1
+    for row, report, nlp in extra:
+        add(row, report, nlp)
     assert len(rows) == st.n_rows
     return ca.vertcat(*g), ca.vertcat(*rep), rows
 
@@ -318,7 +328,8 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None
 @lru_cache(maxsize=64)
 def _report_rows(st: Structure) -> tuple:
     """The report rows of a structure (names, kinds, units), without building a solver."""
-    return _pose_margins_function(_margin_structure(st))[1]
+    joints = joint_path.row_names(st.shape) if isinstance(st.shape, JointShape) else []
+    return _pose_margins_function(_margin_structure(st))[1] + tuple(Row(*r) for r in joints)
 
 
 def _box(P: dict, k: int):
@@ -348,7 +359,9 @@ def required_margins(rows, margins) -> np.ndarray:
     """Required value of each report row, from the scenario's Margins."""
     by_kind = {"depth": margins.depth, "fov": margins.image_px, "occlusion": margins.occlusion_deg,
                "collision": margins.clearance, "occlusion_eq19": 0.0,
-               "visibility": margins.visibility}
+               "visibility": margins.visibility,
+               # joint rows: their limits, less joint_margin, and floor are in the margin
+               "joint": 0.0, "joint_speed": 0.0, "manipulability": 0.0}
     return np.array([by_kind[row.kind] for row in rows], float)
 
 
@@ -427,15 +440,23 @@ def _point_functions(st: Structure) -> tuple:
     s = ca.SX.sym("s", 4, n_sep)
     p = ca.SX.sym("p", params.size)
     P = params.unpack(p)
-    R, t = pose_at(shape, w, x, P["q_f"], P["t_f"], P["length"], P["q_0"], P["pivot"])
+    extra = ()
+    if isinstance(shape, JointShape):  # the camera pose by FK, and the joint rows
+        R, t, q, dq = joint_path.pose_at(shape, w, x, P)
+        extra = [(Row(*name), *row) for name, row in
+                 zip(joint_path.row_names(shape), joint_path.rows(shape, w, q, dq, P))]
+    else:
+        R, t = pose_at(shape, w, x, P["q_f"], P["t_f"], P["length"], P["q_0"], P["pivot"])
     req = ramped_requirement(P["req"], P["req_start"], P["req_end"], w)
     layout: list = []
-    g_nlp, g_rep, rows = _margins(st, R, t, P, S=s, req=req, layout=layout)
+    g_nlp, g_rep, rows = _margins(st, R, t, P, S=s, req=req, layout=layout, extra=extra)
     nlp_fn = ca.Function("nlp_margins", [w, x, s, p], [g_nlp])
     margins_fn = ca.Function("margins", [w, x, p], [g_rep])
     full = st.solver == "sqpmethod"  # its QPs take the whole Hessian; IPOPT the upper triangle
     point_jac, point_hess = _point_derivatives(nlp_fn, n_path, full)
-    if st.objective == "length":
+    if st.objective == "length" and isinstance(shape, JointShape):
+        obj = joint_path.length_objective(shape, x, P["q_start"], P["q_end"])
+    elif st.objective == "length":
         obj = length_objective(shape, x, P["q_f"], P["t_f"], P["length"], P["q_0"])
     elif st.objective == "none":
         obj = ca.SX(0)
@@ -597,7 +618,12 @@ def _initial_separators(built: Built, values: dict, xpath: np.ndarray) -> np.nda
     S = np.zeros((4, n_sep, len(built.grid)))
     centers = np.asarray(values["centers"], float).reshape(3, -1)
     for j, w in enumerate(built.grid):
-        _, t = pose_at(shape, w, ca.DM(xpath), ca.DM(values["q_f"]), ca.DM(values["t_f"]), values["length"])
+        if isinstance(shape, JointShape):
+            t = joint_path.pose_at(shape, w, xpath, {k: ca.DM(np.asarray(values[k], float))
+                                                     for k, _ in joint_path.layout(shape)})[1]
+        else:
+            _, t = pose_at(shape, w, ca.DM(xpath), ca.DM(values["q_f"]), ca.DM(values["t_f"]),
+                           values["length"])
         t = np.array(t).reshape(3)
         cols = [plane(t, obstacles[k]) for k in range(st.boxes)]
         if st.visibility:
@@ -642,6 +668,8 @@ def initial_guesses(st: Structure, values: dict, n_starts: int, orbit: bool = Fa
     (over, under, beside an obstacle: docs/design.md §7).
     """
     shape = st.shape
+    if isinstance(shape, JointShape):  # the joint straight line, the free-camera plan followed
+        return [np.zeros(shape.size)] + [np.asarray(g, float) for g in values.get("guesses", ())]
     guesses = [np.zeros(shape.size)] + ([orbit_guess(st, values)] if orbit else [])
     if n_starts <= 1 or shape.n_trans == 0:
         return guesses
@@ -817,8 +845,36 @@ class Plan:
     dense_check_time_s: float = 0.0
     transcription: dict = field(default_factory=dict)  # mode; adaptive: rounds, pairs held
     selection: Selection | None = field(default=None, repr=False)  # adaptive: (w, row) pairs of x
+    q_end: np.ndarray | None = field(default=None, repr=False)  # joint path: its end q* (rad)
 
     # -- sampling the solution on any grid ------------------------------------------------------
+    def _joint_params(self) -> dict:
+        arm = self.problem.robot
+        values = {**arm.values(0), "q_end": self.q_end}
+        return {k: ca.DM(np.asarray(values[k], float)) for k, _ in joint_path.layout(arm.shape)}
+
+    def _pose_expr(self, w):
+        """(R(w), t(w)) of the plan at w (a number or a CasADi symbol), in F°."""
+        if self.problem.robot is not None:
+            shape = self.problem.robot.shape
+            return joint_path.pose_at(shape, w, ca.DM(self.x[: shape.size]),
+                                      self._joint_params())[:2]
+        shape, x, q_f, t_f, q_0, R_p = self._path()
+        return pose_at(shape, w, x, q_f, t_f, self.length, q_0, R_p)
+
+    def joints(self, w: float) -> np.ndarray:
+        """Planned joints q(w) (n,) in rad, q(0) = robot.q_initial (joint plans only)."""
+        return self.joint_rates(w)[0]
+
+    def joint_rates(self, w: float) -> tuple[np.ndarray, np.ndarray]:
+        """(q(w), dq/dw(w)), each (n,) in rad (joint plans only; dq/dt = dq/dw dw/dt)."""
+        if self.problem.robot is None:
+            raise ValueError("a camera plan has no joints (the scenario has no robot)")
+        shape = self.problem.robot.shape
+        q, dq = joint_path.pose_at(shape, float(w), ca.DM(self.x[: shape.size]),
+                                   self._joint_params())[2:]
+        return np.array(q).reshape(-1), np.array(dq).reshape(-1)
+
     def _path(self):
         shape = PathShape(*self.degree)
         pv = self.pivot or geodesic_pivot(self.problem.end.R)
@@ -827,12 +883,17 @@ class Plan:
 
     def pose(self, w: float) -> Pose:
         """Planned camera pose at w (in F°)."""
-        shape, x, q_f, t_f, q_0, R_p = self._path()
-        R, t = pose_at(shape, float(w), x, q_f, t_f, self.length, q_0, R_p)
+        R, t = self._pose_expr(float(w))
         return Pose(np.array(R), np.array(t).reshape(3))
 
     def cayley(self, w: float) -> np.ndarray:
         """The path's own Cayley vector q(w), relative to its pivot rotation (R = R_p Cay(q))."""
+        if self.problem.robot is not None:  # of the FK rotation (NaN at a half turn)
+            pv = self.pivot or geodesic_pivot(self.problem.end.R)
+            try:
+                return cayley_from_matrix(pv.R.T @ self.pose(w).R)
+            except ValueError:
+                return np.full(3, np.nan)
         shape, x, q_f, _, q_0, _ = self._path()
         a, _ = shape.split(x)
         return np.array(cayley_at(float(w), q_f, a, q_0)).reshape(3)
@@ -868,13 +929,14 @@ class Plan:
             "violations": self.violations, "starts": self.starts,
             "pivot": (self.pivot or geodesic_pivot(self.problem.end.R)).to_dict(),
             "end_margins": self.end_margins, "transcription": self.transcription,
+            **({"joint_path": self.problem.robot.to_dict(self.q_end)}
+               if self.problem.robot is not None else {}),
         }
 
 
 def _feature_functions(plan: Plan) -> ca.Function:
-    shape, x, q_f, t_f, q_0, R_p = plan._path()
     w = ca.SX.sym("w")
-    R, t = pose_at(shape, w, x, q_f, t_f, plan.length, q_0, R_p)
+    R, t = plan._pose_expr(w)
     tgt = plan.problem.target
     C = ca.horzcat(*[ca.mtimes(R.T, ca.DM(c) - t) for c in tgt.centers])
     s = stacked_feature_expr(tgt, [C[:, i] for i in range(C.shape[1])], tgt.radii)
@@ -1025,11 +1087,15 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     # requirement the plan asks only for that margin, ramping to the full one (issue #16).
     ends = clock.margins(built, built.params.pack(_param_values(problem, st)), zero,
                          np.array([0.0, 1.0]))
+    # Joint speeds at the ends depend on the path (dq/dw), not on the end poses.
+    ends[[row.kind == "joint_speed" for row in rows]] = np.inf
     strict = cfg.end_margins == "strict"
     end_report = _end_report(rows, required, ends, cfg.end_margins) if not strict else \
         {"mode": "strict", "ramp_width_w": 0.0, "relaxed": []}
-    pivots = route_pivots(problem.end.R)
-    values = [_param_values(problem, st, pv, ends) for pv in pivots]
+    # A joint path's routes are its end joints q* (the pivot does not enter its pose).
+    pivots = (route_pivots(problem.end.R) if problem.robot is None
+              else [geodesic_pivot(problem.end.R)] * len(problem.robot.q_ends))
+    values = [_param_values(problem, st, pv, ends, route=k) for k, pv in enumerate(pivots)]
     pvecs = [built.params.pack(v) for v in values]
     capped = np.minimum(required[:, None], ends)
     req_dense = ramped_requirement(required, capped[:, 0], capped[:, 1], dense_w)
@@ -1070,6 +1136,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             transcription=(best.transcription if best is not None and best.transcription
                            else {"mode": "uniform", "points": N, "pairs": N * len(rows)}),
             selection=best.selection if best is not None else None,
+            q_end=None if problem.robot is None else np.asarray(values[route]["q_end"], float),
         )
 
     hard = required if strict else np.zeros(len(rows))
@@ -1096,6 +1163,8 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             dq = np.asarray(v["q_f"]) - np.asarray(v["q_0"])
             t_f = np.asarray(v["t_f"])
             length_cost = float(dq @ dq + t_f @ t_f / float(v["length"]) ** 2)
+            if problem.robot is not None:  # the joint straight line: |q* - q°|^2
+                length_cost = float(np.sum((np.asarray(v["q_end"]) - v["q_start"]) ** 2))
             line = Attempt(zero.copy(), length_cost if st.objective == "length" else 0.0,
                            "not_run: straight line feasible (optimal)", True, 0, 0.0, float("nan"),
                            route=route, transcription={"mode": cfg.transcription, "rounds": 0,

@@ -273,8 +273,10 @@ def _length_unit(o: Outputs, unit: str) -> str:
 
 
 def _kind_unit(o: Outputs, kind: str) -> str:
+    from .joint_path import JOINT_UNITS
+
     return {"depth": o.units, "fov": "px", "occlusion": "deg", "occlusion_eq19": "1",
-            "collision": o.units, "visibility": o.units}.get(kind, "")
+            "collision": o.units, "visibility": o.units, **JOINT_UNITS}.get(kind, "")
 
 
 def _sphere_outline_px(K, c, r, n: int = 120) -> np.ndarray | None:

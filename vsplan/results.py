@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from .joint_path import JOINT_UNITS
 from .scenario import Scenario, scenario_to_dict, write_text_atomic
 
 STATUSES = ("success", "infeasible", "plan_failed", "estimation_failed", "tracking_failed",
@@ -162,11 +163,13 @@ def _csv(header: list[str], rows) -> str:
 
 def plan_csv(plan, rows: int = PLAN_ROWS) -> str:
     """plan.csv text: the planned pose in F° at `rows` (>= 2) evenly spaced w in [0, 1]."""
+    arm = plan.problem.robot  # a joint plan: its joints q1..qn (rad) too
     out = []
     for w in np.linspace(0.0, 1.0, int(rows)):
         pose = plan.pose(w)
-        out.append([w, *pose.t, *plan.cayley(w), *pose.R.reshape(-1)])
-    return _csv(PLAN_HEADER, out)
+        out.append([w, *pose.t, *plan.cayley(w), *pose.R.reshape(-1),
+                    *(plan.joints(w) if arm is not None else ())])
+    return _csv(PLAN_HEADER + ([f"q{k + 1}" for k in range(arm.shape.n)] if arm else []), out)
 
 
 def tracking_csv(execution) -> str:
@@ -314,7 +317,8 @@ def summary_rows(d: dict) -> tuple[list[str], list[list[str]], list[str]]:
     runs = [("plan", plan)] + execs
     mins = [(name, (sec or {}).get("min_margin") or None) for name, sec in runs]
     kinds = list(dict.fromkeys(k for _, mm in mins if mm for k in mm))
-    units = {"depth": u, "fov": "px", "occlusion": "deg", "collision": u, "visibility": u}
+    units = {"depth": u, "fov": "px", "occlusion": "deg", "collision": u, "visibility": u,
+             **JOINT_UNITS}
     rows = [["min margin"] + [name for name, _ in runs]]
     for kind in kinds:
         rows.append([f"{kind} ({units.get(kind, '')})"]

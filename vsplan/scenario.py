@@ -239,6 +239,9 @@ class RobotSpec:
     speed_scale: float = 1.0
     tool: str | None = None  # flange link (default: the model's, or the deepest leaf)
     scale: float = 1000.0  # scenario length units per metre (from `units`)
+    planning: str = "joints"  # joints: joint polynomials in the NLP; camera: free camera only
+    joint_degree: int = 4  # degree of the joint polynomials q(w)
+    min_manipulability: float = 0.01  # floor on sqrt(det(J J^T)) along a joint plan (m-based)
 
 
 @dataclass(frozen=True)
@@ -344,6 +347,15 @@ _ROBOT = Object(
                               "limit (rad)", default=0.05),
         "speed_scale": Field(Number(exclusive_minimum=0, maximum=1), "fraction of the URDF "
                              "velocity limits the motion may use", default=1.0),
+        "planning": Field(String(choices=("joints", "camera")), "`joints`: plan joint polynomials with "
+                          "joint limits, speeds and manipulability in the NLP (the camera "
+                          "pose by FK); `camera`: the free-camera plan, with the arm's verdict",
+                          default="joints"),
+        "joint_degree": Field(Number(integer=True, minimum=1, maximum=12), "degree of the joint "
+                              "polynomials q(w) (planning: joints)", default=4),
+        "min_manipulability": Field(Number(minimum=0), "floor on the manipulability "
+                                    "sqrt(det(J J^T)) along a joint plan (metre-based)",
+                                    default=0.01),
     },
     "the arm carrying the camera; the URDF is in metres and `units` must be m, cm or mm "
     "(lengths are converted)",
@@ -532,7 +544,9 @@ def _robot(data: dict, source: str) -> RobotSpec | None:
         q_initial=tuple(float(v) for v in r["q_initial"]),
         joint_margin=float(r.get("joint_margin", 0.05)),
         speed_scale=float(r.get("speed_scale", 1.0)), tool=r.get("tool"),
-        scale=ROBOT_UNITS[units],
+        scale=ROBOT_UNITS[units], planning=r.get("planning", "joints"),
+        joint_degree=int(r.get("joint_degree", 4)),
+        min_manipulability=float(r.get("min_manipulability", 0.01)),
     )
 
 
@@ -956,7 +970,9 @@ def _robot_dict(r: RobotSpec, rotations: str) -> dict:
     frame = lambda p: {**_rotation_dict(p.R, rotations), "t": _plain(p.t)}  # noqa: E731
     return {"model": r.model, **({"tool": r.tool} if r.tool else {}), "base": frame(r.base),
             "hand_eye": frame(r.hand_eye), "q_initial": _plain(r.q_initial),
-            "joint_margin": float(r.joint_margin), "speed_scale": float(r.speed_scale)}
+            "joint_margin": float(r.joint_margin), "speed_scale": float(r.speed_scale),
+            "planning": r.planning, "joint_degree": int(r.joint_degree),
+            "min_manipulability": float(r.min_manipulability)}
 
 
 def scenario_yaml(data: dict, comments: bool = True, header: str = "") -> str:

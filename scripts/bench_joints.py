@@ -1,0 +1,135 @@
+#!/usr/bin/env python
+"""Plan time with the robot against the free-camera plan on the same scene (issue #15 goal).
+
+    python scripts/bench_joints.py               # every case, each in its own subprocess
+    python scripts/bench_joints.py --cases ur5-three-spheres --repeats 3
+
+Cases: the two shipped robot scenes, and the paper's two scenes (§4.1, §4.2) with a UR5 or a
+Panda mounted so that the camera at F° is the arm at a nominal pose (base = F°·(FK(q_nom)·
+hand_eye)⁻¹), which makes the free plans there real solves. Each run is a fresh interpreter
+(imports excluded, NLP builds included): `free` is ``plan_scenario`` with the true poses,
+`joints` is ``arm.joint_problem`` (inverse kinematics of the end candidates, the free plan
+followed by the arm) plus ``plan_path`` of the joint problem, started from that free plan.
+The table gives the median over repeats, the status, solver iterations, the ratio joint/free
+and the load average (1 min) before each case; the goal is joints <= 3x free.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = {"ur5-three-spheres": "ur5_three_spheres.yaml",
+           "panda-sphere-points": "panda_sphere_points.yaml"}
+PAPER = {"paper-4.2": "paper_three_spheres.yaml", "paper-4.1": "paper_sphere_points_obstacle.yaml"}
+#: nominal joints (rad) and hand-eye offset (metres) of the mounted arms
+ARMS = {"ur5": ([0.3, -1.7, 1.7, -1.57, -1.57, 0.0], [0, 0, 0.05]),
+        "panda": ([0.0558272, 0.755322, 0.2545442, -1.308447, -0.1947326, 2.0397057, 2.4263311],
+                  [0.05, 0, 0])}
+CASES = list(SHIPPED) + [f"{p}+{a}" for p in PAPER for a in ARMS]
+
+
+def scene(case: str):
+    """The Scenario of a case."""
+    import numpy as np
+
+    from vsplan.geometry import Pose, compose, invert, rotvec_from_matrix
+    from vsplan.robot import load_robot
+    from vsplan.scenario import load_scenario, scenario_from_dict
+    from vsplan.spec import load_yaml
+
+    if case in SHIPPED:
+        return load_scenario(ROOT / "scenarios" / SHIPPED[case])
+    paper, model = case.split("+")
+    data = load_yaml((ROOT / "scenarios" / PAPER[paper]).read_text())
+    q, he = ARMS[model]
+    scale = {"m": 1.0, "cm": 100.0, "mm": 1000.0}[data.get("units", "mm")]
+    H = np.array(load_robot(model).fk(np.array(q)))
+    flange = Pose(H[:3, :3], H[:3, 3] * scale)
+    hand_eye = Pose(np.eye(3), np.array(he, float) * scale)
+    p = data["poses"]["initial"]
+    F0 = Pose.from_rotvec(p["rotvec"], p["t"])
+    base = compose(F0, invert(compose(flange, hand_eye)))
+    data = dict(data, name=case)
+    data["robot"] = {"model": model, "q_initial": q,
+                     "base": {"rotvec": rotvec_from_matrix(base.R).tolist(), "t": base.t.tolist()},
+                     "hand_eye": {"rotvec": [0, 0, 0], "t": hand_eye.t.tolist()}}
+    del data["poses"]["initial"]  # derived from q_initial
+    return scenario_from_dict(data)
+
+
+def run_one(case: str, mode: str) -> dict:
+    """Time one plan of a case in this process."""
+    import numpy as np
+
+    from vsplan import arm
+    from vsplan.planner import plan_path, plan_scenario, problem_from_scenario
+
+    sc = scene(case)
+    t0 = time.perf_counter()
+    free = plan_scenario(sc)
+    t1 = time.perf_counter()
+    out = {"free_s": t1 - t0, "free_status": free.status, "free_iter": free.iterations}
+    if mode == "joints":
+        problem = problem_from_scenario(sc, sc.initial, sc.desired)
+        t2 = time.perf_counter()
+        jp = plan_path(arm.joint_problem(sc, problem, free))
+        t3 = time.perf_counter()
+        out.update(joints_s=t3 - t2, joints_status=jp.status, joints_iter=jp.iterations,
+                   joints_build_s=jp.build_time_s, joints_solve_s=jp.solve_time_s,
+                   q_end=np.asarray(jp.q_end).round(3).tolist(), message=jp.message[:90])
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--cases", nargs="*", default=CASES, choices=CASES)
+    ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--timeout", type=float, default=600.0, help="seconds per run")
+    ap.add_argument("--one", nargs=2, metavar=("CASE", "MODE"), help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.one:
+        print(json.dumps(run_one(*args.one)))
+        return 0
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(ROOT))
+    print(f"{'case':<24}{'load':>6}{'free s':>9}{'it':>5}  {'free status':<12}"
+          f"{'joints s':>9}{'it':>5}  {'joints status':<14}{'ratio':>7}")
+    for case in args.cases:
+        runs, load = [], os.getloadavg()[0]
+        for _ in range(args.repeats):
+            # free and joint plans in separate interpreters: each pays its own NLP builds
+            res = {}
+            for mode in ("free", "joints"):
+                try:
+                    p = subprocess.run([sys.executable, __file__, "--one", case, mode], env=env,
+                                       capture_output=True, text=True, timeout=args.timeout)
+                    r = json.loads(p.stdout.strip().splitlines()[-1])
+                except (subprocess.TimeoutExpired, IndexError, json.JSONDecodeError) as exc:
+                    r = {"error": type(exc).__name__}
+                res[mode] = r
+            runs.append(res)
+        import statistics
+
+        def med(mode, key):
+            vals = [r[mode][key] for r in runs if key in r[mode]]
+            return statistics.median(vals) if vals else float("nan")
+
+        free_s, joints_s = med("free", "free_s"), med("joints", "joints_s")
+        last = runs[-1]
+        print(f"{case:<24}{load:6.2f}{free_s:9.2f}{last['free'].get('free_iter', -1):5d}  "
+              f"{last['free'].get('free_status', last['free'].get('error')):<12}"
+              f"{joints_s:9.2f}{last['joints'].get('joints_iter', -1):5d}  "
+              f"{last['joints'].get('joints_status', last['joints'].get('error')):<14}"
+              f"{joints_s / free_s:7.2f}", flush=True)
+    print(f"load average after: {os.getloadavg()}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,182 @@
+"""Joint-space planning (vsplan.joint_path, issue #15): on the two shipped robot scenes the
+free-camera plan breaks a joint limit or the reach and the joint-aware plan does not.
+
+The joint plan is re-checked without vsplan's kinematics or margins: q(w) evaluated as a numpy
+polynomial from the plan's coefficients, limits read from the URDF with plain XML, camera poses
+from the published DH tables (tests/robot_oracle.py), the Jacobian by finite differences of the
+DH pose, and the image margins by exact pixel extremes (tests/plan_oracle.py).
+"""
+
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from plan_oracle import compose, in_frame, pose_is_clear
+from robot_oracle import panda_dh, ur5_dh
+from vsplan import arm
+from vsplan.planner import plan_scenario, problem_from_scenario, plan_path
+from vsplan.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENES = {"ur5": ("ur5_three_spheres.yaml", ur5_dh), "panda": ("panda_sphere_points.yaml", panda_dh)}
+
+
+def urdf_limits(model: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(lower, upper, velocity) of the revolute joints of a shipped URDF, in file order."""
+    root = ET.parse(ROOT / "vsplan" / "robots" / f"{model}.urdf").getroot()
+    lim = [j.find("limit") for j in root.findall("joint") if j.get("type") == "revolute"]
+    return tuple(np.array([float(x.get(k)) for x in lim]) for k in ("lower", "upper", "velocity"))
+
+
+def camera_world(scene, dh, q) -> tuple[np.ndarray, np.ndarray]:
+    """Camera pose in the world: base · DH(q) (metres scaled to the scene's unit) · hand_eye."""
+    spec = scene.robot
+    H = dh(q)
+    R, t = compose(spec.base.R, spec.base.t, H[:3, :3], spec.scale * H[:3, 3])
+    return compose(R, t, spec.hand_eye.R, spec.hand_eye.t)
+
+
+def dh_jacobian(dh, q, h=1e-6) -> np.ndarray:
+    """Geometric Jacobian [v; omega] of the DH flange pose by central differences (metres)."""
+    J = np.zeros((6, len(q)))
+    for k in range(len(q)):
+        e = np.zeros(len(q))
+        e[k] = h
+        A, B = dh(q + e), dh(q - e)
+        J[:3, k] = (A[:3, 3] - B[:3, 3]) / (2 * h)
+        J[3:, k] = Rotation.from_matrix(A[:3, :3] @ B[:3, :3].T).as_rotvec() / (2 * h)
+    return J
+
+
+def follow_dh(scene, dh, cameras, q0) -> np.ndarray:
+    """Joints following world camera poses by Newton steps on the DH model from q0 (each from
+    the previous solution): the continuous motion an arm tracking them makes."""
+    spec = scene.robot
+    Rb, tb = spec.base.R, spec.base.t
+    Rh, th = spec.hand_eye.R, spec.hand_eye.t
+    Q, q = [], np.asarray(q0, float)
+    for R, t in cameras:
+        Rf = Rb.T @ R @ Rh.T  # flange in the root frame
+        tf = (Rb.T @ (t - tb) - Rf @ th) / spec.scale
+        for _ in range(30):
+            H = dh(q)
+            e = np.concatenate([tf - H[:3, 3], Rotation.from_matrix(Rf @ H[:3, :3].T).as_rotvec()])
+            if np.linalg.norm(e) < 1e-12:
+                break
+            q = q + np.linalg.pinv(dh_jacobian(dh, q)) @ e
+        Q.append(q.copy())
+    return np.array(Q)
+
+
+def recheck(scene, dh, plan, samples: int = 2001) -> dict:
+    """Dense independent check of a joint plan; returns its worst margins."""
+    spec, arm_problem = scene.robot, plan.problem.robot
+    n, d = arm_problem.shape.n, arm_problem.shape.degree
+    a = np.asarray(plan.x[: n * (d - 1)]).reshape(n, d - 1, order="F")
+    q0, q1 = np.array(spec.q_initial), np.asarray(plan.q_end)
+    w = np.linspace(0, 1, samples)
+    # q(w) = (1 - w) q0 + w q1 + w (1 - w) sum_k a_k w^k as a numpy polynomial in w, per joint
+    polys = [np.polynomial.Polynomial([q0[k], q1[k] - q0[k]])
+             + np.polynomial.Polynomial([0, 1, -1]) * np.polynomial.Polynomial(a[k])
+             for k in range(n)]
+    Q = np.array([p(w) for p in polys]).T
+    dQ = np.array([p.deriv()(w) for p in polys]).T
+    for x in (0.0, 0.37, 1.0):
+        assert np.abs(plan.joints(x) - Q[int(round(x * (samples - 1)))]).max() < 1e-12
+    lower, upper, velocity = urdf_limits(dh.__name__.split("_")[0])
+    assert len(lower) == n
+    lo, hi = lower + spec.joint_margin, upper - spec.joint_margin
+    speed = np.abs(dQ) * (scene.control.lambda2 * (1 - w))[:, None]
+    out = {"limit": float(min((Q - lo).min(), (hi - Q).min())),
+           "speed": float((spec.speed_scale * velocity - speed).min())}
+    # the camera: DH pose at q(w) against the planned pose, and the image margins there
+    F0R, F0t = camera_world(scene, dh, q0)
+    assert np.abs(F0R - scene.initial.R).max() < 1e-9
+    prob = plan.problem
+    m = scene.planner.margins
+    assert not plan.end_margins["relaxed"]  # the full requirements hold everywhere
+    mu, worst_pose = [], 0.0
+    for k in range(0, samples, 10):
+        R, t = camera_world(scene, dh, Q[k])
+        Rp, tp = compose(scene.initial.R, scene.initial.t, plan.pose(w[k]).R, plan.pose(w[k]).t)
+        worst_pose = max(worst_pose, np.abs(R - Rp).max(), np.abs(t - tp).max() / spec.scale)
+        Rr, tr = F0R.T @ R, F0R.T @ (t - F0t)  # in the planning frame F° (true poses here)
+        C = in_frame(Rr, tr, prob.target.centers)
+        assert pose_is_clear(prob.K, prob.width, prob.height, C, prob.target.radii,
+                             m.image_px - 1e-6, m.occlusion_deg - 1e-6, m.clearance - 1e-6), w[k]
+        J = dh_jacobian(dh, Q[k])
+        mu.append(np.sqrt(np.linalg.det(J @ J.T)))
+    out["pose"] = worst_pose
+    out["manipulability"] = float(min(mu))
+    R1, t1 = camera_world(scene, dh, Q[-1])
+    out["end"] = max(np.abs(R1 - scene.desired.R).max(),
+                     np.abs(t1 - scene.desired.t).max() / spec.scale)
+    return out
+
+
+@pytest.fixture(scope="module", params=sorted(SCENES))
+def case(request):
+    """(scene, DH model, free-camera plan, joint plan), planned with the true poses."""
+    file, dh = SCENES[request.param]
+    scene = load_scenario(ROOT / "scenarios" / file)
+    free = plan_scenario(scene)
+    problem = problem_from_scenario(scene, scene.initial, scene.desired)
+    joint = plan_path(arm.joint_problem(scene, problem, free))
+    return scene, dh, free, joint
+
+
+def test_free_plan_breaks_the_arm_and_the_joint_plan_does_not(case):
+    scene, dh, free, joint = case
+    assert free.success and joint.success, joint.message
+    v = arm.check_plan(scene, free, samples=251)
+    assert not v["satisfied"]
+    r = recheck(scene, dh, joint)
+    assert r["limit"] >= -1e-9 and r["speed"] >= -1e-9
+    assert r["manipulability"] >= scene.robot.min_manipulability - 1e-6
+    assert r["pose"] < 1e-9 and r["end"] < 1e-6  # FK is the DH model; the plan ends at F*
+    assert arm.check_plan(scene, joint, samples=251)["satisfied"]
+
+
+def test_ur5_free_plan_crosses_the_wrist_limit_and_the_joint_plan_unwinds_it():
+    """The only free-camera paths turn the short way, past q6's limit; the joint plan turns q6
+    the other way round and the camera spins -331 deg about its optical axis."""
+    scene = load_scenario(ROOT / "scenarios" / SCENES["ur5"][0])
+    free = plan_scenario(scene)
+    v = arm.check_plan(scene, free, samples=251)
+    first = v["first_violation"]
+    assert first["constraint"] == "joint q6 upper"
+    assert first["message"].startswith("joint q6 (wrist_3_joint) upper: -")
+    # independent: Newton on the DH model along the free plan, from q_initial
+    w = np.linspace(0, 1, 251)
+    cams = [compose(scene.initial.R, scene.initial.t, free.pose(x).R, free.pose(x).t) for x in w]
+    Q = follow_dh(scene, ur5_dh, cams, scene.robot.q_initial)
+    upper = urdf_limits("ur5")[1][5] - scene.robot.joint_margin
+    assert Q[:, 5].max() > upper + 0.1
+    assert abs(first["w_first"] - w[np.argmax(Q[:, 5] > upper)]) <= 1 / 250 + 1e-12
+    problem = problem_from_scenario(scene, scene.initial, scene.desired)
+    joint = plan_path(arm.joint_problem(scene, problem, free))
+    q6 = np.array([joint.joints(x)[5] for x in w])
+    assert joint.success and q6[-1] < q6[0] - 5.5 and q6.max() <= upper + 1e-9
+
+
+def test_solve_writes_the_joint_plan_and_both_verdicts(tmp_path):
+    from vsplan.pipeline import solve
+
+    scene = load_scenario(ROOT / "scenarios" / SCENES["ur5"][0])
+    res = solve(scene, tmp_path / "out", progress=None, stop_after="plan")
+    d = res.to_dict()
+    assert d["status"] == "success" and d["robot"]["plan_used"] == "joints"
+    assert d["robot"]["first_violation"]["constraint"] == "joint q6 upper"  # the free plan's
+    assert d["robot"]["free_plan"]["status"] == "success"
+    assert d["robot"]["joint_plan"]["satisfied"]
+    jp = d["plan"]["joint_path"]
+    assert jp["model"] == "ur5" and jp["degree"] == 4 and jp["q_start"] == list(scene.robot.q_initial)
+    header = (tmp_path / "out" / "plan.csv").read_text().splitlines()[0].split(",")
+    assert header[-6:] == [f"q{k}" for k in range(1, 7)]
+    rows = np.loadtxt(tmp_path / "out" / "plan.csv", delimiter=",", skiprows=1)
+    lower, upper, _ = urdf_limits("ur5")
+    assert np.all(rows[:, -6:] >= lower + 0.05 - 1e-9) and np.all(rows[:, -6:] <= upper - 0.05 + 1e-9)
+    assert np.abs(rows[0, -6:] - scene.robot.q_initial).max() < 1e-12
