@@ -862,8 +862,11 @@ class Plan:
         shape, x, q_f, t_f, q_0, R_p = self._path()
         return pose_at(shape, w, x, q_f, t_f, self.length, q_0, R_p)
 
-    def joints(self, w: float) -> np.ndarray:
-        """Planned joints q(w) (n,) in rad, q(0) = robot.q_initial (joint plans only)."""
+    def joints(self, w) -> np.ndarray:
+        """Planned joints q(w) in rad: (n,) for a number w, (len(w), n) for an array;
+        q(0) = robot.q_initial (joint plans only)."""
+        if np.ndim(w):
+            return np.array([self.joint_rates(x)[0] for x in np.asarray(w, float)])
         return self.joint_rates(w)[0]
 
     def joint_rates(self, w: float) -> tuple[np.ndarray, np.ndarray]:
