@@ -360,8 +360,15 @@ def test_real_pipeline_campaign(tmp_path):
         est = estimate_relative_pose(s, r["seed"])
         assert est.rotation_error_deg == pytest.approx(r["est_rotation_error_deg"], rel=1e-6)
         assert est.translation_error == pytest.approx(r["est_translation_error"], rel=1e-6)
+        # the believed intrinsics: those of the direct estimate, their error against the true K
+        assert r["est_intrinsics"] == ("refined" if est.intrinsics.get("refined") else "kept")
+        for key, (i, j) in (("fx", (0, 0)), ("fy", (1, 1)), ("cx", (0, 2)), ("cy", (1, 2))):
+            assert r[f"est_{key}"] == pytest.approx(est.K[i, j], rel=1e-9)
+            assert r[f"est_{key}_error"] == pytest.approx(est.K[i, j] - K[i, j], abs=1e-9)
     v = res.summary["overall"]["violations"]
     assert v["baseline"]["n"] == 1
+    k = res.summary["overall"]["estimation"]["intrinsics_abs_error_px"]["fx"]
+    assert k["n"] == 1 and k["max"] == pytest.approx(abs(rows[0]["est_fx_error"]))
 
 
 # --- --runs: a quick look; a resume must keep it -------------------------------------------------

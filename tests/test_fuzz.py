@@ -89,3 +89,55 @@ def test_solve_is_bounded(name, tmp_path):
     else:
         assert (tmp_path / "out" / "result.json").is_file()
     assert elapsed < 120.0 and peak < MEMORY_CAP
+
+
+THREE = ROOT / "scenarios" / "paper_three_spheres.yaml"
+CAMPAIGN = ROOT / "scenarios" / "campaigns" / "robustness.yaml"
+# Every numeric option of every command, with values that must be refused before any work
+# (nan/inf/negative/huge: a render with --blur 1e9 asked for 60 GiB, --workers 100000 started
+# 400 interpreters, --time-limit 1e300 overflowed the timer).
+BAD_OPTIONS = [
+    (["render", str(THREE), "-o", "{tmp}"], "--blur", ["nan", "inf", "-1", "1e9"]),
+    (["render", str(THREE), "-o", "{tmp}"], "--noise", ["nan", "-2", "1e30"]),
+    (["render", str(THREE), "-o", "{tmp}"], "--supersample", ["0", "100000", "2.5"]),
+    (["render", str(THREE), "-o", "{tmp}"], "--seed", ["-1", "nan", str(2**63)]),
+    (["estimate", str(THREE)], "--time-limit", ["0", "nan", "inf", "1e300"]),
+    (["estimate", str(THREE)], "--accept-px", ["0", "nan", "1e300"]),
+    (["solve", str(THREE), "-o", "{tmp}"], "--time-limit", ["-5", "1e300"]),
+    (["plan", str(THREE), "-o", "{tmp}"], "--seed", ["-3", "1e3"]),
+    (["generate", "-o", "{tmp}/g.yaml"], "--noise", ["nan", "inf", "-1", "1e9"]),
+    (["generate", "-o", "{tmp}/g.yaml"], "--calibration-pct", ["nan", "inf", "-5"]),
+    (["generate", "-o", "{tmp}/g.yaml"], "--rotation-deg", ["nan", "inf", "-10", "200"]),
+    (["generate", "-o", "{tmp}/g.yaml"], "--spheres", ["-1", "1000000000", "x"]),
+    (["campaign", str(CAMPAIGN), "-o", "{tmp}"], "--workers", ["0", "100000"]),
+    (["campaign", str(CAMPAIGN), "-o", "{tmp}"], "--runs", ["0", "1000000000000"]),
+    (["campaign", str(CAMPAIGN), "-o", "{tmp}"], "--timeout", ["nan", "inf", "-1", "1e300"]),
+    (["campaign", str(CAMPAIGN), "-o", "{tmp}"], "--dask", ["local:0", "local:100000"]),
+]
+
+
+@pytest.mark.parametrize("argv, option, values", BAD_OPTIONS,
+                         ids=[f"{a[0]}{o}" for a, o, _ in BAD_OPTIONS])
+def test_bad_option_values_exit_2_naming_the_option(argv, option, values, tmp_path, capsys):
+    for value in values:
+        args = [a.replace("{tmp}", str(tmp_path / "out")) for a in argv]
+        extra = [option, value, value] if option == "--rotation-deg" else [f"{option}={value}"]
+        code = main(args + extra)
+        _, err = capsys.readouterr()
+        assert code == 2, (option, value, err)
+        assert len(err.splitlines()) == 1 and option.lstrip("-").split("-")[0] in err, err
+        assert "internal error" not in err
+    assert not (tmp_path / "out").exists()  # refused before anything was written
+
+
+def test_noise_too_large_for_a_sphere_fails_the_estimate_naming_the_cause(tmp_path, capsys):
+    """std 500 px folds a sphere's noisy outline over itself (its s3 < 0): exit 1 naming the
+    sphere and camera.noise.std_px, not 'internal error: need s3 > 0'."""
+    text = THREE.read_text(encoding="utf-8")
+    path = tmp_path / "noisy.yaml"
+    path.write_text(re.sub(r"noise: .*", "noise: {std_px: 500, clip_px: 1000}", text))
+    code = main(["estimate", str(path)])
+    out, err = capsys.readouterr()
+    assert code == 1 and "internal error" not in err, err
+    assert "NOT converged" in out and "target.spheres[" in out
+    assert "camera.noise.std_px = 500 px" in out

@@ -111,6 +111,25 @@ def test_report_states_the_robots_verdict(solved, tmp_path):
     assert "ur5 cannot follow the free-camera plan: joint q1 (shoulder_pan_joint) upper" in text
 
 
+def test_report_shows_the_believed_intrinsics_against_the_true_k(solved):
+    """The intrinsics table (px, 2 decimals): the K of result.json, the scenario file's
+    K_estimated and true K (read here with yaml), the error believed - true."""
+    import re
+
+    import yaml
+
+    text = (solved["out"] / "report.html").read_text(encoding="utf-8")
+    table = text[text.index('<section id="intrinsics">'):]
+    table = table[: table.index("</section>")]
+    K = json.loads((solved["out"] / "result.json").read_text())["estimation"]["K"]
+    cam = yaml.safe_load(SCENES[solved["name"]].read_text())["camera"]
+    for name, (i, j) in (("fx", (0, 0)), ("fy", (1, 1)), ("cx", (0, 2)), ("cy", (1, 2))):
+        row = re.search(rf"<tr><th>{name}</th>(.*?)</tr>", table).group(1)
+        cells = [float(c) for c in re.findall(r"<td>([^<]*)</td>", row)]
+        expect = [cam["K_estimated"][i][j], K[i][j], cam["K"][i][j], K[i][j] - cam["K"][i][j]]
+        assert [cells[0], cells[1], cells[-2], cells[-1]] == pytest.approx(expect, abs=0.006)
+
+
 def test_no_report_removes_an_earlier_one(tmp_path):
     out = tmp_path / "out"
     out.mkdir()

@@ -126,3 +126,41 @@ def test_deferred_holds_a_signal_until_the_commit_ends():
         assert info.value.exit_code == 130
         assert done == ["committed"]
     stopping.reraise()  # the guard forgot the stop on exit: nothing is raised
+
+
+def test_a_swallowed_time_limit_is_raised_again():
+    """A library that catches the stop where the handler raised it (SWIG's argument
+    conversion inside a CasADi call did: a 1 s limit ended 12 s late) cannot hide it."""
+    from vsplan import stopping
+
+    t0 = time.perf_counter()
+    swallowed = []
+    with pytest.raises(stopping.TimeLimitReached):
+        with stopping.time_limit(0.2):
+            try:
+                time.sleep(2.0)
+            except BaseException as exc:  # noqa: BLE001 - what the library does
+                swallowed.append(type(exc).__name__)
+            while time.perf_counter() - t0 < 5.0:  # more work after the swallowed stop
+                sum(range(100))
+    late = time.perf_counter() - t0 - 0.2
+    print(f"swallowed {swallowed}, raised again {late:.3f} s after the limit")
+    assert swallowed == ["TimeLimitReached"] and late < 1.0
+
+
+def test_the_time_limit_does_not_cut_cleanup_short():
+    """Re-raising stops while the stop is on its way up: a finally block runs to its end."""
+    from vsplan import stopping
+
+    cleaned = []
+    with pytest.raises(stopping.TimeLimitReached):
+        with stopping.time_limit(0.1):
+            try:
+                time.sleep(2.0)
+            finally:
+                t0 = time.perf_counter()
+                while time.perf_counter() - t0 < 0.3:  # six ticks of 50 ms pass in here
+                    sum(range(100))
+                cleaned.append(True)
+    assert cleaned == [True]
+    time.sleep(0.2)  # no tick after the block: nothing is raised here

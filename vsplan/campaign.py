@@ -43,6 +43,7 @@ import numpy as np
 
 from . import __version__
 from .geometry import rotvec_from_matrix
+from .limits import MAX_CAMPAIGN_RUNS, MAX_TIME_S, WORKERS_PER_CORE, cores, max_workers
 from .spec import Ctx, Field, FieldError, ListOf, Number, Object, String, check, load_yaml, show
 
 PIPELINE_RUN = "vsplan.campaign:pipeline_run"
@@ -159,7 +160,8 @@ CAMPAIGN_SPEC = Object(
         "scenes": Field(ListOf(_SCENE, min_items=1), "several scenes, run one after the other",
                         default_note="or scenario, or generator"),
         "perturbation": Field(_PERTURBATION, "perturbation ranges", default={}),
-        "timeout_s": Field(Number(exclusive_minimum=0), "per-run time limit (s)", default=600.0),
+        "timeout_s": Field(Number(exclusive_minimum=0, maximum=MAX_TIME_S),
+                           "per-run time limit (s)", default=600.0),
         "max_tries": Field(Number(integer=True, minimum=1), "draws of a perturbation before a "
                            "run is recorded as invalid", default=20),
     },
@@ -223,6 +225,9 @@ def with_runs(c: Campaign, runs: int) -> Campaign:
     """The campaign with `runs` runs of every scene (``vsplan campaign --runs``: a first look)."""
     if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
         raise CampaignError(f"--runs must be an integer >= 1, got {runs!r}")
+    if runs * len(c.scenes) > MAX_CAMPAIGN_RUNS:
+        raise CampaignError(f"--runs: {runs} runs x {len(c.scenes)} scenes is more than "
+                            f"{MAX_CAMPAIGN_RUNS} runs")
     return replace(c, scenes=tuple(replace(sc, runs=runs) for sc in c.scenes))
 
 
@@ -292,6 +297,10 @@ def campaign_from_dict(data, source: str = "") -> Campaign:
         scene_data = scenario_to_dict(s, rotations="R")
         scenes.append(Scene(entry.get("name", s.name), runs, data=scene_data,
                             source=str(entry["scenario"]), sha256=_data_sha256(scene_data)))
+    total = sum(sc.runs for sc in scenes)
+    if total > MAX_CAMPAIGN_RUNS:
+        raise CampaignError(f"{where}runs: {total} runs in all scenes is more than "
+                            f"{MAX_CAMPAIGN_RUNS} (a documented limit)")
     names = [s.name for s in scenes]
     for j, n in enumerate(names):
         if n in names[:j]:
@@ -510,6 +519,7 @@ def pipeline_run(scenario, seed: int) -> dict:
         row.update(est_converged=bool(est.converged),
                    est_rotation_error_deg=float(est.rotation_error_deg),
                    est_translation_error=float(est.translation_error))
+        row.update(_intrinsics_columns(est, r.scenario.camera.K))
     plan = r.plan
     if plan is not None:
         row.update(plan_status=plan.status, plan_solve_time_s=float(plan.solve_time_s))
@@ -533,9 +543,28 @@ def pipeline_run(scenario, seed: int) -> dict:
     return row
 
 
+K_ENTRIES = {"fx": (0, 0), "fy": (1, 1), "cx": (0, 2), "cy": (1, 2)}
+
+
+def _intrinsics_columns(est, K_true) -> dict:
+    """est_intrinsics (fixed | refined | kept: refine fell back to K_estimated), the K the
+    later stages believe (est_fx ... px) and its error against the true K (est_fx_error ...)."""
+    info = est.intrinsics or {}
+    mode = ("fixed" if info.get("mode", "fixed") == "fixed" else
+            "refined" if info.get("refined") else "kept")
+    row = {"est_intrinsics": mode}
+    if est.K is not None:
+        K, Kt = np.asarray(est.K, float), np.asarray(K_true, float)
+        for n, ij in K_ENTRIES.items():
+            row[f"est_{n}"] = float(K[ij])
+            row[f"est_{n}_error"] = float(K[ij] - Kt[ij])
+    return row
+
+
 pipeline_run.columns = (
     ["stage_errors", "est_converged", "est_rotation_error_deg", "est_translation_error",
-     "plan_status", "plan_solve_time_s"] + [f"plan_min_{k}" for k in MARGIN_KINDS]
+     "est_intrinsics"] + [f"est_{n}{e}" for e in ("", "_error") for n in K_ENTRIES]
+    + ["plan_status", "plan_solve_time_s"] + [f"plan_min_{k}" for k in MARGIN_KINDS]
     + [f"{p}_{c}" for p in ("track", "base") for c in
        ("success", "final_translation_error", "final_translation_error_relative",
         "final_rotation_error_deg", "final_feature_error_px", "violations", "violation_kinds",
@@ -750,10 +779,7 @@ class Sandbox:
 
 def default_workers() -> int:
     """All the cores this process may use."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:
-        return max(1, os.cpu_count() or 1)
+    return cores()
 
 
 def local_rows(tasks: list, workers: int, timeout: float) -> Iterator[dict]:
@@ -821,8 +847,9 @@ def parse_dask(address: str) -> tuple[str, int | str]:
             n = int(address[len("local:"):])
         except ValueError:
             n = 0
-        if n < 1:
-            raise ValueError(f"--dask local:N needs a number of workers N >= 1, got {address!r}")
+        if not 1 <= n <= max_workers():
+            raise ValueError(f"--dask local:N needs a number of workers 1 <= N <= "
+                             f"{max_workers()} ({WORKERS_PER_CORE} per core), got {address!r}")
         return "local", n
     if "://" not in address:
         raise ValueError(f"--dask must be tcp://HOST:PORT (a scheduler) or local:N, got "
@@ -1191,7 +1218,13 @@ def _stats(rows: list[dict]) -> dict:
         # errors of converged estimates (a failed one's pose is the rejected local minimum)
         "estimation": {"converged": _rate(len(conv), len(est)),
                        "rotation_error_deg": percentiles(_numbers(conv, "est_rotation_error_deg")),
-                       "translation_error": percentiles(_numbers(conv, "est_translation_error"))},
+                       "translation_error": percentiles(_numbers(conv, "est_translation_error")),
+                       # |believed K - true K| (px) of converged estimates, and how often
+                       # refine replaced K_estimated
+                       "intrinsics_refined": _rate(sum(r.get("est_intrinsics") == "refined"
+                                                       for r in conv), len(conv)),
+                       "intrinsics_abs_error_px": {n: percentiles(np.abs(_numbers(
+                           conv, f"est_{n}_error"))) for n in K_ENTRIES}},
         "plan_solve_time_s": percentiles(_numbers(rows, "plan_solve_time_s")),
         "run_time_s": percentiles(_numbers(rows, "elapsed_s")),
         "tracking": {k: percentiles(_numbers(rows, f"track_{k}")) for k in

@@ -19,6 +19,8 @@ from contextlib import nullcontext
 from pathlib import Path
 
 from . import __version__
+from .limits import (MAX_BLUR_PX, MAX_CAMPAIGN_RUNS, MAX_GREY_NOISE, MAX_PX, MAX_SUPERSAMPLE,
+                     MAX_TIME_S, WORKERS_PER_CORE, max_workers)
 
 EXIT_OK, EXIT_FAILED, EXIT_INPUT = 0, 1, 2
 
@@ -42,17 +44,33 @@ def _seed_arg(text: str) -> int:
     return value
 
 
-def _number_arg(minimum: float, inclusive: bool = True):
-    """argparse type of a finite number >= minimum (> minimum when not inclusive)."""
+def _number_arg(minimum: float, inclusive: bool = True, maximum: float | None = None):
+    """argparse type of a finite number >= minimum (> minimum when not inclusive), <= maximum."""
     def parse(text: str) -> float:
         try:
             value = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
         ok = value >= minimum if inclusive else value > minimum
+        if maximum is not None:
+            ok = ok and value <= maximum
         if not (math.isfinite(value) and ok):
             raise argparse.ArgumentTypeError(
-                f"must be a finite number {'>=' if inclusive else '>'} {minimum:g}, got {text}")
+                f"must be a finite number {'>=' if inclusive else '>'} {minimum:g}"
+                + (f" and <= {maximum:g}" if maximum is not None else "") + f", got {text}")
+        return value
+    return parse
+
+
+def _int_arg(minimum: int, maximum: int):
+    """argparse type of an integer in [minimum, maximum]."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+        if not minimum <= value <= maximum:
+            raise argparse.ArgumentTypeError(f"must be in [{minimum}, {maximum}], got {text}")
         return value
     return parse
 
@@ -204,18 +222,18 @@ def _cmd_render(args) -> int:
     if not s.has_truth:
         _error(f"{args.file}: poses: required to render the images")
         return EXIT_INPUT
-    from .limits import MAX_RENDER_PIXELS
+    from .limits import MAX_RENDER_PIXELS, MAX_RENDER_RAYS
 
     if s.camera.width * s.camera.height > MAX_RENDER_PIXELS:
         _error(f"{args.file}: camera.image_size: {s.camera.width}x{s.camera.height} is more "
                f"than {MAX_RENDER_PIXELS} pixels (a documented limit)")
         return EXIT_INPUT
-    for name, v in (("--supersample", args.supersample), ("--blur", args.blur),
-                    ("--noise", args.noise), ("--seed", args.seed)):
-        if v is not None and v < (1 if name == "--supersample" else 0):
-            _error(f"vsplan render: {name} must be >= {1 if name == '--supersample' else 0}, "
-                   f"got {v}")
-            return EXIT_INPUT
+    rays = s.camera.width * s.camera.height * args.supersample**2
+    if rays > MAX_RENDER_RAYS:
+        _error(f"vsplan render: --supersample {args.supersample} on a {s.camera.width}x"
+               f"{s.camera.height} image casts up to {rays:.3g} rays (limit {MAX_RENDER_RAYS:.3g})"
+               ": lower --supersample")
+        return EXIT_INPUT
     out = Path(args.output)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -329,7 +347,7 @@ def _cmd_report(args) -> int:
 def _add_job_options(p) -> None:
     p.add_argument("--seed", type=_seed_arg, default=None,
                    help="noise seed (default: the scenario's)")
-    p.add_argument("--time-limit", type=_number_arg(0.0, inclusive=False),
+    p.add_argument("--time-limit", type=_number_arg(0.0, inclusive=False, maximum=MAX_TIME_S),
                    default=DEFAULT_TIME_LIMIT_S, metavar="S",
                    help="wall-clock limit in seconds of the estimation, planning and tracking "
                    f"(default {DEFAULT_TIME_LIMIT_S:g}); when it runs out the job ends with "
@@ -396,10 +414,6 @@ def _cmd_campaign(args) -> int:
             c = with_runs(c, args.runs)
         if args.dask:
             parse_dask(args.dask)
-        if args.workers is not None and args.workers < 1:
-            raise CampaignError(f"--workers must be >= 1, got {args.workers}")
-        if args.timeout is not None and not args.timeout > 0:
-            raise CampaignError(f"--timeout must be > 0, got {args.timeout}")
         if args.run_fn:
             resolve(args.run_fn)
     except (CampaignError, ValueError, ImportError, AttributeError) as exc:
@@ -507,7 +521,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="pose update (default: the scenario's estimation.method)")
     p.add_argument("--measurement", choices=("analytic", "rendered"), default=None,
                    help="measurement model (default: the scenario's estimation.measurement)")
-    p.add_argument("--accept-px", type=_number_arg(0.0, inclusive=False), default=None,
+    p.add_argument("--accept-px", type=_number_arg(0.0, inclusive=False, maximum=MAX_PX),
+                   default=None,
                    metavar="PX",
                    help="largest residual (px) accepted at a least-squares minimum "
                    "(default 3 clip_px + 2)")
@@ -555,12 +570,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", metavar="FILE", help="scenario YAML file (with poses)")
     p.add_argument("-o", "--output", metavar="DIR", required=True, help="output directory")
     p.add_argument("--seed", type=_seed_arg, default=None, help="seed (default: the scenario's)")
-    p.add_argument("--supersample", type=int, default=4, metavar="S",
-                   help="S x S rays per pixel (default 4)")
-    p.add_argument("--blur", type=float, default=0.0, metavar="PX",
-                   help="Gaussian blur sigma in px (default 0)")
-    p.add_argument("--noise", type=float, default=2.0, metavar="GREY",
-                   help="sensor noise std in grey levels of 255 (default 2)")
+    p.add_argument("--supersample", type=_int_arg(1, MAX_SUPERSAMPLE), default=4, metavar="S",
+                   help=f"S x S rays per pixel, 1 <= S <= {MAX_SUPERSAMPLE} (default 4)")
+    p.add_argument("--blur", type=_number_arg(0.0, maximum=MAX_BLUR_PX), default=0.0,
+                   metavar="PX", help=f"Gaussian blur sigma in px, <= {MAX_BLUR_PX:g} (default 0)")
+    p.add_argument("--noise", type=_number_arg(0.0, maximum=MAX_GREY_NOISE), default=2.0,
+                   metavar="GREY", help="sensor noise std in grey levels of 255, <= "
+                   f"{MAX_GREY_NOISE:g} (default 2)")
     p.add_argument("--no-jitter", action="store_true",
                    help="do not move the entities by the scenario's camera noise")
     p.set_defaults(run=_cmd_render)
@@ -623,11 +639,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--obstacles", type=int, default=1, metavar="K", help="obstacles (default 1)")
     p.add_argument("--seed", type=_seed_arg, default=0, metavar="S",
                    help="random seed (default 0)")
-    p.add_argument("--calibration-pct", type=float, default=2.0, metavar="P",
+    p.add_argument("--calibration-pct", type=_number_arg(0.0), default=2.0, metavar="P",
                    help="K_estimated off by up to P %% per intrinsic (default 2)")
-    p.add_argument("--noise", type=float, default=0.5, metavar="PX",
+    p.add_argument("--noise", type=_number_arg(0.0, maximum=MAX_PX), default=0.5, metavar="PX",
                    help="image noise std in px (default 0.5)")
-    p.add_argument("--rotation-deg", type=float, nargs=2, default=[20.0, 70.0],
+    p.add_argument("--rotation-deg", type=_number_arg(0.0, maximum=180.0), nargs=2,
+                   default=[20.0, 70.0],
                    metavar=("LO", "HI"), help="range of the initial pose's rotation from the "
                    "desired one, 0 <= LO <= HI <= 180 (default 20 70)")
     p.add_argument("-o", "--output", metavar="FILE", required=True,
@@ -649,17 +666,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("spec", metavar="SPEC", help="campaign YAML file")
     p.add_argument("-o", "--output", metavar="OUT",
                    help="output directory (default: ./out/campaigns/<campaign name>)")
-    p.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="local worker processes (default: all cores)")
+    p.add_argument("--workers", type=_int_arg(1, max_workers()), default=None, metavar="N",
+                   help=f"local worker processes, <= {max_workers()} ({WORKERS_PER_CORE} per core; "
+                   "default: all cores)")
     p.add_argument("--dask", metavar="ADDRESS", default=None,
                    help="run on Dask: tcp://HOST:PORT of a scheduler, or local:N for a "
                    "LocalCluster of N workers on 127.0.0.1")
-    p.add_argument("--runs", type=int, default=None, metavar="N",
+    p.add_argument("--runs", type=_int_arg(1, MAX_CAMPAIGN_RUNS), default=None, metavar="N",
                    help="N runs of every scene instead of the spec's (a quick first look; "
                    "--resume must then give the same N)")
     p.add_argument("--resume", action="store_true",
                    help="continue the campaign in OUT, skipping the runs already recorded")
-    p.add_argument("--timeout", type=float, default=None, metavar="S",
+    p.add_argument("--timeout", type=_number_arg(0.0, inclusive=False, maximum=MAX_TIME_S),
+                   default=None, metavar="S",
                    help="per-run time limit in seconds (default: the spec's timeout_s)")
     p.add_argument("--run", metavar="MODULE:FUNCTION", default=None, dest="run_fn",
                    help="run function (scenario, seed) -> dict row, importable by the workers "

@@ -577,6 +577,19 @@ def estimate_from_pixels(
     s_des = features_from_pixels(target, K_est, px_des)
 
     start = scenario.desired if scenario.desired is not None else nominal_pose(target)
+    unusable = {name: _unusable(target, sm, scenario.camera.noise)
+                for name, sm in (("F*", s_des), ("F°", s_init))}
+    if any(unusable.values()):  # no pose explains such an image: nothing to fit
+        fit_d, fit_i = (ViewFit(start, False, 0, float("inf"), float("inf"),
+                                unusable[n] or "not fitted (the other view is unusable)", "none")
+                        for n in ("F*", "F°"))
+        return Estimate(
+            initial=start, desired=start, relative=relative(start, start), converged=False,
+            reason="; ".join(f"{n}: {m}" for n, m in unusable.items() if m),
+            residual_px=float("inf"), iterations={"desired": 0, "initial": 0},
+            rotation_error_deg=float("nan"), translation_error=float("nan"), fit_initial=fit_i,
+            fit_desired=fit_d, method=method, measurement=measurement, s_initial=s_init,
+            s_desired=s_des, K=np.array(K_est, dtype=float))
     fit_d = fit_view_robust(target, s_des, K_est, start, cfg, method, accept_px,
                             "nominal desired pose", restart, ambiguity_px)
     fit_i = fit_view_robust(target, s_init, K_est, fit_d.pose, cfg, method, accept_px,
@@ -606,6 +619,20 @@ def estimate_from_pixels(
         covariances = tuple(_weights_covariance(scenario, p, measurement) for p in (px_init, px_des))
     return _refined(scenario, est, ((px_init, covariances[0]), (px_des, covariances[1])),
                     accept_px)
+
+
+def _unusable(target: Target, s, noise: Noise) -> str:
+    """Why measured features s (normalized) fit no pose ('' if they can): a sphere whose
+    measured outline has no positive size s3 (a noisy outline folded over itself)."""
+    for i, sl in enumerate(target.feature_slices()[: len(target.spheres)]):
+        s3 = float(np.asarray(s[sl])[2])
+        if not s3 > 0:
+            cause = (f": the image noise (camera.noise.std_px = {noise.std_px:g} px) is too "
+                     "large for this sphere's image" if noise.std_px > 0 else "")
+            return f"target.spheres[{i}]: the measured outline is no ellipse (size s3 = {s3:.3g} <= 0){cause}"
+    if not np.all(np.isfinite(s)):
+        return "the measured features are not finite"
+    return ""
 
 
 def _weights_covariance(scenario: Scenario, px, measurement: str) -> np.ndarray:

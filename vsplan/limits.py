@@ -12,6 +12,7 @@ an upper bound (every pair of entities, every entity/obstacle pair).
 from __future__ import annotations
 
 import math
+import os
 
 from .spec import FieldError
 
@@ -39,6 +40,12 @@ MAX_NLP_ENTRIES = 1e7  # constraint-Jacobian entries at the finest grid (~300 B 
 MAX_DENSE_CELLS = 5e7  # margin rows x dense samples (float64: 400 MB)
 MAX_STEP_CELLS = 5e7  # control steps x (margin rows + features) of one run
 MAX_GAIN_DT = 2.0  # gain x dt below it: the discrete error e <- (1 - gain dt) e shrinks
+MAX_SUPERSAMPLE = 16  # vsplan render --supersample: rays per pixel side
+MAX_RENDER_RAYS = 16 * MAX_RENDER_PIXELS  # vsplan render: pixels x supersample^2 (4K at 4 x 4)
+MAX_BLUR_PX = 50.0  # vsplan render --blur (the filter costs pixels x 8 sigma per axis)
+MAX_GREY_NOISE = 255.0  # vsplan render --noise (std, grey levels: beyond, the image is noise)
+MAX_CAMPAIGN_RUNS = 100_000  # runs of a campaign, all scenes (its task list is held in memory)
+WORKERS_PER_CORE = 4  # vsplan campaign --workers, --dask local:N: each is an interpreter (~0.3 GB)
 
 LIMITS = (
     ("target.spheres + target.points", f"<= {MAX_ENTITIES}", "the planner has one occlusion "
@@ -87,6 +94,19 @@ LIMITS = (
      "simulated image"),
     ("file size, YAML nesting", "512 KiB, 64 levels", "read once, parsed without deep recursion"),
 )
+
+
+def cores() -> int:
+    """The CPU cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:
+        return max(1, os.cpu_count() or 1)
+
+
+def max_workers() -> int:
+    """The most worker processes a campaign may start (WORKERS_PER_CORE per core)."""
+    return WORKERS_PER_CORE * cores()
 
 
 def _g(x: float) -> str:

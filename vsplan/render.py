@@ -67,18 +67,21 @@ def _sphere_layer(K, width, height, c, r, rgb, opt, offset):
     if np.any(hi <= lo):
         return None
     s = int(opt.supersample)
-    x, y = _ray_grid(K, lo, hi, s, offset)
-    # Ray t (x, y, 1) meets |P - c| = r: a t^2 - 2 b t + cc = 0 (near root).
-    a = x * x + y * y + 1.0
-    b = x * c[0] + y * c[1] + c[2]
-    cc = c @ c - r * r
-    disc = b * b - a * cc
-    hit = disc >= 0
-    t = (b - np.sqrt(np.maximum(disc, 0.0))) / a
-    n = (np.stack([t * x, t * y, t], -1) - c) / r
     light = np.asarray(opt.light, float) / np.linalg.norm(opt.light)
-    shade = opt.ambient + (1.0 - opt.ambient) * np.clip(n @ light, 0.0, None)
-    return _pool(lo, hi, s, hit, shade[..., None] * np.asarray(rgb, float))
+
+    def strip(lo, hi):
+        x, y = _ray_grid(K, lo, hi, s, offset)
+        # Ray t (x, y, 1) meets |P - c| = r: a t^2 - 2 b t + cc = 0 (near root).
+        a = x * x + y * y + 1.0
+        b = x * c[0] + y * c[1] + c[2]
+        cc = c @ c - r * r
+        disc = b * b - a * cc
+        hit = disc >= 0
+        t = (b - np.sqrt(np.maximum(disc, 0.0))) / a
+        n = (np.stack([t * x, t * y, t], -1) - c) / r
+        shade = opt.ambient + (1.0 - opt.ambient) * np.clip(n @ light, 0.0, None)
+        return _pool(lo, hi, s, hit, shade[..., None] * np.asarray(rgb, float))
+    return _in_strips(lo, hi, s, strip)
 
 
 def _disc_layer(K, width, height, P, size_px, rgb, opt, offset):
@@ -89,11 +92,25 @@ def _disc_layer(K, width, height, P, size_px, rgb, opt, offset):
     if np.any(hi <= lo):
         return None
     s = int(opt.supersample)
-    u = lo[0] + (np.arange((hi[0] - lo[0]) * s) + 0.5) / s
-    v = lo[1] + (np.arange((hi[1] - lo[1]) * s) + 0.5) / s
-    U, V = np.meshgrid(u, v)
-    hit = (U - uv[0]) ** 2 + (V - uv[1]) ** 2 <= rad * rad
-    return _pool(lo, hi, s, hit, np.broadcast_to(np.asarray(rgb, float), hit.shape + (3,)))
+
+    def strip(lo, hi):
+        u = lo[0] + (np.arange((hi[0] - lo[0]) * s) + 0.5) / s
+        v = lo[1] + (np.arange((hi[1] - lo[1]) * s) + 0.5) / s
+        U, V = np.meshgrid(u, v)
+        hit = (U - uv[0]) ** 2 + (V - uv[1]) ** 2 <= rad * rad
+        return _pool(lo, hi, s, hit, np.broadcast_to(np.asarray(rgb, float), hit.shape + (3,)))
+    return _in_strips(lo, hi, s, strip)
+
+
+STRIP_RAYS = 2**20  # sub-pixel rays cast at once (~100 MB of temporaries), whatever the image
+
+
+def _in_strips(lo, hi, s, strip):
+    """strip(lo, hi) over bands of pixel rows of the box [lo, hi), stacked: bounded memory."""
+    rows = max(1, STRIP_RAYS // ((hi[0] - lo[0]) * s * s))
+    parts = [strip(np.array([lo[0], y]), np.array([hi[0], min(y + rows, hi[1])]))
+             for y in range(lo[1], hi[1], rows)]
+    return (lo, hi, np.concatenate([p[2] for p in parts]), np.concatenate([p[3] for p in parts]))
 
 
 def _pool(lo, hi, s, hit, colour):

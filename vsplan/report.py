@@ -564,6 +564,34 @@ def _summary_html(o: Outputs) -> str:
     return "\n".join(out)
 
 
+def _intrinsics_html(o: Outputs) -> str:
+    """The intrinsics table: K_estimated, the K the job believed (refined or not), its std and
+    the true K with the error (px); '' when the job made no estimate."""
+    from .estimation import intrinsics_line
+    from .intrinsics import NAMES
+
+    est = o.result.get("estimation") or {}
+    if not est.get("K"):
+        return ""
+    info = est.get("intrinsics") or {}
+    at = {"fx": (0, 0), "fy": (1, 1), "cx": (0, 2), "cy": (1, 2)}
+    cam = o.scenario.camera  # its K_estimated is the believed K already (load_outputs)
+    given = o.result["scenario"]["data"]["camera"]["K_estimated"]
+    cols = {"K_estimated": [float(given[i][j]) for i, j in at.values()],
+            "believed": [float(est["K"][i][j]) for i, j in at.values()]}
+    if info.get("refined"):
+        cols["std"] = [float(info["std_px"][n]) for n in NAMES]
+    if o.scenario.has_truth:
+        cols["true K"] = [float(cam.K[i][j]) for i, j in at.values()]
+        cols["error"] = [b - t for b, t in zip(cols["believed"], cols["true K"])]
+    head = "".join(f"<th>{html.escape(c)} (px)</th>" for c in cols)
+    body = "".join(f"<tr><th>{n}</th>" + "".join(f"<td>{v[k]:.2f}</td>" for v in cols.values())
+                   + "</tr>" for k, n in enumerate(at))
+    return (f"<p>{html.escape(intrinsics_line(info))}</p>"
+            f'<table class="summary"><thead><tr><th></th>{head}</tr></thead>'
+            f"<tbody>{body}</tbody></table>")
+
+
 _CSS = """
 body { font-family: system-ui, sans-serif; margin: 12px 18px; color: #222; }
 h1 { font-size: 20px; margin: 4px 0; }
@@ -693,6 +721,7 @@ def _sections(o: Outputs) -> list[str]:
         '<span id="vsplan-time"></span></div>',
         '<section><div id="vsplan-margins"></div></section>',
         f'<section id="summary"><h2>summary</h2>{_summary_html(o)}</section>',
+        f'<section id="intrinsics"><h2>intrinsics</h2>{_intrinsics_html(o)}</section>',
     ]
 
 

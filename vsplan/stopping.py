@@ -5,6 +5,9 @@ of a wall-clock limit (a SIGALRM timer) into ``TimeLimitReached``; both are ``Jo
 BaseExceptions, so no ``except Exception`` of a stage swallows them. CasADi polls Python's
 signal handlers once per IPOPT iteration, ends the solve there and returns it as
 failed, dropping the exception: code that calls a solver calls ``reraise()`` after it.
+A library can also swallow the exception where the handler raised it (SWIG's argument
+conversion inside a CasADi call tries the next overload): the limit's timer therefore keeps
+ticking every ``TICK_S`` after it ran out and re-raises until the stop gets through.
 ``deferred()`` holds the signals back around a commit that must not be cut in two.
 
 Signal handlers belong to the process: both work in the main thread only, and the stop they
@@ -17,6 +20,7 @@ import os
 import shutil
 import signal
 import socket
+import sys
 import threading
 from contextlib import contextmanager
 
@@ -56,13 +60,20 @@ def reraise() -> None:
 def _on_signal(signum, frame):
     if signum != signal.SIGALRM:
         _pending[:] = [Interrupted(signum)]  # an interrupt overrides a time limit
+    elif not _limit[0]:
+        return  # a late tick of a limit that has ended
     elif not _pending:
         _pending.append(TimeLimitReached(_limit[0]))
-    if not _deferring[0]:
-        raise _pending[0]
+    if _deferring[0]:
+        return  # recorded; raised when the outermost deferred() ends
+    if signum == signal.SIGALRM and (sys.exc_info()[1] is _pending[0] or (
+            frame is not None and frame.f_code.co_filename == __file__)):
+        return  # on its way up (a finally / __exit__ runs), or in time_limit itself
+    raise _pending[0]
 
 
-_limit = [0.0]  # the armed time limit (s), for the message
+_limit = [0.0]  # the armed time limit (s), for the message; 0 when none is armed
+TICK_S = 0.05  # after the limit ran out: the stop is raised again this often until it is seen
 _deferring = [0]  # depth of deferred() blocks: a stop is recorded there, raised at their end
 
 
@@ -143,25 +154,32 @@ def stop_guard(grace_s: float = HARD_STOP_S):
         _pending.clear()
 
 
-@contextmanager
-def time_limit(seconds: float | None):
+class time_limit:
     """Within: TimeLimitReached is raised when `seconds` (wall clock) have passed; None: no
-    limit. On exit the timer is cancelled and a reached limit forgotten."""
-    if seconds is None:
-        yield
-        return
-    _check_main_thread("time_limit")
-    if not seconds > 0:
-        raise ValueError(f"time limit must be > 0 s, got {seconds}")
-    previous = signal.signal(signal.SIGALRM, _on_signal)
-    _limit[0] = float(seconds)
-    signal.setitimer(signal.ITIMER_REAL, float(seconds))
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0.0)
-        signal.signal(signal.SIGALRM, previous)
-        _pending[:] = [s for s in _pending if not isinstance(s, TimeLimitReached)]
+    limit. On exit the timer is cancelled and a reached limit forgotten.
+
+    A class, not a generator: its __exit__ runs in this file, where a tick never raises, so
+    the timer is always cancelled (contextlib's frames would not be exempt)."""
+
+    def __init__(self, seconds: float | None):
+        if seconds is not None and not seconds > 0:
+            raise ValueError(f"time limit must be > 0 s, got {seconds}")
+        self.seconds = seconds
+
+    def __enter__(self):
+        if self.seconds is not None:
+            _check_main_thread("time_limit")
+            self._previous = signal.signal(signal.SIGALRM, _on_signal)
+            _limit[0] = float(self.seconds)
+            signal.setitimer(signal.ITIMER_REAL, float(self.seconds), TICK_S)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.seconds is not None:
+            _limit[0] = 0.0
+            signal.setitimer(signal.ITIMER_REAL, 0.0)
+            signal.signal(signal.SIGALRM, self._previous)
+            _pending[:] = [s for s in _pending if not isinstance(s, TimeLimitReached)]
 
 
 @contextmanager
