@@ -57,6 +57,9 @@ def _copy_data(src: Path, dst: Path) -> Path:
     return dst
 
 
+ARMLESS = [n for n in plots.FIGURES if n != "joints"]  # the figures of a scene without a robot
+
+
 def _pixels(path: Path) -> np.ndarray:
     with Image.open(path) as im:
         return np.asarray(im.convert("RGB"), dtype=float)
@@ -74,8 +77,9 @@ def test_solve_writes_every_figure_as_a_valid_nonblank_png(solved):
     assert solved["code"] == 0, solved["stderr"]
     assert "figures" in solved["stdout"] and "Traceback" not in solved["stderr"]
     fig_dir = solved["out"] / "figures"
-    assert sorted(p.name for p in fig_dir.iterdir()) == sorted(f"{n}.png" for n in plots.FIGURES)
-    for name, (w_in, h_in) in plots.FIGURES.items():
+    assert sorted(p.name for p in fig_dir.iterdir()) == sorted(f"{n}.png" for n in ARMLESS)
+    for name in ARMLESS:
+        w_in, h_in = plots.FIGURES[name]
         path = fig_dir / f"{name}.png"
         with Image.open(path) as im:
             im.verify()  # a complete, valid PNG
@@ -97,8 +101,8 @@ def test_plot_redraws_the_same_figures_from_the_saved_files_alone(solved, tmp_pa
     code, stdout, stderr = _run(["plot", str(copy)])
     assert code == 0, stderr
     written = sorted(p.name for p in (copy / "figures").iterdir())
-    assert written == sorted(f"{n}.png" for n in plots.FIGURES)
-    for name in plots.FIGURES:
+    assert written == sorted(f"{n}.png" for n in ARMLESS)
+    for name in ARMLESS:
         a = _pixels(solved["out"] / "figures" / f"{name}.png")
         b = _pixels(copy / "figures" / f"{name}.png")
         assert a.shape == b.shape and np.array_equal(a, b), name

@@ -309,3 +309,47 @@ def test_failed_job_report_shows_what_it_has(browser, solved_all, tmp_path):
         assert np.max(np.abs(marker - [row["tx"], row["ty"], row["tz"]])) <= 1e-6
     finally:
         log["page"].close()
+
+
+def test_robot_report_has_a_joints_panel_against_the_urdf_limits(browser, tmp_path_factory):
+    # the UR5 scene: the free-camera plan takes q1 past its limit, the execution stops there
+    import xml.etree.ElementTree as ET
+
+    import plotly.graph_objects as go
+
+    d = tmp_path_factory.mktemp("ur5")
+    code, _, stderr = _run(["solve", str(ROOT / "scenarios" / "ur5_three_spheres.yaml"), "-o",
+                            str(d), "--no-figures"])
+    assert code == 1 and "joint q1 (shoulder_pan_joint) upper limit" in stderr
+    fig = report.joints_figure(report.load_outputs(d))
+    go.Figure(data=fig["data"], layout=fig["layout"])  # raises on an unknown property
+    urdf = [j.find("limit") for j in ET.parse(ROOT / "vsplan" / "robots" / "ur5.urdf").getroot()
+            .iter("joint") if j.get("type") == "revolute"]
+    margin = load_scenario(ROOT / "scenarios" / "ur5_three_spheres.yaml").robot.joint_margin
+    log = _open(browser, d / "report.html")
+    page = log["page"]
+    try:
+        assert log["errors"] == []
+        traces = _traces(page, "vsplan-joints")
+        executed = {t["meta"]["joint"]: t for t in traces
+                    if t["meta"].get("role") == "joint" and t["meta"]["run"] == "tracking"}
+        last = _last_row(d / "joints.csv")
+        assert sorted(executed) == list(range(len(urdf)))
+        for i, t in executed.items():  # the curve ends at the last row of joints.csv
+            assert abs(t["x"][-1] - last["t"]) < 1e-5 and abs(t["y"][-1] - last[f"q{i + 1}"]) < 1e-6
+        stops = [t for t in traces if t["meta"].get("role") == "joint-stop"]
+        assert {t["meta"]["run"] for t in stops} == {"tracking", "baseline"}
+        shapes = page.evaluate("() => document.getElementById('vsplan-joints').layout.shapes"
+                               ".map(s => ({name: s.name, y0: s.y0, x0: s.x0}))")
+        for i, lim in enumerate(urdf):
+            lo, hi = float(lim.get("lower")), float(lim.get("upper"))
+            got = sorted(s["y0"] for s in shapes if s["name"] == f"limit q{i + 1}")
+            assert np.allclose(got, [lo, lo + margin, hi - margin, hi], atol=1e-12), (i, got)
+        page.locator("#vsplan-slider").press("End")
+        page.wait_for_timeout(300)
+        shapes = page.evaluate("() => document.getElementById('vsplan-joints').layout.shapes"
+                               ".map(s => ({name: s.name, y0: s.y0, x0: s.x0}))")
+        instants = [s["x0"] for s in shapes if s["name"] == "instant joints"]
+        assert len(instants) == len(urdf) and np.allclose(instants, last["t"], atol=1e-9)
+    finally:
+        page.close()

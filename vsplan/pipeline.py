@@ -257,7 +257,8 @@ def solve(scenario, out_dir=None, seed: int | None = None,
                         estimate=parts.get("estimate"), plan=parts.get("plan"),
                         tracking=parts.get("tracking"), baseline=parts.get("baseline"),
                         s_desired=parts.get("s_desired"), errors=errors, timings=timings,
-                        detections=views, robot=parts.get("robot"))
+                        detections=views, robot=parts.get("robot"),
+                        plan_joints=parts.get("plan_joints"))
         if staged is not None:
             t0 = time.perf_counter()
             timings["total_s"] = time.perf_counter() - t_all  # the file's: all but writing it
@@ -307,9 +308,12 @@ def _run_stages(sc: Scenario, seed: int, stop_after: str, stage, parts: dict, er
         status, reason = "success", plan.message
     if sc.robot is not None and plan is not None and plan.success:
         from .arm import check_plan, verdict_line
+        from .arm_servo import plan_joints
 
         # a reported check of the free-camera plan; it changes neither the plan nor the status
-        parts["robot"] = stage("robot", lambda: check_plan(sc, plan), verdict_line)
+        out = stage("robot", lambda: (check_plan(sc, plan), plan_joints(sc, plan)),
+                    lambda v: verdict_line(v[0]))
+        parts["robot"], parts["plan_joints"] = out if out is not None else (None, None)
     if stop_after == "baseline" and sc.has_truth:  # tracking needs the true scene
         s_star = stage("goal", lambda: goal(down, est, seed, from_image=views is not None),
                        (lambda g: "s* = the features detected in the desired image")

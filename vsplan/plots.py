@@ -44,6 +44,7 @@ FIGURES = {  # name -> size in inches (PNG size = size * DPI pixels)
     "margins_plan": (9.0, 8.5),
     "margins_execution": (13.0, 9.0),
     "errors_velocities": (12.0, 8.0),
+    "joints": (12.0, 9.0),
 }
 ANIMATIONS = ("animation", "animation_baseline")
 DETECTIONS = ("detections_initial", "detections_desired")  # with images (issue #14)
@@ -67,6 +68,10 @@ KIND_TITLES = {"depth": "depth", "fov": "field of view", "occlusion": "occlusion
                "visibility": "obstacle / line-of-sight clearance"}
 _MARGIN_KEYS = {"depth": "depth", "fov": "image_px", "occlusion": "occlusion_deg",
                 "collision": "clearance", "visibility": "visibility"}
+
+
+JOINT_FILES = {"plan": "plan_joints.csv", "tracking": "joints.csv",
+               "baseline": "baseline_joints.csv"}
 
 
 class OutputsError(ValueError):
@@ -118,6 +123,9 @@ class Outputs:
     plan_poses: tuple | None  # planned camera poses in F° at plan_w
     tracking: Run | None
     baseline: Run | None
+    #: with a robot: 'plan' -> (w, q) of plan_joints.csv, 'tracking' / 'baseline' -> (t, q, dq)
+    #: of joints.csv / baseline_joints.csv (rad, rad/s)
+    joints: dict = field(default_factory=dict, repr=False)
 
     @property
     def units(self) -> str:
@@ -201,6 +209,17 @@ def _load_run(path: Path, name: str, m: int, summary: dict) -> Run:
                s_meas, s_ref, phase, summary)
 
 
+def _load_joints(path: Path) -> tuple:
+    """(w or t, q (k, n)[, dq (k, n)]) of plan_joints.csv / joints.csv (results.joints_csv)."""
+    header, rows = _read_csv(path)
+    n = sum(h.startswith("q") and h[1:].isdigit() for h in header)
+    x = _columns(path, header, rows, [header[0]])[:, 0]
+    q = _columns(path, header, rows, [f"q{i + 1}" for i in range(n)])
+    if "dq1" not in header:
+        return x, q
+    return x, q, _columns(path, header, rows, [f"dq{i + 1}" for i in range(n)])
+
+
 def _pose(d: dict | None) -> Pose | None:
     if not d or d.get("R") is None or d.get("t") is None:
         return None
@@ -253,8 +272,10 @@ def load_outputs(out_dir) -> Outputs:
     for name, file in (("tracking", "tracking.csv"), ("baseline", "baseline.csv")):
         if file in files:
             runs[name] = _load_run(out / file, name, m, js.get(name) or {})
+    joints = {name: _load_joints(out / file) for name, file in JOINT_FILES.items()
+              if file in files and scenario.robot is not None}
     return Outputs(out, js, scenario, est_initial, est_desired, s_star, plan_w, plan_poses,
-                   runs.get("tracking"), runs.get("baseline"))
+                   runs.get("tracking"), runs.get("baseline"), joints)
 
 
 # --- drawing helpers -----------------------------------------------------------------------------
@@ -469,6 +490,13 @@ def figure_scene(o: Outputs, runs=("plan", "tracking", "baseline"), *, title: st
         ax.plot(*_d(P).T, **kw)
         handles.append(Line2D([], [], label=label, **kw))
         pts += list(P)
+    arms = arm_poses(o)
+    for j, (_, A) in enumerate(arms):
+        ax.plot(*_d(A).T, **_arm_style(j, len(arms)))
+        pts += list(A)
+    if arms:
+        handles.append(Line2D([], [], label=arm_label(o, arms),
+                              **_arm_style(len(arms) - 1, len(arms))))
     P = np.array(pts)
     span = float(np.max(P.max(axis=0) - P.min(axis=0)))
     size = 0.07 * span
@@ -527,7 +555,8 @@ def figure_scene(o: Outputs, runs=("plan", "tracking", "baseline"), *, title: st
     elev, azim = view if view is not None else (25, -120)
     ax.view_init(elev=elev, azim=azim)
     fig.suptitle(title or f"{sc.name}: scene and camera paths (world frame, {u})", y=0.97)
-    _orthographic_views(fig, o, paths, segs, ends, marks, np.array(pts, float).reshape(-1, 3))
+    _orthographic_views(fig, o, paths, segs, ends, marks, np.array(pts, float).reshape(-1, 3),
+                        arms)
     fig.legend(handles=handles, loc="lower left", bbox_to_anchor=(0.775, 0.04), fontsize=9,
                frameon=False)
     return fig
@@ -541,7 +570,7 @@ ORTHO_VIEWS = (  # title, (horizontal, vertical) world axes, vertical pointing d
 
 
 def _orthographic_views(fig, o: Outputs, paths: dict, along: list, ends: list, marks: list,
-                        pts: np.ndarray) -> None:
+                        pts: np.ndarray, arms: list = ()) -> None:
     """Top, front and side views of the scene (orthographic, equal scales): does a path pass
     above, beside or through an obstacle? A sphere's projection is a circle of its radius."""
     from matplotlib.collections import LineCollection, PolyCollection
@@ -569,6 +598,9 @@ def _orthographic_views(fig, o: Outputs, paths: dict, along: list, ends: list, m
                                     facecolor=OBSTACLE, edgecolor="0.3", zorder=2))
         for name, P in paths.items():
             ax.plot(P[:, i], P[:, j], zorder=4, **PATH_STYLES[name][1])
+        for k, (_, A) in enumerate(arms):
+            ax.plot(A[:, i], A[:, j], zorder=3, **dict(_arm_style(k, len(arms)), linewidth=1.6,
+                                                      markersize=2))
         for segs, col, lw in ((along, "0.5", 0.6), (ends, "black", 1.0)):
             ax.add_collection(LineCollection([s_[:, [i, j]] for s_ in segs], colors=col,
                                              linewidths=lw, zorder=4))
@@ -584,6 +616,160 @@ def _orthographic_views(fig, o: Outputs, paths: dict, along: list, ends: list, m
         ax.tick_params(labelsize=7)
         ax.set_title(title, fontsize=9)
         ax.grid(True, linewidth=0.3, alpha=0.5)
+
+
+# --- the arm ---------------------------------------------------------------------------------------
+
+ARM = "#5a4632"  # dark brown: not an entity colour, not red, not the paths' black/grey
+ARM_POSES = 4
+
+
+def _arm_style(j: int, count: int) -> dict:
+    """Line style of the j-th of `count` arm poses: later poses more opaque."""
+    return {"color": ARM, "linewidth": 2.6, "marker": "o", "markersize": 3.5,
+            "alpha": 0.3 + 0.7 * (j + 1) / max(count, 1)}
+
+
+def arm_points(spec, q) -> np.ndarray:
+    """(k, 3) world points of the arm of a RobotSpec at joints q (rad): the root, the origin of
+    each link on the chain to the flange (robot.origins, the URDF's FK), the camera centre."""
+    from .arm import camera_pose, kinematics
+
+    robot = kinematics(spec)
+    P = np.array(robot.origins(np.asarray(q, float))).T * spec.scale @ spec.base.R.T + spec.base.t
+    return np.vstack([P, camera_pose(spec, robot, q).t])
+
+
+def arm_poses(o: Outputs, count: int = ARM_POSES) -> list[tuple[str, np.ndarray]]:
+    """(label, arm_points) at `count` instants evenly spaced over the executed run (the plan's
+    joints along w without one); [] without a robot or joints."""
+    if o.scenario.robot is None:
+        return []
+    if "tracking" in o.joints:
+        t, Q = o.joints["tracking"][:2]
+        names = [f"{x:.3g}" for x in t]
+    elif "plan" in o.joints:
+        t, Q = o.joints["plan"]
+        names = [f"{x:.2g}" for x in t]
+    else:
+        return []
+    ok = np.flatnonzero(np.all(np.isfinite(Q), axis=1))
+    if not ok.size:
+        return []
+    ks = sorted({int(ok[int(round(a))]) for a in np.linspace(0, ok.size - 1, count)})
+    return [(names[k], arm_points(o.scenario.robot, Q[k])) for k in ks]
+
+
+def arm_label(o: Outputs, arms: list) -> str:
+    """'arm (ur5) at t = 0, 0.42, 1.3 s' (executed) or '... at w = 0, 0.5, 1' (planned)."""
+    at = ", ".join(lab for lab, _ in arms)
+    where = f"t = {at} s" if "tracking" in o.joints else f"w = {at}"
+    return f"arm ({Path(o.scenario.robot.model).stem}) at {where}"
+
+
+def joint_range(q: np.ndarray, lo: float, hi: float, margin: float) -> tuple[float, float]:
+    """y-range of a joint panel: the motion q (finite, rad), and each limit (URDF and less
+    margin) that lies within max(0.5 rad, the motion's span) of it; ±2pi would flatten it."""
+    d_lo, d_hi = float(np.min(q)), float(np.max(q))
+    reach = max(d_hi - d_lo, 0.5)
+    y_lo = min([d_lo, *(v for v in (lo, lo + margin) if v > d_lo - reach)])
+    y_hi = max([d_hi, *(v for v in (hi, hi - margin) if v < d_hi + reach)])
+    pad = 0.06 * max(y_hi - y_lo, 0.1)
+    return y_lo - pad, y_hi + pad
+
+
+def _plan_time(w: np.ndarray, lambda2: float) -> np.ndarray:
+    """The servo's time of path parameter w: t = -ln(1 - w) / lambda2 (inf at w = 1)."""
+    with np.errstate(divide="ignore"):
+        return -np.log1p(-np.asarray(w, float)) / lambda2
+
+
+def figure_joints(o: Outputs, *, title: str | None = None):
+    """Joint positions over t against their limits: plan (at the servo's timing w(t)),
+    execution and baseline; URDF limits solid red, less joint_margin dashed, stops as x."""
+    from .arm import kinematics
+
+    spec = o.scenario.robot
+    robot = kinematics(spec)
+    n = robot.n
+    ncol = 2
+    nrow = (n + 1) // ncol + (1 if n % ncol == 0 else 0)  # a free panel for the legend
+    fig = _new_figure("joints")
+    axes = fig.subplots(nrow, ncol, squeeze=False, sharex=True)
+    lam2 = o.scenario.control.lambda2
+    verdict = (o.result.get("robot") or {}).get("first_violation") or {}
+    ends = [o.joints[r][0][-1] for r in ("tracking", "baseline") if r in o.joints]
+    if verdict.get("w_first") is not None and verdict["w_first"] < 0.99:
+        ends.append(1.25 * float(_plan_time(verdict["w_first"], lam2)))  # show where it fails
+    t_end = max(ends) if ends else float(_plan_time(0.99, lam2))
+    curves = []  # (run, t, q)
+    if "plan" in o.joints:
+        w, Q = o.joints["plan"]
+        t = _plan_time(w, lam2)
+        keep = t <= t_end
+        curves.append(("plan", t[keep], Q[keep]))
+    curves += [(r, o.joints[r][0], o.joints[r][1]) for r in ("tracking", "baseline")
+               if r in o.joints]
+    labels = {"plan": "planned" + (" (the arm following the free-camera plan)"
+                                    if (o.result.get("plan_joints") or {}).get("source") == "follow"
+                                    else ""),
+              "tracking": "executed", "baseline": "plain IBVS (baseline)"}
+    stops = [(r, (o.result.get(r) or {}).get("arm") or {}) for r in ("tracking", "baseline")]
+    for i in range(n):
+        ax = axes.flat[i]
+        lo, hi = robot.lower[i], robot.upper[i]
+        data = [c[2][:, i] for c in curves]
+        finite = np.concatenate([d[np.isfinite(d)] for d in data]) if data else np.zeros(0)
+        for run, t, Q in curves:
+            ax.plot(t, Q[:, i], **PATH_STYLES[run][1])
+        if finite.size:
+            ax.set_ylim(*joint_range(finite, lo, hi, spec.joint_margin))
+        for v, style in ((lo, "-"), (hi, "-"), (lo + spec.joint_margin, "--"),
+                         (hi - spec.joint_margin, "--")):
+            if np.isfinite(v):
+                ax.axhline(v, color=VIOLATION, linestyle=style, linewidth=1.0 if style == "-"
+                           else 0.8)
+        for run, a in stops:
+            st = a.get("stop") or {}
+            if st.get("index") == i:
+                ax.plot(st["time_s"], st["q"], "x", color=VIOLATION, markersize=10,
+                        markeredgewidth=2.2, zorder=6)
+                ax.annotate(f"{'execution' if run == 'tracking' else 'baseline'} stops",
+                            (st["time_s"], st["q"]), xytext=(6, -12), textcoords="offset points",
+                            color=VIOLATION, fontsize=8)
+        if verdict.get("joint") == robot.joints[i] and "plan" in o.joints:
+            w, Q = o.joints["plan"]
+            k = int(np.argmin(np.abs(w - verdict["w_first"])))
+            if np.isfinite(Q[k, i]) and _plan_time(w[k], lam2) <= t_end:
+                ax.plot(_plan_time(w[k], lam2), Q[k, i], "o", markerfacecolor="none",
+                        color=VIOLATION, markersize=9, markeredgewidth=1.6, zorder=6)
+        ax.set_title(f"q{i + 1} ({robot.joints[i]}), limits [{lo:.4g}, {hi:.4g}] rad",
+                     fontsize=9, loc="left")
+        ax.set_ylabel("rad")
+        ax.grid(True, linewidth=0.3, alpha=0.6)
+        ax.set_xlim(0.0, t_end)
+    for i in range(n):  # the lowest panel of each column carries the time axis
+        if i + ncol >= n:
+            axes.flat[i].set_xlabel("time t (s)")
+            axes.flat[i].tick_params(labelbottom=True)
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], label=labels[r], **PATH_STYLES[r][1]) for r, _, _ in curves]
+    handles += [Line2D([], [], color=VIOLATION, linewidth=1.0, label="URDF limit"),
+                Line2D([], [], color=VIOLATION, linestyle="--", linewidth=0.8,
+                       label=f"limit less joint_margin ({spec.joint_margin:g} rad)"),
+                Line2D([], [], color=VIOLATION, marker="x", linestyle="none", markersize=9,
+                       markeredgewidth=2, label="protective stop (a command past a limit)")]
+    if verdict.get("joint"):
+        handles.append(Line2D([], [], color=VIOLATION, marker="o", markerfacecolor="none",
+                              linestyle="none", markersize=8,
+                              label="plan: " + verdict.get("constraint", "") + " from here"))
+    for ax in list(axes.flat)[n:]:
+        ax.axis("off")
+    list(axes.flat)[n].legend(handles=handles, loc="center", fontsize=9, frameon=False)
+    fig.suptitle(title or f"{o.scenario.name}: {robot.name} joint positions against their "
+                 f"limits (plan at the servo's timing w = 1 - exp(-{lam2:g} t))")
+    return fig
 
 
 # --- camera views --------------------------------------------------------------------------------
@@ -1209,6 +1395,8 @@ def figure_names(o: Outputs) -> list[str]:
         names.append("margins_plan")
     if any(r is not None and len(r.t) for r in (o.tracking, o.baseline)):
         names += ["margins_execution", "errors_velocities"]
+    if o.joints:
+        names.append("joints")
     return names
 
 
@@ -1223,6 +1411,7 @@ def make_figure(o: Outputs, name: str):
         "margins_plan": figure_margins_plan,
         "margins_execution": figure_margins_execution,
         "errors_velocities": figure_errors_velocities,
+        "joints": figure_joints,
     }
     if name in DETECTIONS:
         return figure_detections(o, name.split("_")[1])

@@ -532,6 +532,97 @@ def margins_figure(o: Outputs) -> dict:
     return {"data": traces, "layout": layout}
 
 
+# --- joints ------------------------------------------------------------------------------------
+
+JOINT_STYLES = {"plan": ("planned", {"color": "black", "dash": "dash", "width": 1.5}),
+                "tracking": ("executed", {"color": "black", "width": 1.5}),
+                "baseline": ("plain IBVS", {"color": "rgb(128,128,128)", "dash": "dashdot",
+                                            "width": 1.5})}
+
+
+def joints_figure(o: Outputs) -> dict | None:
+    """Joint positions over t against their limits, one panel per joint (two columns): the
+    plan at the servo's timing, execution and baseline; URDF limits red, less joint_margin
+    dashed, protective stops as red x, the instant as a red line; None without joints."""
+    if not o.joints or o.scenario.robot is None:
+        return None
+    from .arm import kinematics
+    from .plots import _plan_time, joint_range
+
+    spec = o.scenario.robot
+    robot = kinematics(spec)
+    lam2 = o.scenario.control.lambda2
+    curves = []  # (run, t, q)
+    ends = [o.joints[r][0][-1] for r in ("tracking", "baseline") if r in o.joints]
+    if "plan" in o.joints:
+        w, Q = o.joints["plan"]
+        t = _plan_time(w, lam2)
+        keep = t <= max(ends + [float(_plan_time(0.99, lam2))])
+        curves.append(("plan", t[keep], Q[keep]))
+    curves += [(r, o.joints[r][0], o.joints[r][1]) for r in ("tracking", "baseline")
+               if r in o.joints]
+    n, nc = robot.n, 2
+    nr = (n + nc - 1) // nc
+    traces, shapes = [], []
+    layout = {"margin": {"l": 60, "r": 10, "t": 50, "b": 40}, "height": 160 * nr + 90,
+              "plot_bgcolor": "white",
+              "legend": {"orientation": "h", "x": 1, "xanchor": "right", "y": 1.0,
+                         "yanchor": "bottom"},
+              "title": {"text": f"{html.escape(robot.name)} joints (rad) against their limits "
+                        "(red: URDF limit, dashed: less joint_margin, x: protective stop; "
+                        "plan at the servo's timing w(t))", "font": {"size": 13}}}
+    gap_x, gap_y = 0.06, 0.4 / nr
+    for i in range(n):
+        r, c = divmod(i, nc)
+        ax = "" if i == 0 else str(i + 1)
+        x0, x1 = c / nc + (gap_x / 2 if c else 0), (c + 1) / nc - (gap_x / 2 if c < nc - 1 else 0)
+        y1 = 1 - r / nr - (gap_y / 2 if r else 0)
+        y0 = 1 - (r + 1) / nr + (gap_y / 2 if r < nr - 1 else 0)
+        layout[f"xaxis{ax}"] = {"domain": [x0, x1], "anchor": f"y{ax}",
+                                **({"matches": "x"} if i else {}), "zeroline": False,
+                                "gridcolor": "rgb(230,230,230)",
+                                **({"title": {"text": "t (s)"}} if i + nc >= n else {})}
+        q = np.concatenate([Q[:, i] for _, _, Q in curves])
+        q = q[np.isfinite(q)]
+        layout[f"yaxis{ax}"] = {"domain": [y0, y1], "anchor": f"x{ax}", "zeroline": False,
+                                "gridcolor": "rgb(230,230,230)",
+                                "title": {"text": f"q{i + 1}", "font": {"size": 11}},
+                                **({"range": list(joint_range(q, robot.lower[i], robot.upper[i],
+                                                              spec.joint_margin))}
+                                   if q.size else {})}
+        for run, t, Q in curves:
+            name, line = JOINT_STYLES[run]
+            keep = display_indices(len(t), MAX_PATH_POINTS, series=[Q[:, i]])
+            traces.append({"type": "scatter", "mode": "lines", "xaxis": f"x{ax}",
+                           "yaxis": f"y{ax}", "name": name, "legendgroup": run,
+                           "showlegend": i == 0, "line": line,
+                           "meta": {"role": "joint", "run": run, "joint": i},
+                           "x": _r(t[keep], 5), "y": _r(Q[keep, i], 6),
+                           "hovertemplate": f"q{i + 1} ({html.escape(robot.joints[i])}): "
+                           "%{y:.4f} rad<br>t = %{x:.2f} s<extra>" + name + "</extra>"})
+        for v, dash in ((robot.lower[i], "solid"), (robot.upper[i], "solid"),
+                        (robot.lower[i] + spec.joint_margin, "dash"),
+                        (robot.upper[i] - spec.joint_margin, "dash")):
+            if math.isfinite(v):
+                shapes.append({"type": "line", "xref": f"x{ax} domain", "yref": f"y{ax}",
+                               "x0": 0, "x1": 1, "y0": v, "y1": v, "name": f"limit q{i + 1}",
+                               "line": {"color": VIOLATION, "dash": dash, "width": 1}})
+        for run in ("tracking", "baseline"):
+            st = (((o.result.get(run) or {}).get("arm") or {}).get("stop") or {})
+            if st.get("index") == i:
+                traces.append({"type": "scatter", "mode": "markers", "xaxis": f"x{ax}",
+                               "yaxis": f"y{ax}", "name": "protective stop",
+                               "showlegend": False, "meta": {"role": "joint-stop", "run": run},
+                               "x": [st["time_s"]], "y": [st["q"]], "text": [st["message"]],
+                               "hovertemplate": "%{text}<extra></extra>",
+                               "marker": {"symbol": "x", "size": 11, "color": VIOLATION}})
+        shapes.append({"type": "line", "xref": f"x{ax}", "yref": f"y{ax} domain", "x0": 0,
+                       "x1": 0, "y0": 0, "y1": 1, "name": "instant joints",
+                       "line": {"color": VIOLATION, "width": 1.5}})
+    layout["shapes"] = shapes
+    return {"data": traces, "layout": layout}
+
+
 # --- the page ----------------------------------------------------------------------------------
 
 def _summary_html(o: Outputs) -> str:
@@ -587,6 +678,7 @@ _JS = r"""
   const gs = document.getElementById('vsplan-scene');
   const gi = document.getElementById('vsplan-image');
   const gm = document.getElementById('vsplan-margins');
+  const gj = document.getElementById('vsplan-joints');
   const F = D.frames;
   const roles = (gd, role) => gd.data.map((t, i) => [t, i])
       .filter(([t]) => t.meta && t.meta.role === role).map(([, i]) => i);
@@ -632,6 +724,13 @@ _JS = r"""
       mu['shapes[' + i + '].x0'] = x; mu['shapes[' + i + '].x1'] = x;
     });
     Plotly.relayout(gm, mu);
+    if (gj) {  // the joints panel: the instant at t
+      const mj = {};
+      (gj.layout.shapes || []).forEach((s, i) => {
+        if (s.name === 'instant joints') { mj['shapes[' + i + '].x0'] = t; mj['shapes[' + i + '].x1'] = t; }
+      });
+      Plotly.relayout(gj, mj);
+    }
     document.getElementById('vsplan-time').textContent = (F.run === 'baseline' ? 'plain IBVS: '
         : '') + 't = ' + t.toFixed(2) + ' s, w = '
         + (w === null ? '-' : w.toFixed(3)) + ', ' + F.phase[k]
@@ -639,7 +738,8 @@ _JS = r"""
   }
   Promise.all([Plotly.newPlot(gs, D.scene.data, D.scene.layout, cfg),
                Plotly.newPlot(gi, D.image.data, D.image.layout, cfg),
-               Plotly.newPlot(gm, D.margins.data, D.margins.layout, cfg)]).then(() => {
+               Plotly.newPlot(gm, D.margins.data, D.margins.layout, cfg)].concat(
+                 gj ? [Plotly.newPlot(gj, D.joints.data, D.joints.layout, cfg)] : [])).then(() => {
     const slider = document.getElementById('vsplan-slider');
     const play = document.getElementById('vsplan-play');
     if (!F) {
@@ -684,14 +784,14 @@ def _json(data) -> str:
 
 
 def _sections(o: Outputs) -> list[str]:
-    """The HTML of the page's panels, top to bottom (a robot's joints panel goes after the
-    margins when robots land)."""
+    """The HTML of the page's panels, top to bottom (a robot's joints after the margins)."""
+    joints = ['<section><div id="vsplan-joints"></div></section>'] if o.joints else []
     return [
         '<section id="views"><div id="vsplan-scene"></div><div id="vsplan-image"></div></section>',
         '<div id="controls"><button id="vsplan-play">\u25B6 play</button>'
         '<input type="range" id="vsplan-slider" min="0" max="0" value="0" step="1">'
         '<span id="vsplan-time"></span></div>',
-        '<section><div id="vsplan-margins"></div></section>',
+        '<section><div id="vsplan-margins"></div></section>', *joints,
         f'<section id="summary"><h2>summary</h2>{_summary_html(o)}</section>',
     ]
 
@@ -703,7 +803,7 @@ def report_html(o: Outputs) -> str:
     paths = _paths(o)
     data = {
         "scene": scene_figure(o, paths), "image": image_figure(o),
-        "margins": margins_figure(o),
+        "margins": margins_figure(o), "joints": joints_figure(o),
         "frames": frames(o, paths), "ellipse_samples": ELLIPSE_SAMPLES,
         "radii": [float(e.radius) for e in sc.target.entities],
         "baseline_end": float(o.baseline.t[-1]) if o.baseline is not None and len(o.baseline.t)

@@ -10,7 +10,8 @@ run, never a mix, whether the job ends, fails or is interrupted.
 
 Files: ``result.json`` (NaN written as null; carries the scenario), ``plan.csv`` (planned pose
 in F°), ``tracking.csv`` / ``baseline.csv`` (true pose in the world, twist in the camera frame,
-features, margins per step); columns and units in docs/design.md §5.
+features, margins per step), with a robot ``joints.csv`` / ``baseline_joints.csv`` (t, q, dq)
+and ``plan_joints.csv`` (w, q); columns and units in docs/design.md §5.
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ from .scenario import Scenario, scenario_to_dict, write_text_atomic
 STATUSES = ("success", "infeasible", "plan_failed", "estimation_failed", "tracking_failed",
             "timeout")
 PLAN_ROWS = 201
-OUTPUT_FILES = ("result.json", "plan.csv", "tracking.csv", "baseline.csv")
+OUTPUT_FILES = ("result.json", "plan.csv", "tracking.csv", "baseline.csv", "plan_joints.csv",
+                "joints.csv", "baseline_joints.csv")
 FIGURE_FORMATS = ("png", "pdf", "svg")  # here, not in plots.py: the CLI parser needs no matplotlib
 PLAN_HEADER = ["w", "tx", "ty", "tz", "qx", "qy", "qz",
                "r11", "r12", "r13", "r21", "r22", "r23", "r31", "r32", "r33"]
@@ -98,6 +100,7 @@ class Result:
     out_dir: str | None = None
     files: tuple = ()
     detections: dict | None = field(default=None, repr=False)  # view -> from_images.ViewDetection
+    plan_joints: object = field(default=None, repr=False)  # arm_servo.PlanJoints (with a robot)
 
     def __post_init__(self):
         if self.status not in STATUSES:
@@ -127,6 +130,8 @@ class Result:
             "estimation": est.to_dict() if est is not None else None,
             "plan": plan.to_dict() if plan is not None else None,
             "robot": self.robot,
+            "plan_joints": None if self.plan_joints is None else {
+                "source": self.plan_joints.source, "rows": len(self.plan_joints.w)},
             "desired_features": goal,
             "tracking": self.tracking.to_dict() if self.tracking is not None else None,
             "baseline": self.baseline.to_dict() if self.baseline is not None else None,
@@ -185,6 +190,21 @@ def tracking_csv(execution) -> str:
     return _csv(header, rows)
 
 
+def joints_csv(execution) -> str:
+    """joints.csv / baseline_joints.csv text: t, q1..qn (rad), dq1..dqn (rad/s applied from t
+    to the next row) per recorded step of an Execution through the arm."""
+    J = execution.joints
+    n = len(J.joints)
+    header = ["t"] + [f"q{i + 1}" for i in range(n)] + [f"dq{i + 1}" for i in range(n)]
+    return _csv(header, ([t, *q, *dq] for t, q, dq in zip(execution.t, J.q, J.dq)))
+
+
+def plan_joints_csv(pj) -> str:
+    """plan_joints.csv text: w, q1..qn (rad) of an arm_servo.PlanJoints."""
+    header = ["w"] + [f"q{i + 1}" for i in range(len(pj.joints))]
+    return _csv(header, ([w, *q] for w, q in zip(pj.w, pj.q)))
+
+
 def write_result(result: Result, out_dir) -> Result:
     """Write OUT/result.json and the CSV files the result has, as one set; returns it with
     files set. The files are written in a staging directory and moved in by commit_stage, so
@@ -226,6 +246,11 @@ def write_stage(result: Result, stage, out_dir) -> Result:
         texts["tracking.csv"] = tracking_csv(result.tracking)
     if result.baseline is not None:
         texts["baseline.csv"] = tracking_csv(result.baseline)
+    if result.plan_joints is not None:
+        texts["plan_joints.csv"] = plan_joints_csv(result.plan_joints)
+    for name, run in (("joints.csv", result.tracking), ("baseline_joints.csv", result.baseline)):
+        if run is not None and getattr(run, "joints", None) is not None:
+            texts[name] = joints_csv(run)
     result = replace(result, out_dir=str(Path(out_dir)), files=tuple(texts) + ("result.json",))
     texts["result.json"] = json_text(result.to_dict())
     for name, text in texts.items():
@@ -296,6 +321,15 @@ def _num(v, unit: str = "") -> str:
     return f"{float(v):.3g}{unit}"
 
 
+def _arm_cell(a: dict | None) -> str:
+    """'limit q1' (a protective stop) / 'ok' / 'speed_limited' ...: what a run through the arm
+    hit (result.json tracking.arm)."""
+    if not a:
+        return "-"
+    stop = a.get("stop")
+    return f"limit {stop['constraint'].split()[1]}" if stop else a["outcome"]
+
+
 def summary_rows(d: dict) -> tuple[list[str], list[list[str]], list[str]]:
     """(head lines, table rows (the first is the header), violation notes) of a result.json dict.
 
@@ -333,7 +367,11 @@ def summary_rows(d: dict) -> tuple[list[str], list[list[str]], list[str]]:
         row_v.append(str(len(ex.get("violations") or [])) + ("" if ex.get("success") else
                                                              " (failed)"))
     rows += [row_t, row_r, row_v]
+    arms = [(name, (ex or {}).get("arm")) for name, ex in execs]
+    if any(a for _, a in arms):  # executed through the arm: what it hit
+        rows.append(["arm", "-"] + [_arm_cell(a) for _, a in arms])
     notes = [f"final translation in % of the {' / '.join(sorted(bases))}"] if bases else []
+    notes += [f"{name} arm: {a['stop']['message']}" for name, a in arms if a and a.get("stop")]
     notes += [f"{name} violation: {describe_event(v, u)}"
               for name, ex in execs if ex is not None for v in (ex.get("violations") or [])[:5]]
     return head, rows, notes

@@ -44,6 +44,10 @@ class Robot:
     velocity: tuple[float, ...]
     fk: ca.Function
     jacobian: ca.Function
+    #: links from the root to the flange (the root, then each chain joint's child link) and
+    #: ``origins``: q -> (3, len(links)) their origins in the root frame (m), for drawing the arm
+    links: tuple[str, ...] = ()
+    origins: ca.Function | None = None
 
     @property
     def n(self) -> int:
@@ -121,11 +125,14 @@ def load_robot(model: str, tool: str | None = None) -> Robot:
     q = ca.SX.sym("q", len(names))
     H = kd.forward_kinematics(tool, ca.SX.eye(4), q)
     J = kd.jacobian(tool, ca.SX.eye(4), q)[:, 6:]  # fixed base: drop the 6 floating-base columns
+    links = (root, *(j.find("child").get("link") for j in chain))
+    P = ca.horzcat(*(kd.forward_kinematics(link, ca.SX.eye(4), q)[:3, 3] for link in links))
     return Robot(
         name=model if model in BUILTIN else tree.get("name", path.stem), root=root, tool=tool,
         joints=names, lower=tuple(lower), upper=tuple(upper), velocity=tuple(velocity),
         fk=ca.Function("fk", [q], [H], ["q"], ["H"]),
         jacobian=ca.Function("jacobian", [q], [J], ["q"], ["J"]),
+        links=links, origins=ca.Function("origins", [q], [P], ["q"], ["P"]),
     )
 
 

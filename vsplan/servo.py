@@ -11,7 +11,8 @@ coordinates, feature errors and the settling test in pixels of K_estimated.
 A run stops unsuccessful when an entity leaves the true image or the camera does not settle.
 The executed true poses are checked against the true scene with the planner's margins
 (``planner.pose_margins``): below 0 is a violation, below the safety margin a shortfall.
-Per-step numbers come from ``vsplan.fastpath`` unless ``fast=False``.
+Per-step numbers come from ``vsplan.fastpath`` unless ``fast=False``. With a robot the camera
+rides on the arm (``arm_servo``): twists become joint rates, a joint limit stops the run.
 Design, gains and settling: docs/design.md §9; speed: docs/performance.md.
 """
 
@@ -338,6 +339,7 @@ class Execution:
     check: ExecutionCheck | None
     options: dict
     lost: dict | None = None  # {time_s, entity, reason} when features were lost
+    joints: object = None  # arm_servo.JointRun when executed through the arm, else None
 
     @property
     def steps(self) -> int:
@@ -392,6 +394,7 @@ class Execution:
             "violations": list(chk.violations) if chk else [],
             "shortfalls": list(chk.shortfalls) if chk else [],
             "lost": self.lost,
+            "arm": self.joints.to_dict(self.t) if self.joints is not None else None,
             "options": dict(self.options),
         }
 
@@ -523,8 +526,11 @@ class _PoseView:
 
 
 def _simulate(scenario: Scenario, phases: list, goal: GoalImage, rng, cfg: ControlConfig,
-              kind: str, options: dict, fast: bool = True) -> Execution:
+              kind: str, options: dict, fast: bool = True, arm: bool = False) -> Execution:
     """Run the phases from the true F°; record every step; check against the true scene.
+
+    arm: the camera rides on scenario.robot (``arm_servo.ArmDrive``): each twist becomes joint
+    rates, the pose is FK of the joints, and a command past a position limit stops the run.
 
     A noise-weighted phase solves its control law in units of the goal's noise (rows weighted
     by 1 / goal.std_px): at rest the loop then fits the pose to the noisy s* by weighted least
@@ -537,17 +543,28 @@ def _simulate(scenario: Scenario, phases: list, goal: GoalImage, rng, cfg: Contr
     kernel = _FastStep(scenario) if fast else _FormulaStep(scenario)
     W_star = pixel_error_matrix(tgt, K_est, s_star)
     m = tgt.feature_size
-    rec = {k: [] for k in ("t", "w", "R", "tvec", "twist", "s_meas", "s_ref", "phase", "err")}
+    rec = {k: [] for k in ("t", "w", "R", "tvec", "twist", "s_meas", "s_ref", "phase", "err",
+                           "q", "dq", "sigma", "ratio")}
     R, tv = scenario.initial.R, scenario.initial.t
+    drive, stop = None, None
+    if arm:
+        from .arm_servo import ArmDrive
+
+        drive = ArmDrive(scenario)
+        R, tv = drive.R, drive.t  # FK(q_initial)·hand_eye, = F° to 1e-6 (scenario validation)
+        zero_dq = np.zeros(drive.robot.n)
     t, k = 0.0, 0
     success, settled, reason, settle_time, lost = False, False, "", None, None
     final_filtered, final_ratio, test = np.nan, np.nan, None
     zero_twist = np.zeros(6)
 
-    def record(w, s, s_ref, twist, phase_idx, err):
+    def record(w, s, s_ref, twist, phase_idx, err, dq=None, ratio=0.0):
         rec["t"].append(t); rec["w"].append(w); rec["R"].append(R); rec["tvec"].append(tv)
         rec["twist"].append(twist); rec["s_meas"].append(s); rec["s_ref"].append(s_ref)
         rec["phase"].append(phase_idx); rec["err"].append(err)
+        if drive is not None:
+            rec["q"].append(drive.q); rec["dq"].append(zero_dq if dq is None else dq)
+            rec["sigma"].append(drive.sigma); rec["ratio"].append(ratio)
 
     done = False
     for p_i, ph in enumerate(phases):
@@ -612,8 +629,18 @@ def _simulate(scenario: Scenario, phases: list, goal: GoalImage, rng, cfg: Contr
                 reason = f"control failed at t = {t:.2f} s: non-finite twist"
                 done = True
                 break
-            record(w, s, s_ref, twist, phase_idx, err)
-            R, tv = kernel.step(R, tv, twist, cfg.dt)
+            if drive is None:
+                record(w, s, s_ref, twist, phase_idx, err)
+                R, tv = kernel.step(R, tv, twist, cfg.dt)
+            else:
+                dq, ratio, stop = drive.rates(twist, cfg.dt, t)
+                if stop is not None:  # protective stop: the arm stays, the run ends failed
+                    reason = stop["message"]
+                    record(w, s, s_ref, zero_twist, phase_idx, err, None, ratio)
+                    done = True
+                    break
+                record(w, s, s_ref, twist, phase_idx, err, dq, ratio)
+                R, tv = drive.advance(dq, cfg.dt)
             k += 1
             t = k * cfg.dt
         if done:
@@ -622,8 +649,10 @@ def _simulate(scenario: Scenario, phases: list, goal: GoalImage, rng, cfg: Contr
         reason = (f"did not settle within {phases[-1].duration:g} s: mean feature error "
                   f"{final_filtered:.3g} px, {final_ratio:.3g} x its noise floor ({_floors(test)}, "
                   f"to hold for {test.hold_steps * cfg.dt:.3g} s)")
-    options = dict(options, settle=test.to_dict())
+    options = dict(options, settle=test.to_dict() if test is not None else None)
     arr = {key: np.array(v, dtype=float) for key, v in rec.items()}
+    joints = None if drive is None else drive.run(arr["q"], arr["dq"], arr["sigma"],
+                                                  arr["ratio"], stop)
     final = Pose(arr["R"][-1], arr["tvec"][-1])
     rot_err, trans_err = pose_error(scenario.desired, final)
     check = check_execution(scenario, arr["t"], [_PoseView(Ri, ti) for Ri, ti in zip(arr["R"], arr["tvec"])])
@@ -637,8 +666,15 @@ def _simulate(scenario: Scenario, phases: list, goal: GoalImage, rng, cfg: Contr
         final_feature_error_px_last=float(arr["err"][-1]),
         initial_distance=float(np.linalg.norm(scenario.initial.t - scenario.desired.t)),
         target_distance=float(np.linalg.norm(tgt.centers.mean(axis=0) - scenario.desired.t)),
-        settle_time_s=settle_time, check=check, options=options, lost=lost,
+        settle_time_s=settle_time, check=check, options=options, lost=lost, joints=joints,
     )
+
+
+def _through_arm(scenario: Scenario, arm: bool | None) -> bool:
+    """Whether a run is executed through the arm: by default when the scenario has one."""
+    if arm and scenario.robot is None:
+        raise ValueError("arm=True needs a scenario with a robot")
+    return scenario.robot is not None if arm is None else bool(arm)
 
 
 def _rng(rng_or_seed) -> np.random.Generator:
@@ -669,14 +705,16 @@ def _planned_table(ff, ws: np.ndarray):
 
 def track_plan(scenario: Scenario, plan, s_desired, rng_or_seed=None, *,
                feedforward: bool | None = None, interaction: str | None = None,
-               control: ControlConfig | None = None, fast: bool = True) -> Execution:
+               control: ControlConfig | None = None, fast: bool = True,
+               arm: bool | None = None) -> Execution:
     """Follow plan's image trajectory from the true F°, then regulate to s_desired (s*).
 
     plan: a successful planner.Plan; s_desired: the goal, a GoalImage (``desired_image``) or
     (m,) measured desired features (normalized, K_estimated), e.g. Estimate.s_desired. feedforward / interaction override
     scenario.control; control replaces it. fast: per-step numbers by the numpy twins of
     ``vsplan.fastpath`` (default; ~20-50x faster) or, False, by the library's CasADi formulas
-    (the reference the twins are tested against). Returns the recorded, checked Execution.
+    (the reference the twins are tested against). arm: execute through scenario.robot
+    (default: when the scenario has one). Returns the recorded, checked Execution.
     """
     cfg = control or scenario.control
     if feedforward is not None or interaction is not None:
@@ -725,19 +763,20 @@ def track_plan(scenario: Scenario, plan, s_desired, rng_or_seed=None, *,
                "regulation_noise_weighted": True,
                "settle_window_s": SETTLE_WINDOW_S,
                "measurement": scenario.estimation.measurement}
-    return _simulate(scenario, phases, goal, _rng(rng_or_seed), cfg, "tracking", options, fast)
+    return _simulate(scenario, phases, goal, _rng(rng_or_seed), cfg, "tracking", options, fast,
+                     _through_arm(scenario, arm))
 
 
 def plain_ibvs(scenario: Scenario, s_desired, desired_depths, rng_or_seed=None, *,
                control: ControlConfig | None = None, fast: bool = True,
-               noise_weighted: bool = False) -> Execution:
+               noise_weighted: bool = False, arm: bool | None = None) -> Execution:
     """The baseline: IBVS from the true F° straight to s_desired, no plan (same gains).
 
     desired_depths: (n,) depth z0* of each entity at the (estimated) desired pose, length;
     L^ is at the current measured features with these depths. Time budget duration +
     regulation_time, the same settling test as the tracking. fast: as in track_plan.
     noise_weighted: the law in units of the goal's noise, as the tracking's final regulation
-    (default: the textbook law, a least-squares fit in pixels).
+    (default: the textbook law, a least-squares fit in pixels). arm: as in track_plan.
     """
     cfg = control or scenario.control
     goal = _as_goal(scenario, s_desired, cfg)
@@ -755,4 +794,5 @@ def plain_ibvs(scenario: Scenario, s_desired, desired_depths, rng_or_seed=None, 
                "noise_weighted": noise_weighted,
                "settle_window_s": SETTLE_WINDOW_S,
                "measurement": scenario.estimation.measurement}
-    return _simulate(scenario, phases, goal, _rng(rng_or_seed), cfg, "baseline", options, fast)
+    return _simulate(scenario, phases, goal, _rng(rng_or_seed), cfg, "baseline", options, fast,
+                     _through_arm(scenario, arm))
