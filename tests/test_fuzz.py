@@ -141,3 +141,28 @@ def test_noise_too_large_for_a_sphere_fails_the_estimate_naming_the_cause(tmp_pa
     assert code == 1 and "internal error" not in err, err
     assert "NOT converged" in out and "target.spheres[" in out
     assert "camera.noise.std_px = 500 px" in out
+
+
+def _png_header_only(path: Path, width: int, height: int) -> Path:
+    """A PNG whose header announces width x height RGB pixels and holds no pixel data."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return (struct.pack(">I", len(data)) + kind + data
+                + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF))
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IEND", b""))
+    return path
+
+
+@pytest.mark.parametrize("size", [(20000, 20000), (801, 600)])
+def test_an_oversized_image_exits_2_from_its_header(size, tmp_path, capsys):
+    """A 20000 x 20000 header was an internal error (PIL's DecompressionBombError); the size
+    is checked against camera.image_size (800 x 600) before any pixel is decoded."""
+    png = str(_png_header_only(tmp_path / "big.png", *size))
+    code = main(["estimate", str(THREE), "--images", png, png])
+    _, err = capsys.readouterr()
+    assert code == 2 and len(err.splitlines()) == 1 and "big.png" in err, err
+    assert "internal error" not in err

@@ -316,15 +316,22 @@ def read_image(path, size: tuple[int, int] | None = None) -> np.ndarray:
     """
     from PIL import Image, UnidentifiedImageError
 
+    def wrong_size(w, h):
+        return ImageFileError(f"{path}: image is {w}x{h} px, camera.image_size is "
+                              f"{size[0]}x{size[1]}")
+
     try:
         with Image.open(path) as im:
+            if size is not None and tuple(im.size) != tuple(size):
+                raise wrong_size(*im.size)  # from the header, before decoding (a huge file)
             im.load()
             arr = np.asarray(im.convert("RGB"), dtype=np.uint8)
     except FileNotFoundError:
         raise ImageFileError(f"{path}: no such image file") from None
-    except (OSError, UnidentifiedImageError, ValueError) as exc:
+    except ImageFileError:
+        raise
+    except (OSError, UnidentifiedImageError, ValueError, Image.DecompressionBombError) as exc:
         raise ImageFileError(f"{path}: cannot read the image: {exc}") from None
     if size is not None and (arr.shape[1], arr.shape[0]) != tuple(size):
-        raise ImageFileError(f"{path}: image is {arr.shape[1]}x{arr.shape[0]} px, "
-                             f"camera.image_size is {size[0]}x{size[1]}")
+        raise wrong_size(arr.shape[1], arr.shape[0])
     return arr
