@@ -862,9 +862,11 @@ class Plan:
         shape, x, q_f, t_f, q_0, R_p = self._path()
         return pose_at(shape, w, x, q_f, t_f, self.length, q_0, R_p)
 
-    def joints(self, w) -> np.ndarray:
+    def joints(self, w) -> np.ndarray | None:
         """Planned joints q(w) in rad: (n,) for a number w, (len(w), n) for an array;
-        q(0) = robot.q_initial (joint plans only)."""
+        q(0) = robot.q_initial. None for a camera plan (no robot in its problem)."""
+        if self.problem.robot is None:
+            return None
         if np.ndim(w):
             return np.array([self.joint_rates(x)[0] for x in np.asarray(w, float)])
         return self.joint_rates(w)[0]
