@@ -57,3 +57,19 @@ def ur5_shoulder_pan(flange: np.ndarray) -> tuple[float, float]:
     psi = np.arctan2(p05[1], p05[0])
     phi = np.arccos(0.10915 / np.hypot(p05[0], p05[1]))
     return psi + phi + np.pi / 2, psi - phi + np.pi / 2
+
+
+def ur5_shoulder_scene(data: dict) -> dict:
+    """A copy of the UR5 scene's data with the shoulder pan wound up instead of the wrist:
+    q1 = 6.1 rad and F* further round the base, so the free-camera plan takes q1 past its upper
+    limit (the joint-aware plan of this one needs long solves: robot.planning camera)."""
+    import copy
+
+    d = copy.deepcopy(dict(data))
+    d["poses"] = {"desired": {"rotvec": [-2.221248, 2.184183, -0.019783],
+                              "t": [356.093, 231.726, 436.49]}}
+    d["target"] = dict(d["target"], spheres=[
+        {"center": c, "radius": 20} for c in ([362, 97, 100], [426, 163, 130], [423, 93, 70])])
+    d["robot"] = dict(d["robot"], q_initial=[6.1, -1.7, 1.7, -1.57, -1.57, 0.0],
+                      planning="camera")
+    return d

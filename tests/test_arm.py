@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_oracle import panda_dh, panda_frames, ur5_dh, ur5_shoulder_pan
+from robot_oracle import panda_dh, panda_frames, ur5_dh, ur5_shoulder_pan, ur5_shoulder_scene
 from vsplan import arm
 from vsplan.cli import main
 from vsplan.geometry import Pose, compose, invert, matrix_from_rotvec
@@ -33,17 +33,7 @@ def ur5_scene():
 
 @pytest.fixture(scope="module")
 def ur5_q1_scene(ur5_data):
-    """The UR5 scene with the shoulder pan wound up instead of the wrist: q1 = 6.1 rad, F*
-    further round the base (the joint-aware plan of this one needs long solves, so: camera)."""
-    d = copy.deepcopy(dict(ur5_data))
-    del d["poses"]["initial"]
-    d["poses"]["desired"] = {"rotvec": [-2.221248, 2.184183, -0.019783],
-                             "t": [356.093, 231.726, 436.49]}
-    d["target"]["spheres"] = [{"center": c, "radius": 20}
-                              for c in ([362, 97, 100], [426, 163, 130], [423, 93, 70])]
-    d["robot"]["q_initial"] = [6.1, -1.7, 1.7, -1.57, -1.57, 0.0]
-    d["robot"]["planning"] = "camera"
-    return scenario_from_dict(d)
+    return scenario_from_dict(ur5_shoulder_scene(ur5_data))
 
 
 def _with(data, path, value):

@@ -1,9 +1,10 @@
 """Execution through the arm (vsplan.arm_servo): joints.csv against the URDF and an independent FK.
 
-Two solves of the UR5 scene: as shipped, where the free-camera plan takes the shoulder pan past
-its limit (the tracked run must stop there and fail, naming the joint), and with q1 wound back
-by 2pi (the same camera pose) and speed_scale 0.5, where tracking succeeds and plain IBVS asks
-for more than the allowed joint speeds. The limits come from the URDF read here with
+Two solves of the UR5 scene with its shoulder pan wound up (robot_oracle.ur5_shoulder_scene,
+robot.planning camera), where the free-camera plan takes the shoulder pan past its limit (the
+tracked run must stop there and fail, naming the joint), and with q1 wound back by 2pi (the
+same camera pose) and speed_scale 0.5, where tracking succeeds and plain IBVS asks for more
+than the allowed joint speeds. The limits come from the URDF read here with
 xml.etree, the camera pose from the DH tables of tests/robot_oracle.py, the Jacobian is checked
 against central differences of that DH FK: nothing of vsplan's kinematics is reused.
 """
@@ -18,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_oracle import panda_dh, panda_frames, ur5_dh
+from robot_oracle import panda_dh, panda_frames, ur5_dh, ur5_shoulder_scene
 from vsplan.arm_servo import camera_kinematics
 from vsplan.geometry import Pose, matrix_from_rotvec
 from vsplan.pipeline import solve
@@ -63,8 +64,9 @@ def _solve(scenario, out: Path) -> dict:
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """'stop': the shipped UR5 scene; 'ok': q1 wound back by 2pi, speed_scale 0.5."""
-    data = load_yaml(UR5_FILE.read_text())
+    """'stop': the UR5 scene with the shoulder pan wound up (its free-camera plan tracked);
+    'ok': q1 wound back by 2pi, speed_scale 0.5."""
+    data = ur5_shoulder_scene(load_yaml(UR5_FILE.read_text()))
     wound = copy.deepcopy(data)
     wound["robot"]["q_initial"][0] -= 2 * math.pi
     wound["robot"]["speed_scale"] = 0.5

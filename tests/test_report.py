@@ -331,20 +331,27 @@ def test_failed_job_report_shows_what_it_has(browser, solved_all, tmp_path):
 
 
 def test_robot_report_has_a_joints_panel_against_the_urdf_limits(browser, tmp_path_factory):
-    # the UR5 scene: the free-camera plan takes q1 past its limit, the execution stops there
+    # the UR5 scene with its shoulder pan wound up (robot.planning camera): the free-camera
+    # plan takes q1 past its limit, the execution stops there
     import xml.etree.ElementTree as ET
 
     import plotly.graph_objects as go
+    import yaml
+
+    from robot_oracle import ur5_shoulder_scene
+    from vsplan.spec import load_yaml
 
     d = tmp_path_factory.mktemp("ur5")
-    code, _, stderr = _run(["solve", str(ROOT / "scenarios" / "ur5_three_spheres.yaml"), "-o",
-                            str(d), "--no-figures"])
+    scene = d.parent / f"{d.name}_scene.yaml"
+    data = ur5_shoulder_scene(load_yaml((ROOT / "scenarios" / "ur5_three_spheres.yaml").read_text()))
+    scene.write_text(yaml.safe_dump(json.loads(json.dumps(data))))
+    code, _, stderr = _run(["solve", str(scene), "-o", str(d), "--no-figures"])
     assert code == 1 and "joint q1 (shoulder_pan_joint) upper limit" in stderr
     fig = report.joints_figure(report.load_outputs(d))
     go.Figure(data=fig["data"], layout=fig["layout"])  # raises on an unknown property
     urdf = [j.find("limit") for j in ET.parse(ROOT / "vsplan" / "robots" / "ur5.urdf").getroot()
             .iter("joint") if j.get("type") == "revolute"]
-    margin = load_scenario(ROOT / "scenarios" / "ur5_three_spheres.yaml").robot.joint_margin
+    margin = load_scenario(scene).robot.joint_margin
     log = _open(browser, d / "report.html")
     page = log["page"]
     try:
