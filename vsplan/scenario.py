@@ -8,26 +8,26 @@ description validates files, yields the JSON Schema (``json_schema()``), the ref
 
 Validation happens before any work and stops at the first problem with one line naming the
 field: ``target.spheres[1].radius: must be > 0, got -2 (line 12)``. Beyond the structure it
-checks the geometry at both end poses, with the margin formulas of vsplan.constraints, so a
-scenario that validates can be planned for (though the planner may still find it infeasible).
+checks the geometry at both end poses with the planner's own margin function
+(``vsplan.planner.pose_margins``, so each margin exists once), so a scenario that validates can
+be planned for (though the planner may still find it infeasible).
 """
 
 from __future__ import annotations
 
 import os
+import re
 import tempfile
 from dataclasses import dataclass, field
-from functools import lru_cache
 from pathlib import Path
 
-import casadi as ca
 import numpy as np
 
 from . import __version__
 from . import constraints as cons, limits as L
 from .camera import Camera, check_intrinsics
 from .geometry import (
-    Pose, camera_from_parent, check_rotation, matrix_from_rotvec, rotvec_from_matrix,
+    Pose, check_rotation, matrix_from_rotvec, rotvec_from_matrix,
 )
 from .spec import (
     Array, Choice, Color, Ctx, Either, Field, FieldError, ListOf, Number, Object, String, check,
@@ -598,7 +598,6 @@ def _build(data: dict, source: str, images=None) -> Scenario:
 # --- geometric checks at the two end poses ---------------------------------------------------
 
 _POSES = ("initial", "desired")
-_BORDERS = ("left", "right", "top", "bottom")
 
 
 def _entity_paths(target: Target) -> list[str]:
@@ -696,107 +695,104 @@ class EndMargin:
         return self.value > 0 if self.strict else self.value >= 0
 
 
-def _pose_margins(s: Scenario, which: str) -> list[EndMargin]:
-    """Clearance, depth, field of view (both K), occlusion and visibility margins at one pose,
-    in the order they are checked (the planner's margins, vsplan.constraints)."""
-    pose: Pose = getattr(s, which)
-    tgt, paths, m = s.target, _entity_paths(s.target), s.planner.margins
-    ns = len(tgt.spheres)
-    at = f"at the {which} pose"
-    out: list[EndMargin] = []
+_KIND_ORDER = ("clearance", "depth", "fov", "occlusion", "visibility")  # as validation checks
+_ROW_ENTITY = re.compile(r"(sphere|point|obstacle ball|obstacle box)\[(\d+)\]")
 
-    def add(kind, path, value, required, unit, problem, strict=False):
-        out.append(EndMargin(kind, which, path, float(value), float(required), unit, problem, strict))
 
-    # Clearance of the camera centre (docs/design.md §3: to obstacle and target-sphere surfaces).
-    for k, ob in enumerate(s.obstacles):
-        d = cons.obstacle_distance(pose.t, ob)
-        add("clearance", f"poses.{which}.t", d, m.clearance, "length",
-            f"camera centre is inside {s.obstacle_labels[k]}, {_fmt(-d)} from its surface"
-            if d < 0 else f"camera centre is {_fmt(d)} from {s.obstacle_labels[k]}, less than "
-            f"planner.margins.clearance = {_fmt(m.clearance)}")
-    for i, sph in enumerate(tgt.spheres):
-        d = float(cons.ball_distance(pose.t, sph.center, sph.radius))
-        where = "inside" if d < 0 else f"{_fmt(d)} from the surface of"
-        add("clearance", f"poses.{which}.t", d, m.clearance, "length",
-            f"camera centre is {where} {paths[i]}, less than planner.margins.clearance = "
-            f"{_fmt(m.clearance)}")
-    C = camera_from_parent(pose, tgt.centers)
-    r = tgt.radii
-    depths = [float(cons.depth_margin(C[i], r[i])) for i in range(len(paths))]
-    for i, path in enumerate(paths):
-        add("depth", path, depths[i], m.depth, "length",
-            f"behind the camera {at} (depth of its nearest point z - r = {_fmt(depths[i])})"
-            if depths[i] <= 0 else
-            f"only {_fmt(depths[i])} in front of the camera {at}, less than "
-            f"planner.margins.depth = {_fmt(m.depth)}", strict=True)
-    if min(depths) <= 0:
-        return out  # image and cone margins are undefined for an entity behind the camera
-    for key in ("K", "K_estimated"):
-        px = cons.image_margins_px(getattr(s.camera, key), s.camera.width, s.camera.height, C, r)
-        for i, path in enumerate(paths):
-            b = int(np.argmin(px[i]))
-            worst = float(px[i, b])
-            add("fov", path, worst, m.image_px, "px",
-                f"{_fmt(-worst)} px outside the {_BORDERS[b]} border of the image {at} with "
-                f"camera.{key}" if worst < 0 else
-                f"only {_fmt(worst)} px inside the {_BORDERS[b]} border {at} with camera.{key}, "
-                f"less than planner.margins.image_px = {_fmt(m.image_px)}")
-    for j in range(len(paths)):
-        for i in range(j):
-            if i < ns <= j and s.planner.point_occlusion != "cone":
-                continue  # 'paper' is not a visibility test (docs/math.md §3); 'off' checks nothing
-            gap = float(cons.cone_separation_deg(C[i], r[i], C[j], r[j]))
-            add("occlusion", paths[j], gap, m.occlusion_deg, "deg",
-                f"overlaps {paths[i]} in the image {at} (their viewing cones overlap by "
-                f"{_fmt(-gap)} deg)" if gap < 0 else
-                f"only {_fmt(gap)} deg from {paths[i]} in the image {at}, less than "
-                f"planner.margins.occlusion_deg = {_fmt(m.occlusion_deg)}")
-    if s.planner.visibility:
-        for k, ob in enumerate(s.obstacles):
-            for i, path in enumerate(paths):
-                d = _sight_clearance(pose.t, tgt.centers[i], r[i], ob)
-                add("visibility", path, d, m.visibility, "length",
-                    f"hidden by {s.obstacle_labels[k]} {at}" if d < 0 else
-                    f"its viewing cone passes {_fmt(d)} from {s.obstacle_labels[k]} {at}, less "
-                    f"than planner.margins.visibility = {_fmt(m.visibility)}")
+def _planner_margins(s: Scenario, poses: list[Pose], K) -> tuple:
+    """(rows, required, margins (n_rows, len(poses))) of world-frame camera poses with
+    intrinsics K, by the planner's own margin function (each margin exists once)."""
+    from .planner import pose_margins, problem_from_scenario  # planner imports this module
+
+    return pose_margins(problem_from_scenario(s, Pose.identity(), Pose.identity(), K=K), poses)
+
+
+def _pose_margins_all(s: Scenario) -> dict[str, list[EndMargin]]:
+    """Clearance, depth, field of view (both K), occlusion and visibility margins at each end
+    pose, in the order they are checked, with the planner's requirements and units."""
+    poses = {which: getattr(s, which) for which in _POSES}
+    paths, m = _entity_paths(s.target), s.planner.margins
+    ns = len(s.target.spheres)
+    # Per-kind obstacle index (the planner's ball[k] / box[k]) -> index in s.obstacles.
+    by_kind = {"obstacle ball": [k for k, ob in enumerate(s.obstacles) if ob.kind != "box"],
+               "obstacle box": [k for k, ob in enumerate(s.obstacles) if ob.kind == "box"]}
+    rows, need, M = _planner_margins(s, list(poses.values()), s.camera.K)
+    M_est = _planner_margins(s, list(poses.values()), s.camera.K_estimated)[2]
+    out: dict[str, list[EndMargin]] = {}
+    for col, (which, pose) in enumerate(poses.items()):
+        at = f"at the {which} pose"
+        found: list[tuple] = []  # (sort key, EndMargin)
+
+        def add(key, r, kind, path, value, problem):
+            found.append(((_KIND_ORDER.index(kind), *key), EndMargin(
+                kind, which, path, float(value), float(need[r]), rows[r].unit, problem,
+                strict=kind == "depth")))  # depth: in front of the camera at all
+
+        fov: dict = {}  # (K index, entity) -> (worst px, row)
+        for r, row in enumerate(rows):
+            ents = [(name, int(i)) for name, i in _ROW_ENTITY.findall(row.name)]
+            ent = [i if name == "sphere" else ns + i for name, i in ents if "obstacle" not in name]
+            obs = [by_kind[name][i] for name, i in ents if "obstacle" in name]
+            d = M[r, col]
+            if row.kind == "depth":
+                add(ent, r, "depth", paths[ent[0]], d,
+                    f"behind the camera {at} (depth of its nearest point z - r = {_fmt(d)})"
+                    if d <= 0 else f"only {_fmt(d)} in front of the camera {at}, less than "
+                    f"planner.margins.depth = {_fmt(m.depth)}")
+            elif row.kind == "fov":
+                for key, px in enumerate((d, M_est[r, col])):
+                    if (key, ent[0]) not in fov or px < fov[key, ent[0]][0]:
+                        fov[key, ent[0]] = (px, r)
+            elif row.kind == "occlusion":
+                i, j = ent
+                add((j, i), r, "occlusion", paths[j], d,
+                    f"overlaps {paths[i]} in the image {at} (their viewing cones overlap by "
+                    f"{_fmt(-d)} deg)" if d < 0 else
+                    f"only {_fmt(d)} deg from {paths[i]} in the image {at}, less than "
+                    f"planner.margins.occlusion_deg = {_fmt(m.occlusion_deg)}")
+            elif row.kind == "collision":
+                less = f", less than planner.margins.clearance = {_fmt(m.clearance)}"
+                if obs:
+                    label = s.obstacle_labels[obs[0]]
+                    problem = (f"inside {label}, {_fmt(-d)} from its surface" if d < 0
+                               else f"{_fmt(d)} from {label}{less}")
+                else:
+                    where = "inside" if d < 0 else f"{_fmt(d)} from the surface of"
+                    problem = f"{where} {paths[ent[0]]}{less}"
+                add((0, obs[0]) if obs else (1, ent[0]), r, "clearance", f"poses.{which}.t", d,
+                    f"camera centre is {problem}")
+            elif row.kind == "visibility":
+                label = s.obstacle_labels[obs[0]]
+                add((obs[0], ent[0]), r, "visibility", paths[ent[0]], d,
+                    f"hidden by {label} {at}" if d < 0 else
+                    f"its viewing cone passes {_fmt(d)} from {label} {at}, less than "
+                    f"planner.margins.visibility = {_fmt(m.visibility)}")
+            # occlusion_eq19 ('paper' point occlusion) is not a visibility test (docs/math.md §3)
+        for (key, i), (px, r) in fov.items():
+            K, side = ("K", "K_estimated")[key], rows[r].name.rsplit(" ", 1)[1]
+            add((key, i), r, "fov", paths[i], px,
+                f"{_fmt(-px)} px outside the {side} border of the image {at} with camera.{K}"
+                if px < 0 else f"only {_fmt(px)} px inside the {side} border {at} with "
+                f"camera.{K}, less than planner.margins.image_px = {_fmt(m.image_px)}")
+        margins = [e for _, e in sorted(found, key=lambda f: f[0])]
+        if any(e.kind == "depth" and e.value <= 0 for e in margins):
+            # image and cone margins are undefined for an entity behind the camera
+            margins = [e for e in margins if e.kind in ("clearance", "depth")]
+        out[which] = margins
     return out
-
-
-@lru_cache(maxsize=None)
-def _sight_fn(kind: str) -> ca.Function:
-    """cons.sight_clearance as a compiled numeric Function of (apex, centre, radius, obstacle)."""
-    apex, c, r = ca.SX.sym("apex", 3), ca.SX.sym("c", 3), ca.SX.sym("r")
-    oc = ca.SX.sym("oc", 3)
-    if kind == "box":
-        half, R = ca.SX.sym("half", 3), ca.SX.sym("R", 3, 3)
-        extra = [half, R]
-        dist = lambda x: cons.box_distance(x, oc, half, R)  # noqa: E731
-    else:
-        rb = ca.SX.sym("rb")
-        extra = [rb]
-        dist = lambda x: cons.ball_distance(x, oc, rb)  # noqa: E731
-    return ca.Function(f"sight_{kind}", [apex, c, r, oc, *extra],
-                       [cons.sight_clearance(apex, c, r, dist)])
-
-
-def _sight_clearance(apex, center, radius, ob) -> float:
-    """Distance (length) between an obstacle and the viewing cone of a ball seen from apex."""
-    extra = ([0.5 * np.asarray(ob.size, float), np.asarray(ob.R, float)] if ob.kind == "box"
-             else [float(ob.radius)])
-    return float(_sight_fn(ob.kind)(apex, center, radius, np.asarray(ob.center, float), *extra))
 
 
 def end_pose_margins(s: Scenario) -> list[EndMargin]:
     """Every margin the planner requires, evaluated at the initial and the desired pose."""
-    return _pose_margins(s, "initial") + _pose_margins(s, "desired")
+    margins = _pose_margins_all(s)
+    return margins["initial"] + margins["desired"]
 
 
-def _check_pose(s: Scenario, which: str) -> None:
+def _check_pose(s: Scenario, which: str, margins: list[EndMargin]) -> None:
     # With planner.end_margins: ramp the planner starts from an end pose inside a required
     # margin (the requirement ramps up away from it); only the hard limits are refused.
     strict = s.planner.end_margins == "strict"
-    for margin in _pose_margins(s, which):
+    for margin in margins:
         if not (margin.ok if strict else margin.hard_ok):
             raise FieldError(margin.path, margin.problem)
     try:
@@ -816,8 +812,9 @@ def _check_geometry(s: Scenario) -> None:
 
         initial_camera_pose(s.robot, s.initial)  # q_initial and F° (a scenario built in code)
         check_reach(s.robot, s.desired)
+    margins = _pose_margins_all(s)
     for which in _POSES:
-        _check_pose(s, which)
+        _check_pose(s, which, margins[which])
 
 
 # --- public API --------------------------------------------------------------------------------
