@@ -318,7 +318,7 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None
 @lru_cache(maxsize=64)
 def _report_rows(st: Structure) -> tuple:
     """The report rows of a structure (names, kinds, units), without building a solver."""
-    return _pose_margins_function(_margin_structure(st))[1]
+    return margin_model(st).rows
 
 
 def _box(P: dict, k: int):
@@ -416,10 +416,29 @@ def _point_derivatives(nlp_fn: ca.Function, n_path: int, full: bool) -> tuple[ca
     return jac, hess
 
 
+@dataclass(frozen=True)
+class MarginModel:
+    """The margins of a structure along a path, without derivatives or a solver: enough for
+    the end poses, the straight line and dense checks (``evaluate_margins``)."""
+
+    structure: Structure
+    params: _Params
+    margins_fn: ca.Function  # (w, x, p) -> report margins
+    nlp_fn: ca.Function  # (w, x, s, p) -> nlp margins
+    rows: tuple
+    layout: tuple  # (first, stop, separator column or -1) of each report row's NLP rows
+    m: int  # NLP rows per point
+
+
+def margin_model(st: Structure) -> MarginModel:
+    """Per-point margin functions of a structure (any collocation, solver or objective; cheap:
+    no derivatives, which for 24 spheres cost seconds and are needed only to solve)."""
+    return _margin_model(replace(st, collocation=1, objective="none", solver="ipopt",
+                                 max_iter=0, max_cpu_time=0.0))
+
+
 @lru_cache(maxsize=16)
-def _point_functions(st: Structure) -> tuple:
-    """Per-point functions of a structure (any collocation): params, NLP margins, report
-    margins, their derivative blocks, the objective, rows and the NLP-row layout."""
+def _margin_model(st: Structure) -> MarginModel:
     params = _Params(st)
     shape = st.shape
     n_path, n_sep = shape.size, n_separators(st)
@@ -433,6 +452,20 @@ def _point_functions(st: Structure) -> tuple:
     g_nlp, g_rep, rows = _margins(st, R, t, P, S=s, req=req, layout=layout)
     nlp_fn = ca.Function("nlp_margins", [w, x, s, p], [g_nlp])
     margins_fn = ca.Function("margins", [w, x, p], [g_rep])
+    return MarginModel(st, params, margins_fn, nlp_fn, tuple(rows), tuple(layout),
+                       int(g_nlp.numel()))
+
+
+@lru_cache(maxsize=16)
+def _point_functions(st: Structure) -> tuple:
+    """Per-point functions of a structure (any collocation): params, NLP margins, report
+    margins, their derivative blocks, the objective, rows and the NLP-row layout."""
+    mm = margin_model(st)
+    params, nlp_fn, margins_fn = mm.params, mm.nlp_fn, mm.margins_fn
+    shape = st.shape
+    n_path = shape.size
+    x, p = ca.SX.sym("x", n_path), ca.SX.sym("p", params.size)
+    P = params.unpack(p)
     full = st.solver == "sqpmethod"  # its QPs take the whole Hessian; IPOPT the upper triangle
     point_jac, point_hess = _point_derivatives(nlp_fn, n_path, full)
     if st.objective == "length":
@@ -444,8 +477,7 @@ def _point_functions(st: Structure) -> tuple:
     H_obj = ca.hessian(obj, x)[0]
     objective = ca.Function("objective", [x, p], [obj, ca.gradient(obj, x),
                                                   H_obj if full else ca.triu(H_obj)])
-    return (params, nlp_fn, margins_fn, point_jac, point_hess, objective, tuple(rows),
-            tuple(layout), int(g_nlp.numel()))
+    return (params, nlp_fn, margins_fn, point_jac, point_hess, objective, mm.rows, mm.layout, mm.m)
 
 
 @lru_cache(maxsize=32)
@@ -746,7 +778,7 @@ class DenseCheck:
                 "satisfied": self.satisfied}
 
 
-def evaluate_margins(built: Built, pvec: np.ndarray, xpath: np.ndarray, w: np.ndarray) -> np.ndarray:
+def evaluate_margins(built: Built | MarginModel, pvec: np.ndarray, xpath: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Report margins (n_rows, len(w)) of a path at path parameters w."""
     w = np.asarray(w, float).reshape(1, -1)
     return np.array(built.margins_fn.map(w.shape[1])(w, xpath, pvec))
@@ -955,6 +987,13 @@ class _Clock:
 
     def __init__(self):
         self.build = self.solve = self.check = 0.0
+        self._last: dict = {}  # a few recent dense evaluations: the same path is checked twice
+
+    def model(self, st: Structure) -> MarginModel:
+        t0 = time.perf_counter()
+        out = margin_model(st)
+        self.build += time.perf_counter() - t0
+        return out
 
     def built(self, st: Structure, sel: Selection | None = None) -> Built:
         t0 = time.perf_counter()
@@ -966,10 +1005,16 @@ class _Clock:
         self.solve += attempt.solve_time_s
         return attempt
 
-    def margins(self, built: Built, pvec, xpath, w) -> np.ndarray:
+    def margins(self, built: Built | MarginModel, pvec, xpath, w) -> np.ndarray:
+        key = (id(built.margins_fn), *(np.asarray(v, float).tobytes() for v in (pvec, xpath, w)))
+        if key in self._last:
+            return self._last[key]
         t0 = time.perf_counter()
         out = evaluate_margins(built, pvec, xpath, w)
         self.check += time.perf_counter() - t0
+        if len(self._last) >= 4:
+            self._last.pop(next(iter(self._last)))
+        self._last[key] = out
         return out
 
 
@@ -1014,8 +1059,10 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     dense_w = np.linspace(0.0, 1.0, int(dense_samples or cfg.dense_samples))
     clock = _Clock()
     deadline = time.perf_counter() + cfg.max_cpu_time  # between solves; build and refinement too
-    built = clock.built(st)
-    rows = built.rows
+    # The solver (and the derivatives it needs) is built only when a solve is needed: the end
+    # poses and the straight line are checked on the margin functions alone.
+    model, built = clock.model(st), None
+    rows = model.rows
     required = required_margins(rows, cfg.margins)
     degree = (cfg.degree_rotation, cfg.degree_translation)
     zero = np.zeros(st.shape.size)
@@ -1023,14 +1070,14 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     # path (issue #5). Strict: every requirement; otherwise the hard limits (margin 0: in front,
     # inside the image, no overlap, no collision), and near an end whose margin is below the
     # requirement the plan asks only for that margin, ramping to the full one (issue #16).
-    ends = clock.margins(built, built.params.pack(_param_values(problem, st)), zero,
+    ends = clock.margins(model, model.params.pack(_param_values(problem, st)), zero,
                          np.array([0.0, 1.0]))
     strict = cfg.end_margins == "strict"
     end_report = _end_report(rows, required, ends, cfg.end_margins) if not strict else \
         {"mode": "strict", "ramp_width_w": 0.0, "relaxed": []}
     pivots = route_pivots(problem.end.R)
     values = [_param_values(problem, st, pv, ends) for pv in pivots]
-    pvecs = [built.params.pack(v) for v in values]
+    pvecs = [model.params.pack(v) for v in values]
     capped = np.minimum(required[:, None], ends)
     req_dense = ramped_requirement(required, capped[:, 0], capped[:, 1], dense_w)
     solves: list[Attempt] = []  # every solve made, for the honest total time
@@ -1065,7 +1112,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             min_margin=by_kind, margins={r.name: float(v) for r, v in zip(rows, mins)},
             dense_check=dense, violations=viol, starts=starts,
             problem=problem, x=x, length=float(values[route]["length"]),
-            duals=best.duals if best is not None and (best.selection is not None or len(best.x) == built.n_x) else (),
+            duals=best.duals if best is not None and (best.selection is not None or built is not None and len(best.x) == built.n_x) else (),
             pivot=pivots[route], end_margins=end_report, dense_check_time_s=clock.check,
             transcription=(best.transcription if best is not None and best.transcription
                            else {"mode": "uniform", "points": N, "pairs": N * len(rows)}),
@@ -1089,8 +1136,13 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     # The straight line (all coefficients zero) minimises the length objective over all
     # paths with these ends (linear interpolation minimises the integral of |q'|^2 in the
     # pivot's chart), so when it passes the dense check it is the optimum and no solve is needed.
+    # A violation on every 20th sample already rules the line out, without the whole grid.
+    sub = np.unique(np.linspace(0, len(dense_w) - 1, max(2, len(dense_w) // 20)).round().astype(int))
     for route, v in enumerate(values):
-        M = clock.margins(built, pvecs[route], zero, dense_w)
+        M = clock.margins(model, pvecs[route], zero, dense_w[sub])
+        if not _dense_check(rows, req_dense[:, sub], M, dense_w[sub]).satisfied:
+            continue
+        M = clock.margins(model, pvecs[route], zero, dense_w)
         dense = _dense_check(rows, req_dense, M, dense_w)
         if dense.satisfied:
             dq = np.asarray(v["q_f"]) - np.asarray(v["q_0"])
@@ -1103,6 +1155,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             return make(True, "success", "straight line verified densely (optimal, no solve needed)",
                         line, M, dense, [], {"tried": 0, "straight_line": True}, st.collocation)
 
+    built = clock.built(st)
     n_starts = int(n_starts if n_starts is not None else (cfg.starts if problem.obstacles else 1))
     attempts: list[Attempt] = []
     # Large turns also start from an orbit round the target (the straight line of a fly-around
