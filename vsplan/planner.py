@@ -41,6 +41,8 @@ BOTH_WAYS_DEG = 150.0
 # Turns at least this large also start from an orbit round the target (``orbit_guess``).
 ORBIT_GUESS_DEG = 90.0
 BORDERS = ("left", "right", "top", "bottom")
+# Phase 1 minimises e + this times the length objective (e: the worst scaled violation).
+ELASTIC_LENGTH_WEIGHT = 1e-3
 
 
 # --- the problem in the planning frame F° -------------------------------------------------------
@@ -119,6 +121,14 @@ class Structure:
     solver: str
     max_iter: int
     max_cpu_time: float
+    # Phase 1 (``_phase_one``): one more variable e lowers every relaxable requirement by
+    # e times its scale (parameter "relax") and the objective is e.
+    elastic: bool = False
+
+    @property
+    def n_path(self) -> int:
+        """Decision variables shared by all points: the path coefficients (and e, elastic)."""
+        return self.shape.size + int(self.elastic)
 
     @property
     def n_rows(self) -> int:
@@ -163,6 +173,7 @@ class _Params:
             ("pivot", (3, 3)), ("q_0", (3, 1)),
             # NLP requirement of each report row in its unit: inside, at w = 0 and at w = 1.
             ("req", (st.n_rows, 1)), ("req_start", (st.n_rows, 1)), ("req_end", (st.n_rows, 1)),
+            ("relax", (st.n_rows, 1)),  # phase 1: scale of each row's violation (0: hard)
         ]
         self.size = sum(r * c for _, (r, c) in self.layout)
 
@@ -200,7 +211,7 @@ def _param_values(problem: Problem, st: Structure, pivot: Pivot | None = None,
         "centers": problem.target.centers.T, "radii": problem.target.radii,
         "K": problem.K, "image": [problem.width, problem.height],
         "pivot": pivot.R, "q_0": pivot.q_0,
-        "req": req, "req_start": req_start, "req_end": req_end,
+        "req": req, "req_start": req_start, "req_end": req_end, "relax": np.zeros(st.n_rows),
         "balls": np.array([[*b.center, b.radius] for b in balls]).T.reshape(4, len(balls)),
         "box_vertices": np.hstack([cons.box_vertices(b.center, b.size, b.R).T for b in boxes])
         if boxes else np.zeros((3, 0)),
@@ -441,13 +452,14 @@ def margin_model(st: Structure) -> MarginModel:
 def _margin_model(st: Structure) -> MarginModel:
     params = _Params(st)
     shape = st.shape
-    n_path, n_sep = shape.size, n_separators(st)
-    w, x = ca.SX.sym("w"), ca.SX.sym("x", n_path)
+    n_sep = n_separators(st)
+    w, x = ca.SX.sym("w"), ca.SX.sym("x", st.n_path)
     s = ca.SX.sym("s", 4, n_sep)
     p = ca.SX.sym("p", params.size)
     P = params.unpack(p)
-    R, t = pose_at(shape, w, x, P["q_f"], P["t_f"], P["length"], P["q_0"], P["pivot"])
-    req = ramped_requirement(P["req"], P["req_start"], P["req_end"], w)
+    R, t = pose_at(shape, w, x[:shape.size], P["q_f"], P["t_f"], P["length"], P["q_0"], P["pivot"])
+    low = x[shape.size] * P["relax"] if st.elastic else 0
+    req = ramped_requirement(P["req"] - low, P["req_start"] - low, P["req_end"] - low, w)
     layout: list = []
     g_nlp, g_rep, rows = _margins(st, R, t, P, S=s, req=req, layout=layout)
     nlp_fn = ca.Function("nlp_margins", [w, x, s, p], [g_nlp])
@@ -463,17 +475,19 @@ def _point_functions(st: Structure) -> tuple:
     mm = margin_model(st)
     params, nlp_fn, margins_fn = mm.params, mm.nlp_fn, mm.margins_fn
     shape = st.shape
-    n_path = shape.size
+    n_path = st.n_path
     x, p = ca.SX.sym("x", n_path), ca.SX.sym("p", params.size)
     P = params.unpack(p)
     full = st.solver == "sqpmethod"  # its QPs take the whole Hessian; IPOPT the upper triangle
     point_jac, point_hess = _point_derivatives(nlp_fn, n_path, full)
     if st.objective == "length":
-        obj = length_objective(shape, x, P["q_f"], P["t_f"], P["length"], P["q_0"])
+        obj = length_objective(shape, x[:shape.size], P["q_f"], P["t_f"], P["length"], P["q_0"])
     elif st.objective == "none":
         obj = ca.SX(0)
     else:
         raise ValueError(f"planner.objective: unknown objective {st.objective!r} (length | none)")
+    if st.elastic:  # the worst scaled violation, and a little length to keep the path tame
+        obj = x[shape.size] + ELASTIC_LENGTH_WEIGHT * obj
     H_obj = ca.hessian(obj, x)[0]
     objective = ca.Function("objective", [x, p], [obj, ca.gradient(obj, x),
                                                   H_obj if full else ca.triu(H_obj)])
@@ -492,7 +506,7 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
     t0 = time.perf_counter()
     params, nlp_fn, margins_fn, point_jac, point_hess, objective, rows, layout, m = \
         _point_functions(replace(st, collocation=1))
-    n_path, n_sep = st.shape.size, n_separators(st)
+    n_path, n_sep = st.n_path, n_separators(st)
     full = st.solver == "sqpmethod"
     if sel is None:
         grid = np.arange(1, st.collocation + 1) / (st.collocation + 1)  # ends checked apart
@@ -629,7 +643,8 @@ def _initial_separators(built: Built, values: dict, xpath: np.ndarray) -> np.nda
     S = np.zeros((4, n_sep, len(built.grid)))
     centers = np.asarray(values["centers"], float).reshape(3, -1)
     for j, w in enumerate(built.grid):
-        _, t = pose_at(shape, w, ca.DM(xpath), ca.DM(values["q_f"]), ca.DM(values["t_f"]), values["length"])
+        _, t = pose_at(shape, w, ca.DM(xpath[:shape.size]), ca.DM(values["q_f"]),
+                       ca.DM(values["t_f"]), values["length"])
         t = np.array(t).reshape(3)
         cols = [plane(t, obstacles[k]) for k in range(st.boxes)]
         if st.visibility:
@@ -727,7 +742,31 @@ def _solve_once(built: Built, pvec: np.ndarray, values: dict, xpath0: np.ndarray
 
 SQP_COARSE_COLLOCATION = 10
 SCREEN_COLLOCATION = 12  # grid of the multi-start screening
+# Iteration limit of a screening solve: a start that needs more on the coarse grid ranks as
+# not converged (measured: 24-55 iterations on §4.1, 24-48 on the fly-around's good routes,
+# 86-250 on the infeasible ring).
+SCREEN_MAX_ITER = 80
 POLISHED_ROUTES = 2  # best screened routes re-solved on the full grid
+
+
+def relax_scales(rows, required, length: float) -> np.ndarray:
+    """Phase 1: the unit of each row's violation (its requirement, at least a small floor in
+    its unit); 0 keeps a row hard: depth, since behind the camera there is no image to check."""
+    floor = {"fov": 1.0, "occlusion": 0.1, "occlusion_eq19": 1e-3, "collision": 1e-3 * length,
+             "visibility": 1e-3 * length}
+    return np.array([0.0 if r.kind not in floor else max(float(q), floor[r.kind])
+                     for r, q in zip(rows, required)])
+
+
+def _phase_one(st: Structure, values: dict, scales: np.ndarray, xpath: np.ndarray,
+               e0: float, clock) -> Attempt:
+    """Phase 1 from a path guess: maximise the worst margin, each row's shortfall counted in
+    units of its scale (the elastic NLP of ``Structure.elastic``, on the screening grid).
+    Its x is the path then e, the worst scaled shortfall at the collocation points."""
+    est = replace(st, elastic=True, collocation=min(SCREEN_COLLOCATION, st.collocation))
+    built = clock.built(est)
+    vals = {**values, "relax": scales}
+    return clock.solved(_solve_once(built, built.params.pack(vals), vals, np.append(xpath, e0)))
 
 
 def _converged(a: "Attempt") -> bool:
@@ -1119,6 +1158,49 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             selection=best.selection if best is not None else None,
         )
 
+    length = float(values[0]["length"])
+    scales = relax_scales(rows, required, length)
+
+    def scaled(M: np.ndarray, cols=slice(None)) -> np.ndarray:
+        """Each row's worst shortfall in units of its phase-1 scale (-inf: a hard row fails)."""
+        sl = (M - req_dense[:, cols]).min(axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out = np.where(scales > 0, sl / np.where(scales > 0, scales, 1.0), np.where(sl < -1e-9, -np.inf, np.inf))
+        return np.where(np.isnan(out), -np.inf, out)
+
+    def diagnose(screen: list):
+        """(infeasible Plan or None, (route, path) to polish from or None) by phase 1."""
+        worst = [scaled(clock.margins(model, pvecs[a.route], a.x[: st.shape.size], dense_w[sub]),
+                        sub).min() for a in screen]
+        i = int(np.argmax(worst))
+        a = screen[i]
+        e0 = 1.05 * max(0.0, -worst[i]) + 0.1 if np.isfinite(worst[i]) else 1.0
+        ph = replace(_phase_one(st, values[a.route], scales, a.x[: st.shape.size], e0, clock),
+                     route=a.route)
+        solves.append(ph)
+        xp = ph.x[: st.shape.size]
+        M = clock.margins(model, pvecs[a.route], xp, dense_w)
+        dense = _dense_check(rows, req_dense, M, dense_w)
+        e = float(ph.x[st.shape.size])
+        if dense.satisfied or (ph.solver_success and e <= 0):
+            return None, (a.route, xp)
+        if not ph.solver_success or not np.isfinite(e):
+            return None, None
+        by = scaled(M)
+        viol = sorted(_violations(rows, req_dense, M, dense_w, limit=len(rows)),
+                      key=lambda v: by[[r.name for r in rows].index(v["constraint"])])
+        viol = [v for v in viol if by[[r.name for r in rows].index(v["constraint"])]
+                <= 0.5 * by.min()][:5] or viol[:5]
+        info = {"tried": len(screen), "converged": 0, "polished": 0, "objective_min": None,
+                "objective_max": None, "screen_time_s": sum(b.solve_time_s for b in screen),
+                "warm_start": None, "turns_deg": [pv.turn_deg for pv in pivots],
+                "phase_one": {"worst_scaled_shortfall": e, "solver_status": ph.solver_status,
+                              "iterations": ph.iterations, "points": SCREEN_COLLOCATION}}
+        msg = (f"no feasible path found from {len(screen)} start(s): none converged on the coarse "
+               f"grid, and the path that maximises the worst margin (phase 1) still violates "
+               + "; ".join(describe_violation(v) for v in viol[:3]))
+        return make(False, "infeasible", msg, ph, M, dense, viol, info, st.collocation), None
+
     hard = required if strict else np.zeros(len(rows))
     end_viol = _violations(rows, hard, ends, np.array([0.0, 1.0]), limit=len(rows))
     if end_viol:
@@ -1185,7 +1267,8 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         if len(routes) > POLISHED_ROUTES:
             # Route search, coarse to fine: every start is solved on a coarse grid (cheap), and
             # only the best coarse routes are polished on the full grid (docs/design.md §7, issue #10).
-            coarse = clock.built(replace(st, collocation=min(SCREEN_COLLOCATION, st.collocation)))
+            coarse = clock.built(replace(st, collocation=min(SCREEN_COLLOCATION, st.collocation),
+                                         max_iter=min(SCREEN_MAX_ITER, st.max_iter)))
             for k, x0 in routes:
                 if screen and time.perf_counter() > deadline:
                     break
@@ -1198,6 +1281,14 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                                                                screen[i].objective))[:POLISHED_ROUTES]
             coarse_x = [screen[i].x[: st.shape.size] if _converged(screen[i]) else None for i in ranked]
             routes = [routes[i] for i in ranked]
+            if not any(map(_converged, screen)):
+                # No start converged on the coarse grid: phase 1 from the least violated one
+                # either finds a path that holds (the polish starts there) or names what blocks.
+                verdict, start = diagnose(screen)
+                if verdict is not None:
+                    return verdict
+                if start is not None:
+                    routes, coarse_x = [start], [None]
         else:
             coarse_x = [None] * len(routes)
         for (k, x0), xc in zip(routes, coarse_x):
