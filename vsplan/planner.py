@@ -42,6 +42,8 @@ BOTH_WAYS_DEG = 150.0
 # Turns at least this large also start from an orbit round the target (``orbit_guess``).
 ORBIT_GUESS_DEG = 90.0
 BORDERS = ("left", "right", "top", "bottom")
+# Phase 1 minimises e + this times the length objective (e: the worst scaled violation).
+ELASTIC_LENGTH_WEIGHT = 1e-3
 
 
 # --- the problem in the planning frame F° -------------------------------------------------------
@@ -121,6 +123,14 @@ class Structure:
     solver: str
     max_iter: int
     max_cpu_time: float
+    # Phase 1 (``_phase_one``): one more variable e lowers every relaxable requirement by
+    # e times its scale (parameter "relax") and the objective is e.
+    elastic: bool = False
+
+    @property
+    def n_path(self) -> int:
+        """Decision variables shared by all points: the path coefficients (and e, elastic)."""
+        return self.shape.size + int(self.elastic)
 
     @property
     def n_rows(self) -> int:
@@ -168,6 +178,7 @@ class _Params:
             ("pivot", (3, 3)), ("q_0", (3, 1)),
             # NLP requirement of each report row in its unit: inside, at w = 0 and at w = 1.
             ("req", (st.n_rows, 1)), ("req_start", (st.n_rows, 1)), ("req_end", (st.n_rows, 1)),
+            ("relax", (st.n_rows, 1)),  # phase 1: scale of each row's violation (0: hard)
         ] + (joint_path.layout(st.shape) if isinstance(st.shape, JointShape) else [])
         self.size = sum(r * c for _, (r, c) in self.layout)
 
@@ -205,7 +216,7 @@ def _param_values(problem: Problem, st: Structure, pivot: Pivot | None = None,
         "centers": problem.target.centers.T, "radii": problem.target.radii,
         "K": problem.K, "image": [problem.width, problem.height],
         "pivot": pivot.R, "q_0": pivot.q_0,
-        "req": req, "req_start": req_start, "req_end": req_end,
+        "req": req, "req_start": req_start, "req_end": req_end, "relax": np.zeros(st.n_rows),
         "balls": np.array([[*b.center, b.radius] for b in balls]).T.reshape(4, len(balls)),
         "box_vertices": np.hstack([cons.box_vertices(b.center, b.size, b.R).T for b in boxes])
         if boxes else np.zeros((3, 0)),
@@ -328,8 +339,7 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None
 @lru_cache(maxsize=64)
 def _report_rows(st: Structure) -> tuple:
     """The report rows of a structure (names, kinds, units), without building a solver."""
-    joints = joint_path.row_names(st.shape) if isinstance(st.shape, JointShape) else []
-    return _pose_margins_function(_margin_structure(st))[1] + tuple(Row(*r) for r in joints)
+    return margin_model(st).rows
 
 
 def _box(P: dict, k: int):
@@ -429,44 +439,80 @@ def _point_derivatives(nlp_fn: ca.Function, n_path: int, full: bool) -> tuple[ca
     return jac, hess
 
 
+@dataclass(frozen=True)
+class MarginModel:
+    """The margins of a structure along a path, without derivatives or a solver: enough for
+    the end poses, the straight line and dense checks (``evaluate_margins``)."""
+
+    structure: Structure
+    params: _Params
+    margins_fn: ca.Function  # (w, x, p) -> report margins
+    nlp_fn: ca.Function  # (w, x, s, p) -> nlp margins
+    rows: tuple
+    layout: tuple  # (first, stop, separator column or -1) of each report row's NLP rows
+    m: int  # NLP rows per point
+
+
+def margin_model(st: Structure) -> MarginModel:
+    """Per-point margin functions of a structure (any collocation, solver or objective; cheap:
+    no derivatives, which for 24 spheres cost seconds and are needed only to solve)."""
+    return _margin_model(replace(st, collocation=1, objective="none", solver="ipopt",
+                                 max_iter=0, max_cpu_time=0.0))
+
+
 @lru_cache(maxsize=16)
-def _point_functions(st: Structure) -> tuple:
-    """Per-point functions of a structure (any collocation): params, NLP margins, report
-    margins, their derivative blocks, the objective, rows and the NLP-row layout."""
+def _margin_model(st: Structure) -> MarginModel:
     params = _Params(st)
     shape = st.shape
-    n_path, n_sep = shape.size, n_separators(st)
-    w, x = ca.SX.sym("w"), ca.SX.sym("x", n_path)
+    n_sep = n_separators(st)
+    w, x = ca.SX.sym("w"), ca.SX.sym("x", st.n_path)
     s = ca.SX.sym("s", 4, n_sep)
     p = ca.SX.sym("p", params.size)
     P = params.unpack(p)
     extra = ()
     if isinstance(shape, JointShape):  # the camera pose by FK, and the joint rows
-        R, t, q, dq = joint_path.pose_at(shape, w, x, P)
+        R, t, q, dq = joint_path.pose_at(shape, w, x[:shape.size], P)
         extra = [(Row(*name), *row) for name, row in
                  zip(joint_path.row_names(shape), joint_path.rows(shape, w, q, dq, P))]
     else:
-        R, t = pose_at(shape, w, x, P["q_f"], P["t_f"], P["length"], P["q_0"], P["pivot"])
-    req = ramped_requirement(P["req"], P["req_start"], P["req_end"], w)
+        R, t = pose_at(shape, w, x[:shape.size], P["q_f"], P["t_f"], P["length"], P["q_0"],
+                       P["pivot"])
+    low = x[shape.size] * P["relax"] if st.elastic else 0
+    req = ramped_requirement(P["req"] - low, P["req_start"] - low, P["req_end"] - low, w)
     layout: list = []
     g_nlp, g_rep, rows = _margins(st, R, t, P, S=s, req=req, layout=layout, extra=extra)
     nlp_fn = ca.Function("nlp_margins", [w, x, s, p], [g_nlp])
     margins_fn = ca.Function("margins", [w, x, p], [g_rep])
+    return MarginModel(st, params, margins_fn, nlp_fn, tuple(rows), tuple(layout),
+                       int(g_nlp.numel()))
+
+
+@lru_cache(maxsize=16)
+def _point_functions(st: Structure) -> tuple:
+    """Per-point functions of a structure (any collocation): params, NLP margins, report
+    margins, their derivative blocks, the objective, rows and the NLP-row layout."""
+    mm = margin_model(st)
+    params, nlp_fn, margins_fn = mm.params, mm.nlp_fn, mm.margins_fn
+    shape = st.shape
+    n_path = st.n_path
+    x, p = ca.SX.sym("x", n_path), ca.SX.sym("p", params.size)
+    P = params.unpack(p)
     full = st.solver == "sqpmethod"  # its QPs take the whole Hessian; IPOPT the upper triangle
     point_jac, point_hess = _point_derivatives(nlp_fn, n_path, full)
     if st.objective == "length" and isinstance(shape, JointShape):
-        obj = joint_path.length_objective(shape, x, P["q_start"], P["q_end"])
+        obj = joint_path.length_objective(shape, x[:shape.size], P["q_start"], P["q_end"])
     elif st.objective == "length":
-        obj = length_objective(shape, x, P["q_f"], P["t_f"], P["length"], P["q_0"])
+        obj = length_objective(shape, x[:shape.size], P["q_f"], P["t_f"], P["length"], P["q_0"])
     elif st.objective == "none":
         obj = ca.SX(0)
     else:
         raise ValueError(f"planner.objective: unknown objective {st.objective!r} (length | none)")
+    if st.elastic:  # the worst scaled violation, and a little length to keep the path tame
+        obj = x[shape.size] + ELASTIC_LENGTH_WEIGHT * obj
     H_obj = ca.hessian(obj, x)[0]
     objective = ca.Function("objective", [x, p], [obj, ca.gradient(obj, x),
                                                   H_obj if full else ca.triu(H_obj)])
-    return (params, nlp_fn, margins_fn, point_jac, point_hess, objective, tuple(rows),
-            tuple(layout), int(g_nlp.numel()))
+    return (params, nlp_fn, margins_fn, point_jac, point_hess, objective, mm.rows, mm.layout, mm.m)
 
 
 @lru_cache(maxsize=32)
@@ -481,7 +527,7 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
     t0 = time.perf_counter()
     params, nlp_fn, margins_fn, point_jac, point_hess, objective, rows, layout, m = \
         _point_functions(replace(st, collocation=1))
-    n_path, n_sep = st.shape.size, n_separators(st)
+    n_path, n_sep = st.n_path, n_separators(st)
     full = st.solver == "sqpmethod"
     if sel is None:
         grid = np.arange(1, st.collocation + 1) / (st.collocation + 1)  # ends checked apart
@@ -619,11 +665,12 @@ def _initial_separators(built: Built, values: dict, xpath: np.ndarray) -> np.nda
     centers = np.asarray(values["centers"], float).reshape(3, -1)
     for j, w in enumerate(built.grid):
         if isinstance(shape, JointShape):
-            t = joint_path.pose_at(shape, w, xpath, {k: ca.DM(np.asarray(values[k], float))
-                                                     for k, _ in joint_path.layout(shape)})[1]
+            t = joint_path.pose_at(shape, w, xpath[:shape.size],
+                                   {k: ca.DM(np.asarray(values[k], float))
+                                    for k, _ in joint_path.layout(shape)})[1]
         else:
-            _, t = pose_at(shape, w, ca.DM(xpath), ca.DM(values["q_f"]), ca.DM(values["t_f"]),
-                           values["length"])
+            _, t = pose_at(shape, w, ca.DM(xpath[:shape.size]), ca.DM(values["q_f"]),
+                           ca.DM(values["t_f"]), values["length"])
         t = np.array(t).reshape(3)
         cols = [plane(t, obstacles[k]) for k in range(st.boxes)]
         if st.visibility:
@@ -723,7 +770,31 @@ def _solve_once(built: Built, pvec: np.ndarray, values: dict, xpath0: np.ndarray
 
 SQP_COARSE_COLLOCATION = 10
 SCREEN_COLLOCATION = 12  # grid of the multi-start screening
+# Iteration limit of a screening solve: a start that needs more on the coarse grid ranks as
+# not converged (measured: 24-55 iterations on §4.1, 24-48 on the fly-around's good routes,
+# 86-250 on the infeasible ring).
+SCREEN_MAX_ITER = 80
 POLISHED_ROUTES = 2  # best screened routes re-solved on the full grid
+
+
+def relax_scales(rows, required, length: float) -> np.ndarray:
+    """Phase 1: the unit of each row's violation (its requirement, at least a small floor in
+    its unit); 0 keeps a row hard: depth, since behind the camera there is no image to check."""
+    floor = {"fov": 1.0, "occlusion": 0.1, "occlusion_eq19": 1e-3, "collision": 1e-3 * length,
+             "visibility": 1e-3 * length}
+    return np.array([0.0 if r.kind not in floor else max(float(q), floor[r.kind])
+                     for r, q in zip(rows, required)])
+
+
+def _phase_one(st: Structure, values: dict, scales: np.ndarray, xpath: np.ndarray,
+               e0: float, clock) -> Attempt:
+    """Phase 1 from a path guess: maximise the worst margin, each row's shortfall counted in
+    units of its scale (the elastic NLP of ``Structure.elastic``, on the screening grid).
+    Its x is the path then e, the worst scaled shortfall at the collocation points."""
+    est = replace(st, elastic=True, collocation=min(SCREEN_COLLOCATION, st.collocation))
+    built = clock.built(est)
+    vals = {**values, "relax": scales}
+    return clock.solved(_solve_once(built, built.params.pack(vals), vals, np.append(xpath, e0)))
 
 
 def _converged(a: "Attempt") -> bool:
@@ -774,7 +845,7 @@ class DenseCheck:
                 "satisfied": self.satisfied}
 
 
-def evaluate_margins(built: Built, pvec: np.ndarray, xpath: np.ndarray, w: np.ndarray) -> np.ndarray:
+def evaluate_margins(built: Built | MarginModel, pvec: np.ndarray, xpath: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Report margins (n_rows, len(w)) of a path at path parameters w."""
     w = np.asarray(w, float).reshape(1, -1)
     return np.array(built.margins_fn.map(w.shape[1])(w, xpath, pvec))
@@ -1022,6 +1093,13 @@ class _Clock:
 
     def __init__(self):
         self.build = self.solve = self.check = 0.0
+        self._last: dict = {}  # a few recent dense evaluations: the same path is checked twice
+
+    def model(self, st: Structure) -> MarginModel:
+        t0 = time.perf_counter()
+        out = margin_model(st)
+        self.build += time.perf_counter() - t0
+        return out
 
     def built(self, st: Structure, sel: Selection | None = None) -> Built:
         t0 = time.perf_counter()
@@ -1033,10 +1111,16 @@ class _Clock:
         self.solve += attempt.solve_time_s
         return attempt
 
-    def margins(self, built: Built, pvec, xpath, w) -> np.ndarray:
+    def margins(self, built: Built | MarginModel, pvec, xpath, w) -> np.ndarray:
+        key = (id(built.margins_fn), *(np.asarray(v, float).tobytes() for v in (pvec, xpath, w)))
+        if key in self._last:
+            return self._last[key]
         t0 = time.perf_counter()
         out = evaluate_margins(built, pvec, xpath, w)
         self.check += time.perf_counter() - t0
+        if len(self._last) >= 4:
+            self._last.pop(next(iter(self._last)))
+        self._last[key] = out
         return out
 
 
@@ -1081,8 +1165,10 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     dense_w = np.linspace(0.0, 1.0, int(dense_samples or cfg.dense_samples))
     clock = _Clock()
     deadline = time.perf_counter() + cfg.max_cpu_time  # between solves; build and refinement too
-    built = clock.built(st)
-    rows = built.rows
+    # The solver (and the derivatives it needs) is built only when a solve is needed: the end
+    # poses and the straight line are checked on the margin functions alone.
+    model, built = clock.model(st), None
+    rows = model.rows
     required = required_margins(rows, cfg.margins)
     degree = (cfg.degree_rotation, cfg.degree_translation)
     zero = np.zeros(st.shape.size)
@@ -1090,7 +1176,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     # path (issue #5). Strict: every requirement; otherwise the hard limits (margin 0: in front,
     # inside the image, no overlap, no collision), and near an end whose margin is below the
     # requirement the plan asks only for that margin, ramping to the full one (issue #16).
-    ends = clock.margins(built, built.params.pack(_param_values(problem, st)), zero,
+    ends = clock.margins(model, model.params.pack(_param_values(problem, st)), zero,
                          np.array([0.0, 1.0]))
     # Joint speeds at the ends depend on the path (dq/dw), not on the end poses.
     ends[[row.kind == "joint_speed" for row in rows]] = np.inf
@@ -1101,7 +1187,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     pivots = (route_pivots(problem.end.R) if problem.robot is None
               else [geodesic_pivot(problem.end.R)] * len(problem.robot.q_ends))
     values = [_param_values(problem, st, pv, ends, route=k) for k, pv in enumerate(pivots)]
-    pvecs = [built.params.pack(v) for v in values]
+    pvecs = [model.params.pack(v) for v in values]
     capped = np.minimum(required[:, None], ends)
     req_dense = ramped_requirement(required, capped[:, 0], capped[:, 1], dense_w)
     solves: list[Attempt] = []  # every solve made, for the honest total time
@@ -1136,13 +1222,56 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             min_margin=by_kind, margins={r.name: float(v) for r, v in zip(rows, mins)},
             dense_check=dense, violations=viol, starts=starts,
             problem=problem, x=x, length=float(values[route]["length"]),
-            duals=best.duals if best is not None and (best.selection is not None or len(best.x) == built.n_x) else (),
+            duals=best.duals if best is not None and (best.selection is not None or built is not None and len(best.x) == built.n_x) else (),
             pivot=pivots[route], end_margins=end_report, dense_check_time_s=clock.check,
             transcription=(best.transcription if best is not None and best.transcription
                            else {"mode": "uniform", "points": N, "pairs": N * len(rows)}),
             selection=best.selection if best is not None else None,
             q_end=None if problem.robot is None else np.asarray(values[route]["q_end"], float),
         )
+
+    length = float(values[0]["length"])
+    scales = relax_scales(rows, required, length)
+
+    def scaled(M: np.ndarray, cols=slice(None)) -> np.ndarray:
+        """Each row's worst shortfall in units of its phase-1 scale (-inf: a hard row fails)."""
+        sl = (M - req_dense[:, cols]).min(axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out = np.where(scales > 0, sl / np.where(scales > 0, scales, 1.0), np.where(sl < -1e-9, -np.inf, np.inf))
+        return np.where(np.isnan(out), -np.inf, out)
+
+    def diagnose(screen: list):
+        """(infeasible Plan or None, (route, path) to polish from or None) by phase 1."""
+        worst = [scaled(clock.margins(model, pvecs[a.route], a.x[: st.shape.size], dense_w[sub]),
+                        sub).min() for a in screen]
+        i = int(np.argmax(worst))
+        a = screen[i]
+        e0 = 1.05 * max(0.0, -worst[i]) + 0.1 if np.isfinite(worst[i]) else 1.0
+        ph = replace(_phase_one(st, values[a.route], scales, a.x[: st.shape.size], e0, clock),
+                     route=a.route)
+        solves.append(ph)
+        xp = ph.x[: st.shape.size]
+        M = clock.margins(model, pvecs[a.route], xp, dense_w)
+        dense = _dense_check(rows, req_dense, M, dense_w)
+        e = float(ph.x[st.shape.size])
+        if dense.satisfied or (ph.solver_success and e <= 0):
+            return None, (a.route, xp)
+        if not ph.solver_success or not np.isfinite(e):
+            return None, None
+        by = scaled(M)
+        viol = sorted(_violations(rows, req_dense, M, dense_w, limit=len(rows)),
+                      key=lambda v: by[[r.name for r in rows].index(v["constraint"])])
+        viol = [v for v in viol if by[[r.name for r in rows].index(v["constraint"])]
+                <= 0.5 * by.min()][:5] or viol[:5]
+        info = {"tried": len(screen), "converged": 0, "polished": 0, "objective_min": None,
+                "objective_max": None, "screen_time_s": sum(b.solve_time_s for b in screen),
+                "warm_start": None, "turns_deg": [pv.turn_deg for pv in pivots],
+                "phase_one": {"worst_scaled_shortfall": e, "solver_status": ph.solver_status,
+                              "iterations": ph.iterations, "points": SCREEN_COLLOCATION}}
+        msg = (f"no feasible path found from {len(screen)} start(s): none converged on the coarse "
+               f"grid, and the path that maximises the worst margin (phase 1) still violates "
+               + "; ".join(describe_violation(v) for v in viol[:3]))
+        return make(False, "infeasible", msg, ph, M, dense, viol, info, st.collocation), None
 
     hard = required if strict else np.zeros(len(rows))
     end_viol = _violations(rows, hard, ends, np.array([0.0, 1.0]), limit=len(rows))
@@ -1161,8 +1290,13 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     # The straight line (all coefficients zero) minimises the length objective over all
     # paths with these ends (linear interpolation minimises the integral of |q'|^2 in the
     # pivot's chart), so when it passes the dense check it is the optimum and no solve is needed.
+    # A violation on every 20th sample already rules the line out, without the whole grid.
+    sub = np.unique(np.linspace(0, len(dense_w) - 1, max(2, len(dense_w) // 20)).round().astype(int))
     for route, v in enumerate(values):
-        M = clock.margins(built, pvecs[route], zero, dense_w)
+        M = clock.margins(model, pvecs[route], zero, dense_w[sub])
+        if not _dense_check(rows, req_dense[:, sub], M, dense_w[sub]).satisfied:
+            continue
+        M = clock.margins(model, pvecs[route], zero, dense_w)
         dense = _dense_check(rows, req_dense, M, dense_w)
         if dense.satisfied:
             dq = np.asarray(v["q_f"]) - np.asarray(v["q_0"])
@@ -1177,6 +1311,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             return make(True, "success", "straight line verified densely (optimal, no solve needed)",
                         line, M, dense, [], {"tried": 0, "straight_line": True}, st.collocation)
 
+    built = clock.built(st)
     n_starts = int(n_starts if n_starts is not None else (cfg.starts if problem.obstacles else 1))
     attempts: list[Attempt] = []
     # Large turns also start from an orbit round the target (the straight line of a fly-around
@@ -1206,7 +1341,8 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         if len(routes) > POLISHED_ROUTES:
             # Route search, coarse to fine: every start is solved on a coarse grid (cheap), and
             # only the best coarse routes are polished on the full grid (docs/design.md §7, issue #10).
-            coarse = clock.built(replace(st, collocation=min(SCREEN_COLLOCATION, st.collocation)))
+            coarse = clock.built(replace(st, collocation=min(SCREEN_COLLOCATION, st.collocation),
+                                         max_iter=min(SCREEN_MAX_ITER, st.max_iter)))
             for k, x0 in routes:
                 if screen and time.perf_counter() > deadline:
                     break
@@ -1219,6 +1355,14 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                                                                screen[i].objective))[:POLISHED_ROUTES]
             coarse_x = [screen[i].x[: st.shape.size] if _converged(screen[i]) else None for i in ranked]
             routes = [routes[i] for i in ranked]
+            if not any(map(_converged, screen)):
+                # No start converged on the coarse grid: phase 1 from the least violated one
+                # either finds a path that holds (the polish starts there) or names what blocks.
+                verdict, start = diagnose(screen)
+                if verdict is not None:
+                    return verdict
+                if start is not None:
+                    routes, coarse_x = [start], [None]
         else:
             coarse_x = [None] * len(routes)
         for (k, x0), xc in zip(routes, coarse_x):
