@@ -48,7 +48,7 @@ SCENES = ROOT / "scenarios"
 PAPER = {"three_spheres": "paper_three_spheres.yaml",
          "sphere_points_obstacle": "paper_sphere_points_obstacle.yaml"}
 MARK = "BENCH_JSON "
-SECTIONS = ("planner", "scaling", "sim", "cli", "options", "transcription")
+SECTIONS = ("goals", "planner", "scaling", "sim", "cli", "options", "transcription")
 
 
 # --- scenes ------------------------------------------------------------------------------------
@@ -535,6 +535,111 @@ def case_transcription(spec: dict) -> dict:
             "rows_per_point": len(p.margins), "dense_satisfied": bool(p.dense_check and p.dense_check.satisfied)}
 
 
+def goals_section(quick: bool, reps: int, limit: float) -> dict:
+    """Issue #16's speed goals, uniform and adaptive side by side, and the scaling of both."""
+    import os as _os
+
+    out = {"load_start": _os.getloadavg()}
+    print(f"\n## Issue #16 speed goals (load average at start {out['load_start'][0]:.2f})", flush=True)
+    print("... goals: §4.2 solves and SciPy", file=sys.stderr, flush=True)
+    out["solve_42"] = run_case("goal_solve", {"scene": {"file": PAPER["three_spheres"]}, "repeats": reps}, limit)
+    turn = {"file": "turn_180_optical_axis.yaml"}
+    plan_scenes = [("§4.2 three spheres", {"scene": {"file": PAPER["three_spheres"]}}),
+                   ("§4.1 sphere+points+box", {"scene": {"file": PAPER["sphere_points_obstacle"]}}),
+                   ("24 spheres (straight line holds)", {"scene": {"spheres": 24}}),
+                   ("180 deg optical axis", {"scene": turn}),
+                   ("176 deg optical axis + offset", {"scene": turn, "turn_deg": 176.0, "offset": [3.0, -2.0, -4.0]}),
+                   ("178 deg optical axis + offset", {"scene": turn, "turn_deg": 178.0, "offset": [-2.0, 3.0, -5.0]}),
+                   ("180 deg fly-around", {"scene": {"file": "fly_around_180.yaml"}}),
+                   ("infeasible ring", {"scene": {"file": "infeasible_ring.yaml"}})]
+    out["plan"] = []
+    for label, spec in plan_scenes:
+        row = {"label": label}
+        for mode in ("uniform", "adaptive"):
+            print(f"... goals: plan stage {label} {mode}", file=sys.stderr, flush=True)
+            row[mode] = run_case("transcription", {**spec, "mode": mode, "repeats": 1 if quick else 3}, limit)
+        out["plan"].append(row)
+    out["cli"] = []
+    for f in PAPER.values():
+        print(f"... goals: cli {f}", file=sys.stderr, flush=True)
+        out["cli"].append(cli_wall(f, 1 if quick else 3, limit))
+    out["scale"] = []
+    ns = [3, 6, 12, 24]
+    data = {n: sphere_scene_data(n) for n in ns}
+    cases = [("spheres", {"data": data[n]}, {}) for n in ns]
+    Ns = [25, 50, 100] if quick else [25, 50, 100, 200]
+    cases += [("N", {"data": data[24], "collocation": N}, {"dense_samples": 40 * N + 1}) for N in Ns]
+    for sweep, sc, extra in cases:
+        for mode in ("uniform", "adaptive"):
+            print(f"... goals: scaling {sweep} {len(sc['data']['target']['spheres'])} spheres "
+                  f"N={sc.get('collocation', 50)} {mode}", file=sys.stderr, flush=True)
+            r = run_case("goal_scale", {"scene": {**sc, "max_cpu_time": 120.0}, "mode": mode, **extra}, limit)
+            r["sweep"] = sweep
+            out["scale"].append(r)
+    out["load_end"] = _os.getloadavg()
+    print_goals(out)
+    return out
+
+
+def print_goals(out: dict) -> None:
+    def med(r, key):
+        return r[key]["median"] if isinstance(r.get(key), dict) else r.get(key)
+
+    s = out["solve_42"]
+    print("\n### §4.2: solves of one plan (n_starts=1, cached structures, cold IPOPT), medians\n")
+    print("| mode | status | solves | iterations | pairs held | rounds | SciPy SLSQP-FD / this |")
+    print("|---|---|---|---|---|---|---|")
+    if "error" in s:
+        print(f"| error: {s['error'][:100]} | | | | | | |")
+    else:
+        sp = s["scipy"]
+        for mode in ("uniform", "adaptive"):
+            r = s[mode]
+            ratio = (sp["time_s"]["median"] / r["solve_s"]["median"]) if not sp.get("timed_out") and r["solve_s"]["median"] else None
+            print(f"| {mode} | {r['status']} | {ms(r['solve_s']['median'])} | {r['iterations']} | {r['pairs']} | "
+                  f"{r['rounds'] or '-'} | {'-' if ratio is None else f'{ratio:.2f}x'} |")
+        print(f"\nSciPy SLSQP-FD on the uniform NLP: {ms(sp['time_s']['median'])} "
+              f"({'timed out' if sp.get('timed_out') else sp.get('message')}).")
+    print("\n### Plan stage (plan_path, caches cleared: derivation included), one process per case\n")
+    print("| scene | mode | status | plan stage | solves | build | dense checks | rounds | pairs held |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for row in out["plan"]:
+        for mode in ("uniform", "adaptive"):
+            r = row[mode]
+            if "error" in r:
+                print(f"| {row['label']} | {mode} | error: {r['error'][:80]} | | | | | | |")
+                continue
+            status = r["status"] if r["status"] == "success" else f"{r['status']}: {r['message'][:90]}"
+            print(f"| {row['label']} | {mode} | {status} | {sec(med(r, 'wall_s'))} | {sec(med(r, 'solve_s'))} | "
+                  f"{sec(med(r, 'build_s'))} | {sec(med(r, 'check_s'))} | {r['rounds'] or '-'} | {r['pairs']} |")
+    print("\n### `vsplan solve --no-figures` (fresh interpreter, uniform: the default)\n")
+    for r in out["cli"]:
+        print(f"- {r['file']}: {sec(r['wall_s']['median'])} ({r['status']}; stages {r['timings']})")
+    print("\n### Scaling from the first detour guess (no straight-line shortcut; caches cleared)\n")
+    print("| sweep | spheres | N / dense samples | mode | status | dense check | plan stage | solves | build | checks | pairs held | rounds |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in out["scale"]:
+        if "error" in r:
+            print(f"| {r.get('sweep')} | | | {r.get('spec', {}).get('mode')} | error: {r['error'][:80]} | | | | | | | |")
+            continue
+        pairs = r["pairs"] if r["mode"] == "adaptive" else r["collocation_final"] * r["rows_per_point"]
+        r["pairs_used"] = pairs
+        print(f"| {r['sweep']} | {r['spheres']} | {r['collocation']} / {r['dense_samples']} | {r['mode']} | "
+              f"{r['status']} | {'holds' if r['dense_ok'] else 'fails'} | {sec(r['wall_s'])} | {sec(r['solve_s'])} | "
+              f"{sec(r['build_s'])} | {sec(r['check_s'])} | {pairs} | {r['rounds'] or '-'} |")
+    print("\nFitted exponents k (quantity ~ x^k, least squares in log-log):\n")
+    for sweep, key in (("spheres", "spheres"), ("N", "collocation")):
+        for mode in ("uniform", "adaptive"):
+            sel = [r for r in out["scale"] if r.get("sweep") == sweep and r.get("mode") == mode and "error" not in r]
+            if len(sel) < 2:
+                continue
+            xs = [r[key] for r in sel]
+            print(f"- {mode} vs {key}: pairs held {fit_exponent(xs, [r['pairs_used'] for r in sel]) or 0:.2f}, "
+                  f"plan stage {fit_exponent(xs, [r['wall_s'] for r in sel]) or 0:.2f}, "
+                  f"solves {fit_exponent(xs, [max(r['solve_s'], 1e-4) for r in sel]) or 0:.2f}")
+    print(f"\nload average at the end {out['load_end'][0]:.2f}")
+
+
 def print_transcription(rows: list) -> None:
     print("\n## Plan stage, adaptive vs uniform transcription (plan_path wall time, medians)\n")
     print("| scene | mode | status | plan stage | solves | build | dense checks | rounds | pairs held | objective |")
@@ -551,7 +656,66 @@ def print_transcription(rows: list) -> None:
                   f"{r['objective']:.6g} |")
 
 
-CASES = {"planner": case_planner, "scipy": case_scipy, "scaling": case_scaling, "sim": case_sim,
+def _with_mode(scene, mode: str, **planner):
+    from dataclasses import replace
+
+    return replace(scene, planner=replace(scene.planner, transcription=mode, **planner))
+
+
+def case_goal_solve(spec: dict) -> dict:
+    """Issue #16: the solves of plan_path(n_starts=1) (cached structures, cold IPOPT: no warm
+    start) with each transcription, and SciPy SLSQP-FD on the uniform NLP, in one process."""
+    from vsplan import planner as pl
+
+    scene = load_scene(spec["scene"])
+    out = {"scene": scene.name}
+    for mode in ("uniform", "adaptive"):
+        problem = pl.problem_from_scenario(_with_mode(scene, mode), scene.initial, scene.desired)
+        with _Silenced():
+            pl.plan_path(problem, n_starts=1)  # caches: structures and derivatives
+        plans = []
+        for _ in range(spec["repeats"]):
+            with _Silenced():
+                plans.append(pl.plan_path(problem, n_starts=1))
+        p = plans[-1]
+        out[mode] = {"solve_s": stats([q.solve_time_s for q in plans]), "status": p.status,
+                     "objective": p.objective, "iterations": p.iterations,
+                     "pairs": p.transcription.get("pairs"), "rounds": p.transcription.get("rounds")}
+    problem = pl.problem_from_scenario(_with_mode(scene, "uniform"), scene.initial, scene.desired)
+    out["scipy"] = scipy_slsqp(problem, {"repeats": spec["repeats"], "budget_s": 60.0})
+    return out
+
+
+def case_goal_scale(spec: dict) -> dict:
+    """Issue #16 scaling: one plan (caches cleared, so derivation included) from the planner's
+    first detour guess, never returning the straight line, with one transcription: times,
+    pairs held, whether the dense check holds."""
+    import numpy as np
+
+    from vsplan import planner as pl
+
+    scene = _with_mode(load_scene(spec["scene"]), spec["mode"],
+                       dense_samples=int(spec.get("dense_samples", 2001)))
+    problem = pl.problem_from_scenario(scene, scene.initial, scene.desired)
+    guesses = pl.initial_guesses
+    pl.initial_guesses = lambda st, values, n, orbit=False: [guesses(st, values, 2)[-1]]
+    pl.build.cache_clear()
+    pl._point_functions.cache_clear()
+    pl._margin_model.cache_clear()
+    with _Silenced(), Timer() as t:
+        plan = pl.plan_path(problem, n_starts=1, straight_line=False)
+    tr = plan.transcription
+    return {"scene": scene.name, "spheres": len(scene.target.spheres), "mode": spec["mode"],
+            "collocation": scene.planner.collocation, "dense_samples": scene.planner.dense_samples,
+            "rows_per_point": len(plan.margins), "status": plan.status, "wall_s": t.wall,
+            "cpu_s": t.cpu, "solve_s": plan.solve_time_s, "build_s": plan.build_time_s,
+            "check_s": plan.dense_check_time_s, "pairs": tr.get("pairs"),
+            "rounds": tr.get("rounds"), "collocation_final": plan.collocation,
+            "dense_ok": bool(plan.dense_check and plan.dense_check.satisfied),
+            "objective": plan.objective, "iterations": int(np.sum(plan.iterations))}
+
+
+CASES = {"goal_solve": case_goal_solve, "goal_scale": case_goal_scale, "planner": case_planner, "scipy": case_scipy, "scaling": case_scaling, "sim": case_sim,
          "options": case_options, "transcription": case_transcription}
 
 
@@ -818,6 +982,9 @@ def main(argv=None) -> int:
             rows.append(row)
         results["transcription"] = rows
         print_transcription(rows)
+
+    if "goals" in sections:
+        results["goals"] = goals_section(quick, reps, limit)
 
     if "planner" in sections:
         scenes = [("paper three spheres", {"file": PAPER["three_spheres"]}),

@@ -23,8 +23,9 @@ import numpy as np
 
 from . import constraints as cons, stopping
 from .camera import frustum_planes_expr
-from .geometry import Pose, camera_from_parent, relative, rotation_angle
-from .path import PathShape, Pivot, cayley_at, geodesic_pivot, length_objective, pose_at
+from .geometry import Pose, camera_from_parent, matrix_from_cayley, relative, rotation_angle
+from .path import (PathShape, Pivot, cayley_at, geodesic_pivot, length_objective, pose_at,
+                   translation_at)
 from .scenario import BoxObstacle, PlannerConfig, Scenario, SphereObstacle
 from .target import Point, Sphere, Target, stacked_feature_expr
 from . import transcription
@@ -383,9 +384,10 @@ class Built:
     fixed: np.ndarray | None = None  # variables fixed at their start value (unused separators)
     rows_index: np.ndarray | None = None  # adaptive: NLP rows held, into the point-major vec(G)
 
-    def solver(self, warm: bool = False) -> ca.Function:
+    def solver(self, warm: bool = False, wall_s: float | None = None) -> ca.Function:
         """A fresh solver instance (~2 ms over the cached derivative functions); `warm`: IPOPT
-        starts from the given primal-dual point instead of pushing it into the interior.
+        starts from the given primal-dual point instead of pushing it into the interior;
+        wall_s: IPOPT stops after this many seconds of wall time (the plan's time left).
 
         Fresh for every solve because solvers keep state between calls (qpOASES hot-starts
         each QP from the previous call's active set), which made results depend on what was
@@ -393,10 +395,10 @@ class Built:
         if self.plugin == "sqpmethod":
             with _c_stdout_silenced():  # qpOASES prints its licence banner from C
                 return ca.nlpsol("planner", self.plugin, self.nlp, self.options)
-        opts = self.options
-        if warm:
-            opts = {**opts, "ipopt": {**opts["ipopt"], **_IPOPT_WARM}}
-        return ca.nlpsol("planner", self.plugin, self.nlp, opts)
+        ipopt = {**self.options["ipopt"], **(_IPOPT_WARM if warm else {})}
+        if wall_s is not None:
+            ipopt["max_wall_time"] = max(float(wall_s), 0.01)
+        return ca.nlpsol("planner", self.plugin, self.nlp, {**self.options, "ipopt": ipopt})
 
 
 # Re-solving from a previous primal-dual solution (scripts/bench.py, §4.2 with the goal moved
@@ -408,22 +410,32 @@ _IPOPT_WARM = {"warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
 _QPOASES_OPTIONS = {"printLevel": "none", "error_on_fail": False, "nWSR": 2000}
 
 
-def _point_derivatives(nlp_fn: ca.Function, n_path: int, full: bool) -> tuple[ca.Function, ca.Function]:
+def _point_derivatives(mm: "MarginModel", n_path: int, full: bool) -> tuple[ca.Function, ca.Function]:
     """Per-collocation-point Jacobian and Lagrangian-Hessian blocks of the NLP margins.
 
     With z = (path coefficients x, separators s) of one point: (g, dg/dx, dg/ds) and
-    (H_xx, H_xs, H_ss) of lam^T g, each block upper-triangular unless `full`. Derived on the
-    small per-point SX graph, so building costs do not grow with N (docs/design.md §7)."""
-    w, x, s, p = (ca.SX.sym(nlp_fn.name_in(i), nlp_fn.sparsity_in(i)) for i in range(4))
-    g = nlp_fn(w, x, s, p)
+    (H_xx, H_xs, H_ss) of lam^T g, each block upper-triangular unless `full`. The margins
+    depend on x only through the point's pose numbers y (Cayley vector and camera centre,
+    ``MarginModel.pose_fn``), which are affine in x: so g is differentiated in y (6 numbers
+    instead of 18 coefficients) and dg/dx = dg/dy A, H_xx = A^T H_yy A with A = dy/dx, exactly.
+    Derived on the small per-point SX graph, so building costs do not grow with N
+    (docs/design.md §7)."""
+    st = mm.structure
+    w, x = ca.SX.sym("w"), ca.SX.sym("x", n_path)
+    s, p = ca.SX.sym("s", 4, n_separators(st)), ca.SX.sym("p", mm.params.size)
+    y = mm.pose_fn(w, x, p)
+    A = ca.jacobian(y, x)  # free of x: y is affine in x
+    ys, sv = ca.SX.sym("y", y.numel()), ca.vec(s)
+    g = mm.inner_fn(ys, s, w, p)
     lam = ca.SX.sym("lam", g.numel())
-    sv = ca.vec(s)
-    z = ca.vertcat(x, sv)
-    H = ca.hessian(ca.dot(lam, g), z)[0]
-    tri = (lambda A: A) if full else ca.triu
-    jac = ca.Function("point_jac", [w, x, s, p], [g, ca.jacobian(g, x), ca.jacobian(g, sv)])
+    ny = ys.numel()
+    H = ca.hessian(ca.dot(lam, g), ca.vertcat(ys, sv))[0]
+    g, Jy, Js, Hyy, Hys, Hss = ca.substitute(
+        [g, ca.jacobian(g, ys), ca.jacobian(g, sv), H[:ny, :ny], H[:ny, ny:], H[ny:, ny:]], [ys], [y])
+    tri = (lambda M: M) if full else ca.triu
+    jac = ca.Function("point_jac", [w, x, s, p], [g, ca.mtimes(Jy, A), Js])
     hess = ca.Function("point_hess", [w, x, s, p, lam],
-                       [tri(H[:n_path, :n_path]), H[:n_path, n_path:], tri(H[n_path:, n_path:])])
+                       [tri(ca.mtimes([A.T, Hyy, A])), ca.mtimes(A.T, Hys), tri(Hss)])
     return jac, hess
 
 
@@ -436,6 +448,8 @@ class MarginModel:
     params: _Params
     margins_fn: ca.Function  # (w, x, p) -> report margins
     nlp_fn: ca.Function  # (w, x, s, p) -> nlp margins
+    pose_fn: ca.Function  # (w, x, p) -> y: Cayley vector, camera centre (and e), affine in x
+    inner_fn: ca.Function  # (y, s, w, p) -> nlp margins
     rows: tuple
     layout: tuple  # (first, stop, separator column or -1) of each report row's NLP rows
     m: int  # NLP rows per point
@@ -457,15 +471,22 @@ def _margin_model(st: Structure) -> MarginModel:
     s = ca.SX.sym("s", 4, n_sep)
     p = ca.SX.sym("p", params.size)
     P = params.unpack(p)
-    R, t = pose_at(shape, w, x[:shape.size], P["q_f"], P["t_f"], P["length"], P["q_0"], P["pivot"])
-    low = x[shape.size] * P["relax"] if st.elastic else 0
+    a, b = shape.split(x[:shape.size])
+    # The pose numbers of the point (R = R_p Cay(q), as vsplan.path.pose_at), affine in x.
+    y_of_x = ca.vertcat(cayley_at(w, P["q_f"], a, P["q_0"]),
+                        translation_at(w, P["t_f"], b, P["length"]), x[shape.size:])
+    y = ca.SX.sym("y", y_of_x.numel())
+    R, t = ca.mtimes(P["pivot"], matrix_from_cayley(y[:3])), y[3:6]
+    low = y[6] * P["relax"] if st.elastic else 0
     req = ramped_requirement(P["req"] - low, P["req_start"] - low, P["req_end"] - low, w)
     layout: list = []
     g_nlp, g_rep, rows = _margins(st, R, t, P, S=s, req=req, layout=layout)
-    nlp_fn = ca.Function("nlp_margins", [w, x, s, p], [g_nlp])
-    margins_fn = ca.Function("margins", [w, x, p], [g_rep])
-    return MarginModel(st, params, margins_fn, nlp_fn, tuple(rows), tuple(layout),
-                       int(g_nlp.numel()))
+    inner = ca.Function("nlp_margins_y", [y, s, w, p], [g_nlp])
+    report = ca.Function("margins_y", [y, w, p], [g_rep])
+    return MarginModel(st, params, ca.Function("margins", [w, x, p], [report(y_of_x, w, p)]),
+                       ca.Function("nlp_margins", [w, x, s, p], [inner(y_of_x, s, w, p)]),
+                       ca.Function("pose_y", [w, x, p], [y_of_x]), inner,
+                       tuple(rows), tuple(layout), int(g_nlp.numel()))
 
 
 @lru_cache(maxsize=16)
@@ -479,7 +500,7 @@ def _point_functions(st: Structure) -> tuple:
     x, p = ca.SX.sym("x", n_path), ca.SX.sym("p", params.size)
     P = params.unpack(p)
     full = st.solver == "sqpmethod"  # its QPs take the whole Hessian; IPOPT the upper triangle
-    point_jac, point_hess = _point_derivatives(nlp_fn, n_path, full)
+    point_jac, point_hess = _point_derivatives(mm, n_path, full)
     if st.objective == "length":
         obj = length_objective(shape, x[:shape.size], P["q_f"], P["t_f"], P["length"], P["q_0"])
     elif st.objective == "none":
@@ -707,12 +728,14 @@ def initial_guesses(st: Structure, values: dict, n_starts: int, orbit: bool = Fa
 
 
 def _solve_once(built: Built, pvec: np.ndarray, values: dict, xpath0: np.ndarray,
-                s0: np.ndarray | None = None, duals: tuple = ()) -> Attempt:
+                s0: np.ndarray | None = None, duals: tuple = (), deadline: float | None = None) -> Attempt:
     """One solve from a path guess (separators s0 or their initial planes; duals
-    (lam_g, lam_x) of a previous solution of this structure for a warm start)."""
+    (lam_g, lam_x) of a previous solution of this structure for a warm start); IPOPT stops at
+    the deadline (time.perf_counter() value), if given."""
     st = built.structure
     x0 = np.concatenate([xpath0, _initial_separators(built, values, xpath0) if s0 is None else s0])
-    solver = built.solver(warm=bool(duals))
+    solver = built.solver(warm=bool(duals),
+                          wall_s=None if deadline is None else deadline - time.perf_counter())
     start = {"x0": x0, "p": pvec, "lbg": 0.0, "ubg": np.inf}
     if built.fixed is not None and built.fixed.any():
         start.update(lbx=np.where(built.fixed, x0, -np.inf), ubx=np.where(built.fixed, x0, np.inf))
@@ -759,14 +782,15 @@ def relax_scales(rows, required, length: float) -> np.ndarray:
 
 
 def _phase_one(st: Structure, values: dict, scales: np.ndarray, xpath: np.ndarray,
-               e0: float, clock) -> Attempt:
+               e0: float, clock, deadline: float | None = None) -> Attempt:
     """Phase 1 from a path guess: maximise the worst margin, each row's shortfall counted in
     units of its scale (the elastic NLP of ``Structure.elastic``, on the screening grid).
     Its x is the path then e, the worst scaled shortfall at the collocation points."""
     est = replace(st, elastic=True, collocation=min(SCREEN_COLLOCATION, st.collocation))
     built = clock.built(est)
     vals = {**values, "relax": scales}
-    return clock.solved(_solve_once(built, built.params.pack(vals), vals, np.append(xpath, e0)))
+    return clock.solved(_solve_once(built, built.params.pack(vals), vals, np.append(xpath, e0),
+                                    deadline=deadline))
 
 
 def _converged(a: "Attempt") -> bool:
@@ -789,17 +813,18 @@ def _c_stdout_silenced():
         os.close(saved)
 
 
-def _solve_start(built: Built, pvec: np.ndarray, values: dict, x0: np.ndarray) -> Attempt:
+def _solve_start(built: Built, pvec: np.ndarray, values: dict, x0: np.ndarray,
+                 deadline: float | None = None) -> Attempt:
     """Solve from one path guess. sqpmethod is tried from the guess itself (5 iterations,
     ~20 ms on §4.2); when it fails, as it can from infeasible starts (docs/design.md §7), it is
     warm-started by IPOPT on a coarse grid. The attempt's time counts every solve made."""
     st = built.structure
-    first = _solve_once(built, pvec, values, x0)
+    first = _solve_once(built, pvec, values, x0, deadline=deadline)
     if st.solver != "sqpmethod" or _converged(first):
         return first
     coarse = build(replace(st, solver="ipopt", collocation=min(SQP_COARSE_COLLOCATION, st.collocation)))
-    warm = _solve_once(coarse, pvec, values, x0)
-    second = _solve_once(built, pvec, values, warm.x[: st.shape.size])
+    warm = _solve_once(coarse, pvec, values, x0, deadline=deadline)
+    second = _solve_once(built, pvec, values, warm.x[: st.shape.size], deadline=deadline)
     return replace(second, solve_time_s=first.solve_time_s + warm.solve_time_s + second.solve_time_s)
 
 
@@ -999,12 +1024,12 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
     # Against the NLP's own requirement (inflated, capped near the ends), see transcription.
     req_nlp = ramped_requirement(values["req"], values["req_start"], values["req_end"], dense_w)
 
-    def check(a: Attempt) -> np.ndarray:
-        return _slack(clock.margins(built, pvec, a.x[:n_path], dense_w), req_nlp)
+    def check(a: Attempt, idx: np.ndarray) -> np.ndarray:
+        return _slack(clock.margins(built, pvec, a.x[:n_path], dense_w[idx]), req_nlp[:, idx])
 
     gap = np.asarray(values["req"], float).reshape(-1) - required
     start = warm.selection if warm is not None else transcription.cover(len(built.rows))
-    a, sel, slack, rounds = transcription.exchange(start, solve_sel, check, gap, dense_w,
+    a, sel, rounds = transcription.exchange(start, solve_sel, check, gap, dense_w,
                                                    out_of_time=lambda: time.perf_counter() > deadline)
     info = {"mode": "adaptive", "rounds": len(rounds), "points": len(sel.w), "pairs": sel.pairs,
             "uniform_pairs": st.collocation * len(built.rows),
@@ -1081,12 +1106,14 @@ def _end_message(report: dict) -> str:
 
 
 def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None = None,
-              dense_samples: int | None = None, progress=None, warm_start: Plan | None = None) -> Plan:
+              dense_samples: int | None = None, progress=None, warm_start: Plan | None = None,
+              straight_line: bool = True) -> Plan:
     """Plan a path for a problem in F°: multi-start solve, dense check, refinement.
 
     warm_start: a plan of a nearby problem (a re-plan in a loop, a campaign neighbour). Its
     path, separators and multipliers start one solve; the route search runs only if that
-    solve fails. Its result is still densely checked like any other."""
+    solve fails. Its result is still densely checked like any other. straight_line=False
+    skips returning the straight line when it holds (benchmarks time the solves)."""
     cfg = problem.config
     st = _structure(problem, solver=solver)
     if st.solver == "sqpmethod" and n_separators(st) > 0:
@@ -1121,9 +1148,14 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     req_dense = ramped_requirement(required, capped[:, 0], capped[:, 1], dense_w)
     solves: list[Attempt] = []  # every solve made, for the honest total time
 
+    def spent() -> str:
+        """Why a failing plan stopped searching, when it is the time limit."""
+        return (f"; stopped: planner.max_cpu_time = {cfg.max_cpu_time:g} s spent"
+                if time.perf_counter() > deadline else "")
+
     def solve(b: Built, route: int, x0, s0=None, duals=()) -> Attempt:
-        a = _solve_start(b, pvecs[route], values[route], x0) if s0 is None and not duals else \
-            _solve_once(b, pvecs[route], values[route], x0, s0, duals)
+        a = _solve_start(b, pvecs[route], values[route], x0, deadline) if s0 is None and not duals \
+            else _solve_once(b, pvecs[route], values[route], x0, s0, duals, deadline)
         a = replace(a, route=route)
         solves.append(clock.solved(a))
         return a
@@ -1151,7 +1183,8 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             min_margin=by_kind, margins={r.name: float(v) for r, v in zip(rows, mins)},
             dense_check=dense, violations=viol, starts=starts,
             problem=problem, x=x, length=float(values[route]["length"]),
-            duals=best.duals if best is not None and (best.selection is not None or built is not None and len(best.x) == built.n_x) else (),
+            duals=best.duals if best is not None and (
+                best.selection is not None or built is not None and len(best.x) == built.n_x) else (),
             pivot=pivots[route], end_margins=end_report, dense_check_time_s=clock.check,
             transcription=(best.transcription if best is not None and best.transcription
                            else {"mode": "uniform", "points": N, "pairs": N * len(rows)}),
@@ -1165,7 +1198,8 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         """Each row's worst shortfall in units of its phase-1 scale (-inf: a hard row fails)."""
         sl = (M - req_dense[:, cols]).min(axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):
-            out = np.where(scales > 0, sl / np.where(scales > 0, scales, 1.0), np.where(sl < -1e-9, -np.inf, np.inf))
+            out = np.where(scales > 0, sl / np.where(scales > 0, scales, 1.0),
+                           np.where(sl < -1e-9, -np.inf, np.inf))
         return np.where(np.isnan(out), -np.inf, out)
 
     def diagnose(screen: list):
@@ -1175,8 +1209,8 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         i = int(np.argmax(worst))
         a = screen[i]
         e0 = 1.05 * max(0.0, -worst[i]) + 0.1 if np.isfinite(worst[i]) else 1.0
-        ph = replace(_phase_one(st, values[a.route], scales, a.x[: st.shape.size], e0, clock),
-                     route=a.route)
+        ph = replace(_phase_one(st, values[a.route], scales, a.x[: st.shape.size], e0, clock,
+                                deadline), route=a.route)
         solves.append(ph)
         xp = ph.x[: st.shape.size]
         M = clock.margins(model, pvecs[a.route], xp, dense_w)
@@ -1220,7 +1254,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     # pivot's chart), so when it passes the dense check it is the optimum and no solve is needed.
     # A violation on every 20th sample already rules the line out, without the whole grid.
     sub = np.unique(np.linspace(0, len(dense_w) - 1, max(2, len(dense_w) // 20)).round().astype(int))
-    for route, v in enumerate(values):
+    for route, v in enumerate(values if straight_line else ()):
         M = clock.margins(model, pvecs[route], zero, dense_w[sub])
         if not _dense_check(rows, req_dense[:, sub], M, dense_w[sub]).satisfied:
             continue
@@ -1315,7 +1349,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         dense = _dense_check(rows, req_dense, M, dense_w)
         msg = (f"no feasible path found from {len(attempts)} start(s) (solver: {best.solver_status})"
                + (f"; most violated: {'; '.join(describe_violation(v) for v in viol[:3])}"
-                  if viol else ""))
+                  if viol else "") + spent())
         status = "infeasible" if "Infeasible" in best.solver_status or viol else "plan_failed"
         return make(False, status, msg, best, M, dense, viol, starts, st.collocation)
 
@@ -1345,7 +1379,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     if dense.satisfied:
         return make(True, "success", "plan found and verified densely", best, M, dense, viol, starts, N_best)
     msg = f"plan fails the dense check: {describe_violation(viol[0])}" if viol else "dense check failed"
-    return make(False, "plan_failed", msg, best, M, dense, viol, starts, N_best)
+    return make(False, "plan_failed", msg + spent(), best, M, dense, viol, starts, N_best)
 
 
 def plan_scenario(scenario: Scenario, initial: Pose | None = None, desired: Pose | None = None,

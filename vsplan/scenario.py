@@ -160,8 +160,8 @@ class PlannerConfig:
     max_iter: int = param(500, "solver iteration limit per start", minimum=1,
                           maximum=L.MAX_ITERATIONS)
     max_cpu_time: float = param(30.0, "time limit of the whole plan, build and refinement "
-                                 "included (s; checked between solves)", exclusive_minimum=0,
-                                 maximum=L.MAX_TIME_S)
+                                 "included (s of wall time; IPOPT solves stop at it)",
+                                 exclusive_minimum=0, maximum=L.MAX_TIME_S)
 
 
 @dataclass(frozen=True)

@@ -5,10 +5,11 @@ The margins are semi-infinite constraints (every w in [0, 1]); the NLP holds fin
 * ``uniform``: every row at N evenly spaced interior points; when the dense check fails, N is
   doubled (``planner.plan_path``).
 * ``adaptive`` (an exchange method): round 0 holds every row at a coarse cover of ``COVER``
-  points; after each solve every margin is evaluated on the dense grid (one mapped call), and
-  the local minima of each row that fall below its requirement plus a band become new
-  (w, row) inequalities, row by row, so a slack pair of entities costs nothing; the NLP is
-  re-solved from the previous solution until the dense check holds.
+  points; after each solve every margin is evaluated on the dense grid (mapped calls, coarse
+  to fine, the whole grid before the loop ends), and the local minima of each row that fall
+  below its requirement plus a band become new (w, row) inequalities, row by row, so a slack
+  pair of entities costs nothing; the NLP is re-solved from the previous solution until the
+  dense check holds.
 
 A ``Selection`` is the set of (w, row) pairs, grouped by w into points; the planner builds the
 NLP of a selection and solves it. This module holds no solver: ``exchange`` takes the build,
@@ -29,6 +30,9 @@ COVER = 6  # round 0: every row at this many evenly spaced interior points
 BAND = 0.25
 TOLERANCE = 0.02
 MAX_ROUNDS = 12
+# Between rounds the dense grid is searched coarse to fine (every STRIDE-th sample, then the
+# neighbourhoods of the coarse minima); the whole grid is evaluated before the loop stops.
+STRIDE = 8
 
 
 @dataclass(frozen=True)
@@ -81,6 +85,23 @@ def new_pairs(sel: Selection, slack: np.ndarray, threshold: np.ndarray,
     return out
 
 
+def coarse_to_fine(evaluate, n_w: int, threshold: np.ndarray, stride: int = STRIDE):
+    """(slack (n_rows, k), sample indices (k,)) on every stride-th dense sample plus every
+    sample next to a coarse local minimum below threshold (n_rows,): each such minimum's dense
+    neighbourhood is evaluated in full. evaluate(indices) -> slack (n_rows, len(indices))."""
+    coarse = np.unique(np.r_[np.arange(0, n_w, stride), n_w - 1])
+    S = evaluate(coarse)
+    near = set()
+    for _, j in local_minima(S, threshold):
+        near.update(range(coarse[j - 1] + 1, coarse[j + 1]))
+    near = np.array(sorted(near.difference(coarse.tolist())), int)
+    if not len(near):
+        return S, coarse
+    idx = np.concatenate([coarse, near])
+    order = np.argsort(idx)
+    return np.hstack([S, evaluate(near)])[:, order], idx[order]
+
+
 @dataclass(frozen=True)
 class Round:
     """One exchange round: the pairs held, what the solve and the dense check gave."""
@@ -101,20 +122,30 @@ class Round:
 def exchange(start: Selection, solve, check, gap: np.ndarray, dense_w: np.ndarray,
              max_rounds: int = MAX_ROUNDS, out_of_time=lambda: False):
     """Exchange loop. solve(selection, previous) -> (attempt, converged, build_s);
-    check(attempt) -> dense slack (n_rows, n_w) against the NLP's requirement; gap (n_rows,):
-    inflated minus required margin. Returns (attempt, selection, slack, rounds) of the last
-    solve; it ends when every row is within TOLERANCE * gap of its requirement on the dense
-    grid, a solve fails, no new pair is found, after max_rounds, or when out_of_time()."""
+    check(attempt, indices) -> slack (n_rows, len(indices)) at those dense samples against the
+    NLP's requirement; gap (n_rows,): inflated minus required margin. Returns (attempt,
+    selection, rounds) of the last solve; it ends when every row is within TOLERANCE * gap of
+    its requirement on the whole dense grid, a solve fails, no new pair is found, after
+    max_rounds, or when out_of_time()."""
     sel, previous, rounds = start, None, []
     tol = TOLERANCE * gap + 1e-9
+    everything = np.arange(len(dense_w))
     while True:
         attempt, ok, build_s = solve(sel, previous)
-        slack = check(attempt) if ok else None
-        worst = float(slack.min()) if slack is not None else float("nan")
-        short = ok and bool(np.any(slack.min(axis=1) < -tol))
-        add = new_pairs(sel, slack, BAND * gap, dense_w) if short else []
+        add, worst = [], float("nan")
+        if ok:
+            for search in ("coarse", "full"):
+                if search == "coarse":
+                    slack, idx = coarse_to_fine(lambda i: check(attempt, i), len(dense_w), BAND * gap)
+                else:
+                    slack, idx = check(attempt, everything), everything
+                worst = float(slack.min())
+                if np.any(slack.min(axis=1) < -tol):
+                    add = new_pairs(sel, slack, BAND * gap, dense_w[idx])
+                if add:
+                    break
         rounds.append(Round(sel.pairs, len(sel.w), attempt.solver_status, attempt.iterations,
                             attempt.solve_time_s, build_s, worst, len(add)))
         if not ok or not add or len(rounds) >= max_rounds or out_of_time():
-            return attempt, sel, slack, rounds
+            return attempt, sel, rounds
         sel, previous = add_pairs(sel, add), (attempt, sel)
