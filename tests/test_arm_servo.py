@@ -1,9 +1,10 @@
 """Execution through the arm (vsplan.arm_servo): joints.csv against the URDF and an independent FK.
 
-Two solves of the UR5 scene: as shipped, where the free-camera plan takes the shoulder pan past
-its limit (the tracked run must stop there and fail, naming the joint), and with q1 wound back
-by 2pi (the same camera pose) and speed_scale 0.5, where tracking succeeds and plain IBVS asks
-for more than the allowed joint speeds. The limits come from the URDF read here with
+Two solves of a UR5 scene whose shoulder pan starts wound up (q1 = 6.1 rad) with F* further
+round the base, planned as a free camera: the plan takes q1 past its limit and the tracked run
+must stop there and fail, naming the joint; and with q1 wound back by 2pi (the same camera
+pose) and speed_scale 0.5, where tracking succeeds and plain IBVS asks for more than the
+allowed joint speeds. The limits come from the URDF read here with
 xml.etree, the camera pose from the DH tables of tests/robot_oracle.py, the Jacobian is checked
 against central differences of that DH FK: nothing of vsplan's kinematics is reused.
 """
@@ -19,16 +20,15 @@ import numpy as np
 import pytest
 
 from robot_oracle import panda_dh, panda_frames, ur5_dh
+from robot_scenes import UR5_FILE, ur5_q1_data
 from vsplan.arm_servo import camera_kinematics
 from vsplan.geometry import Pose, matrix_from_rotvec
 from vsplan.pipeline import solve
 from vsplan.plots import arm_points, arm_poses, figure_names, load_outputs
 from vsplan.results import summary_table
 from vsplan.scenario import load_scenario, scenario_from_dict
-from vsplan.spec import load_yaml
 
 ROOT = Path(__file__).resolve().parents[1]
-UR5_FILE = ROOT / "scenarios" / "ur5_three_spheres.yaml"
 PANDA_FILE = ROOT / "scenarios" / "panda_sphere_points.yaml"
 URDF = {"ur5": ROOT / "vsplan" / "robots" / "ur5.urdf",
         "panda": ROOT / "vsplan" / "robots" / "panda.urdf"}
@@ -63,8 +63,8 @@ def _solve(scenario, out: Path) -> dict:
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """'stop': the shipped UR5 scene; 'ok': q1 wound back by 2pi, speed_scale 0.5."""
-    data = load_yaml(UR5_FILE.read_text())
+    """'stop': the q1 scene; 'ok': q1 wound back by 2pi, speed_scale 0.5."""
+    data = ur5_q1_data()
     wound = copy.deepcopy(data)
     wound["robot"]["q_initial"][0] -= 2 * math.pi
     wound["robot"]["speed_scale"] = 0.5
@@ -213,3 +213,32 @@ def test_figures_have_the_joints_and_the_arm_from_the_saved_files(runs):
     first = read_csv(runs["stop"]["out"] / "tracking.csv")
     assert len(arms) == 4 and arms[0][0] == "0"  # t = 0 first
     assert np.max(np.abs(arms[0][1][-1] - [first[c][0] for c in ("tx", "ty", "tz")])) < 1e-9
+
+
+def test_damped_least_squares_is_exact_away_from_singularities_and_bounded_at_them():
+    # UR5 camera Jacobian from central differences of the DH table (independent), metres
+    from vsplan.arm_servo import DAMPING_MAX, SINGULAR_EPS, dls_rates
+
+    assert SINGULAR_EPS == DAMPING_MAX  # then every gain sigma/(sigma^2 + lambda^2) <= 1/eps
+
+    def jac(q, h=1e-6):
+        J = np.zeros((6, 6))
+        C = ur5_dh(q)
+        for i in range(6):
+            e = np.zeros(6)
+            e[i] = h
+            dC = (ur5_dh(q + e) - ur5_dh(q - e)) / (2 * h)
+            W = C[:3, :3].T @ dC[:3, :3]
+            J[:, i] = np.concatenate([C[:3, :3].T @ dC[:3, 3], [W[2, 1], W[0, 2], W[1, 0]]])
+        return J
+
+    rng = np.random.default_rng(2)
+    v = rng.normal(size=6) * 0.1
+    regular = jac(np.array([0.3, -1.2, 1.5, -1.0, 1.2, 0.4]))
+    assert np.linalg.svd(regular, compute_uv=False)[-1] > SINGULAR_EPS
+    dq = dls_rates(np.linalg.svd(regular, full_matrices=False), v)
+    assert np.max(np.abs(regular @ dq - v)) < 1e-9  # no damping: the exact solution
+    singular = jac(np.array([0.3, -1.2, 1.5, -1.0, 1e-7, 0.4]))  # wrist singularity, q5 = 0
+    dq = dls_rates(np.linalg.svd(singular, full_matrices=False), v)
+    assert np.linalg.norm(dq) <= np.linalg.norm(v) / SINGULAR_EPS * (1 + 1e-9)
+    assert np.linalg.norm(np.linalg.pinv(singular) @ v) > 1e3 * np.linalg.norm(dq)

@@ -312,20 +312,23 @@ def test_failed_job_report_shows_what_it_has(browser, solved_all, tmp_path):
 
 
 def test_robot_report_has_a_joints_panel_against_the_urdf_limits(browser, tmp_path_factory):
-    # the UR5 scene: the free-camera plan takes q1 past its limit, the execution stops there
+    # a UR5 scene whose free-camera plan takes q1 past its limit: the execution stops there
     import xml.etree.ElementTree as ET
 
     import plotly.graph_objects as go
 
+    from robot_scenes import ur5_q1_data
+
     d = tmp_path_factory.mktemp("ur5")
-    code, _, stderr = _run(["solve", str(ROOT / "scenarios" / "ur5_three_spheres.yaml"), "-o",
-                            str(d), "--no-figures"])
+    data = ur5_q1_data()
+    (d / "ur5.yaml").write_text(json.dumps(data))  # JSON is YAML
+    code, _, stderr = _run(["solve", str(d / "ur5.yaml"), "-o", str(d), "--no-figures"])
     assert code == 1 and "joint q1 (shoulder_pan_joint) upper limit" in stderr
     fig = report.joints_figure(report.load_outputs(d))
     go.Figure(data=fig["data"], layout=fig["layout"])  # raises on an unknown property
     urdf = [j.find("limit") for j in ET.parse(ROOT / "vsplan" / "robots" / "ur5.urdf").getroot()
             .iter("joint") if j.get("type") == "revolute"]
-    margin = load_scenario(ROOT / "scenarios" / "ur5_three_spheres.yaml").robot.joint_margin
+    margin = data["robot"]["joint_margin"]
     log = _open(browser, d / "report.html")
     page = log["page"]
     try:

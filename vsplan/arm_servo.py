@@ -46,14 +46,15 @@ def camera_kinematics(spec, robot) -> ca.Function:
     return ca.Function("camera_kinematics", [q], [Rb @ Rc, t, J], ["q"], ["R", "t", "J"])
 
 
-def dls_rates(J: np.ndarray, twist: np.ndarray, eps: float = SINGULAR_EPS,
-              lam_max: float = DAMPING_MAX) -> tuple[np.ndarray, float]:
-    """(joint rates (n,) rad/s, smallest singular value of J) of J dq ≈ twist by damped least
-    squares, lambda^2 = lam_max^2 (1 - (sigma_min / eps)^2) below eps, else 0 (no damping)."""
-    U, S, Vt = np.linalg.svd(J, full_matrices=False)
+def dls_rates(svd: tuple, twist: np.ndarray, eps: float = SINGULAR_EPS,
+              lam_max: float = DAMPING_MAX) -> np.ndarray:
+    """Joint rates (n,) of J dq ≈ twist by damped least squares, from svd = (U, S, Vt) of J
+    (np.linalg.svd, full_matrices=False): lambda^2 = lam_max^2 (1 - (sigma_min / eps)^2)
+    below eps, else 0 (no damping)."""
+    U, S, Vt = svd
     smin = float(S[-1])
     lam2 = lam_max**2 * (1.0 - (smin / eps) ** 2) if smin < eps else 0.0
-    return Vt.T @ (S / (S * S + lam2) * (U.T @ twist)), smin
+    return Vt.T @ (S / (S * S + lam2) * (U.T @ twist))
 
 
 def joint_label(robot, i: int) -> str:
@@ -133,14 +134,15 @@ class ArmDrive:
     def _eval(self) -> None:
         R, t, J = self.fn(self.q)
         self.R, self.t, self.J = np.array(R), np.array(t).reshape(3), np.array(J)
-        self.sigma = float(np.linalg.svd(self.J, compute_uv=False)[-1])
+        self.svd = np.linalg.svd(self.J, full_matrices=False)
+        self.sigma = float(self.svd[1][-1])
 
     def rates(self, twist: np.ndarray, dt: float, time_s: float) -> tuple[np.ndarray, float,
                                                                           dict | None]:
         """(joint rates (n,) rad/s within vmax, requested max |dq|/vmax, protective stop or
         None) of a camera-frame twist (scenario length/s, rad/s) held for dt (s)."""
         v = np.concatenate([np.asarray(twist[:3], float) / self.scale, twist[3:]])
-        dq, _ = dls_rates(self.J, v)
+        dq = dls_rates(self.svd, v)
         ratio = float(np.max(np.abs(dq) / self.vmax))
         if ratio > 1.0:  # the drives' speed limit: slow down, keep the direction
             dq = dq / ratio
