@@ -354,5 +354,9 @@ def test_robot_report_has_a_joints_panel_against_the_urdf_limits(browser, tmp_pa
                                ".map(s => ({name: s.name, y0: s.y0, x0: s.x0}))")
         instants = [s["x0"] for s in shapes if s["name"] == "instant joints"]
         assert len(instants) == len(urdf) and np.allclose(instants, last["t"], atol=1e-9)
+        arm = [t for t in _traces(page, "vsplan-scene") if t["meta"].get("role") == "arm"]
+        row = _last_row(d / "tracking.csv")  # the arm at the instant ends at the camera
+        assert len(arm) == 1 and np.max(np.abs(
+            [arm[0][c][-1] - row[f"t{c}"] for c in "xyz"])) < 1e-3
     finally:
         page.close()

@@ -26,9 +26,10 @@ from . import features
 from .camera import intrinsics_vector, pixel_from_normalized, pixel_function
 from .constraints import box_vertices
 from .geometry import Pose, camera_from_parent
-from .plots import (KIND_ORDER, KIND_TITLES, VIOLATION, Outputs, _columns, _frustum_segments,
-                    _kind_unit, _MARGIN_KEYS, _read_csv, _track_pixels, _violation_steps,
-                    _zoom_limits, entity_color, load_outputs)
+from .plots import (ARM, KIND_ORDER, KIND_TITLES, VIOLATION, Outputs, _columns,
+                    _frustum_segments, _kind_unit, _MARGIN_KEYS, _read_csv, _track_pixels,
+                    _violation_steps, _zoom_limits, arm_points, arm_poses, entity_color,
+                    load_outputs)
 from .results import summary_rows
 from .scenario import write_text_atomic
 
@@ -229,6 +230,23 @@ def scene_traces(o: Outputs, paths: dict, size: float, nd: int) -> list[dict]:
                        "text": [t for t in texts for _ in range(3)],
                        "hovertemplate": "%{text}<extra></extra>",
                        "line": {"color": VIOLATION, "width": 6}})
+    arms = arm_poses(o)
+    if arms:  # the arm at a few instants (faint), and at the slider's instant (role arm)
+        from .plots import arm_label
+
+        x, y, z = _lines([A for _, A in arms])
+        traces.append({"type": "scatter3d", "mode": "lines+markers", "name": arm_label(o, arms),
+                       "meta": {"role": "arm-poses"}, "hoverinfo": "skip", "x": x, "y": y,
+                       "z": z, "opacity": 0.35, "line": {"color": ARM, "width": 5},
+                       "marker": {"size": 2, "color": ARM}})
+        if run is not None and run.name in o.joints:
+            A = arm_points(sc.robot, o.joints[run.name][1][0])
+            traces.append({"type": "scatter3d", "mode": "lines+markers", "name": "arm at t",
+                           "meta": {"role": "arm"}, "x": _r(A[:, 0], nd), "y": _r(A[:, 1], nd),
+                           "z": _r(A[:, 2], nd), "line": {"color": ARM, "width": 8},
+                           "marker": {"size": 3, "color": ARM},
+                           "hovertemplate": "arm<br>x %{x:.4g}, y %{y:.4g}, z %{z:.4g}"
+                           "<extra></extra>"})
     if run is not None:
         traces.append({"type": "scatter3d", "mode": "lines", "name": "camera at t",
                        "meta": {"role": "camera-frustum"}, "showlegend": False,
@@ -409,6 +427,9 @@ def frames(o: Outputs, paths: dict | None = None) -> dict | None:
     poses = [Pose(run.R[k], run.tvec[k]) for k in keep]
     out = {"run": run.name, "t": [], "w": [], "phase": [], "cam": [], "corners": [],
            "image": _images(o, poses), "ref": []}
+    if o.scenario.robot is not None and run.name in o.joints:  # the arm at each instant
+        Q = o.joints[run.name][1]
+        out["arm"] = [_r(arm_points(o.scenario.robot, Q[k]).T, nd) for k in keep]
     for j, (k, pose) in enumerate(zip(keep, poses)):
         corners = np.array([s[1] for s in _frustum_segments(o, pose, 0.07 * span)[:4]])
         out["t"].append(float(run.t[k]))
@@ -703,6 +724,10 @@ _JS = r"""
     }
     Plotly.restyle(gs, {x: [[cam[0]], X], y: [[cam[1]], Y], z: [[cam[2]], Z]},
                    [roles(gs, 'camera')[0], roles(gs, 'camera-frustum')[0]]);
+    if (F.arm) {
+      const A = F.arm[k];
+      Plotly.restyle(gs, {x: [A[0]], y: [A[1]], z: [A[2]]}, roles(gs, 'arm'));
+    }
     const xs = [], ys = [];
     F.image[k].forEach((e, i) => {
       if (e === null) { xs.push([]); ys.push([]); }
