@@ -210,7 +210,8 @@ def _load_run(path: Path, name: str, m: int, summary: dict) -> Run:
 
 
 def _load_joints(path: Path) -> tuple:
-    """(w or t, q (k, n)[, dq (k, n)]) of plan_joints.csv / joints.csv (results.joints_csv)."""
+    """(w or t, q (k, n)[, dq (k, n)]) of plan_joints.csv / joints.csv (results.joints_csv)
+    or of a joint plan's plan.csv (its q1..qn)."""
     header, rows = _read_csv(path)
     n = sum(h.startswith("q") and h[1:].isdigit() for h in header)
     x = _columns(path, header, rows, [header[0]])[:, 0]
@@ -274,6 +275,8 @@ def load_outputs(out_dir) -> Outputs:
             runs[name] = _load_run(out / file, name, m, js.get(name) or {})
     joints = {name: _load_joints(out / file) for name, file in JOINT_FILES.items()
               if file in files and scenario.robot is not None}
+    if scenario.robot is not None and "plan.csv" in files and "q1" in header:
+        joints["plan"] = _load_joints(out / "plan.csv")[:2]  # a joint plan's own q1..qn
     return Outputs(out, js, scenario, est_initial, est_desired, s_star, plan_w, plan_poses,
                    runs.get("tracking"), runs.get("baseline"), joints)
 

@@ -246,8 +246,8 @@ def write_stage(result: Result, stage, out_dir) -> Result:
         texts["tracking.csv"] = tracking_csv(result.tracking)
     if result.baseline is not None:
         texts["baseline.csv"] = tracking_csv(result.baseline)
-    if result.plan_joints is not None:
-        texts["plan_joints.csv"] = plan_joints_csv(result.plan_joints)
+    if result.plan_joints is not None and result.plan_joints.source == "follow":
+        texts["plan_joints.csv"] = plan_joints_csv(result.plan_joints)  # a joint plan: plan.csv
     for name, run in (("joints.csv", result.tracking), ("baseline_joints.csv", result.baseline)):
         if run is not None and getattr(run, "joints", None) is not None:
             texts[name] = joints_csv(run)
