@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_oracle import panda_dh, panda_frames, ur5_dh, ur5_shoulder_pan, ur5_shoulder_scene
+from robot_oracle import panda_dh, panda_frames, ur5_dh, ur5_shoulder_pan
+from robot_scenes import ur5_q1_data
 from vsplan import arm
 from vsplan.cli import main
 from vsplan.geometry import Pose, compose, invert, matrix_from_rotvec
@@ -32,8 +33,8 @@ def ur5_scene():
 
 
 @pytest.fixture(scope="module")
-def ur5_q1_scene(ur5_data):
-    return scenario_from_dict(ur5_shoulder_scene(ur5_data))
+def ur5_q1_scene():
+    return scenario_from_dict(ur5_q1_data())
 
 
 def _with(data, path, value):

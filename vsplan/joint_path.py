@@ -18,6 +18,7 @@ symbols or numbers.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import casadi as ca
 import numpy as np
@@ -140,16 +141,23 @@ def camera_pose(robot: Robot, q, frame, hand_eye, scale):
     return R, t
 
 
+@lru_cache(maxsize=16)
+def _rates_function(shape: JointShape) -> ca.Function:
+    w, x = ca.SX.sym("w"), ca.SX.sym("x", shape.size)
+    q0, q1 = ca.SX.sym("q0", shape.n), ca.SX.sym("q1", shape.n)
+    q = joints_at(shape, w, x, q0, q1)
+    return ca.Function("joint_rates", [w, x, q0, q1], [q, ca.jacobian(q, w)])
+
+
+def joints_and_rates(shape: JointShape, w, x, q_start, q_end):
+    """(q(w), dq/dw(w)), each (n, 1) in rad, affine in the coefficients x; symbols or numbers."""
+    return _rates_function(shape)(w, x, q_start, q_end)
+
+
 def pose_at(shape: JointShape, w, x, P: dict):
     """(R, t, q, dq/dw) of the joint path at w with parameters P (``layout``)."""
-    robot = robot_of(shape)
-    wsym = ca.SX.sym("w")
-    xs = ca.SX.sym("x", shape.size)
-    q0, q1 = ca.SX.sym("q0", shape.n), ca.SX.sym("q1", shape.n)
-    q = joints_at(shape, wsym, xs, q0, q1)
-    dq = ca.Function("dq", [wsym, xs, q0, q1], [q, ca.jacobian(q, wsym)])
-    q, dq_dw = dq(w, x, P["q_start"], P["q_end"])
-    R, t = camera_pose(robot, q, P["arm_frame"], P["hand_eye"], P["arm_scale"])
+    q, dq_dw = joints_and_rates(shape, w, x, P["q_start"], P["q_end"])
+    R, t = camera_pose(robot_of(shape), q, P["arm_frame"], P["hand_eye"], P["arm_scale"])
     return R, t, q, dq_dw
 
 
