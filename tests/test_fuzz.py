@@ -166,3 +166,29 @@ def test_an_oversized_image_exits_2_from_its_header(size, tmp_path, capsys):
     _, err = capsys.readouterr()
     assert code == 2 and len(err.splitlines()) == 1 and "big.png" in err, err
     assert "internal error" not in err
+
+
+def test_an_output_path_that_is_a_link_or_a_fifo_is_written_through(tmp_path, capsys):
+    """`vsplan schema -o /dev/full` renamed its temp file over the device node (as root); a
+    link to a file was replaced by a file. Now a FIFO / device is written in place, a link's
+    target is replaced, a directory is refused (exit 2)."""
+    import stat
+    import threading
+
+    target, link = tmp_path / "target.yaml", tmp_path / "link.yaml"
+    target.write_text("old\n")
+    link.symlink_to(target)
+    assert main(["init", "linked", "-o", str(link), "--force"]) == 0
+    assert link.is_symlink() and target.read_text().startswith("# A vsplan scenario")
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    got = []
+    reader = threading.Thread(target=lambda: got.append(fifo.read_bytes()))
+    reader.start()
+    assert main(["schema", "-o", str(fifo)]) == 0
+    reader.join(10)
+    assert stat.S_ISFIFO(os.stat(fifo).st_mode) and got[0].startswith(b"{")
+    capsys.readouterr()
+    assert main(["generate", "-o", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "is a directory" in err

@@ -14,6 +14,7 @@ scenario that validates can be planned for (though the planner may still find it
 
 from __future__ import annotations
 
+import errno
 import os
 import tempfile
 from dataclasses import dataclass, field
@@ -972,8 +973,20 @@ def write_text_atomic(path, text: str) -> None:
 
 
 def write_bytes_atomic(path, data: bytes) -> None:
-    """Write bytes to path atomically (a temporary file in the same directory + os.replace)."""
+    """Write bytes to path atomically (a temporary file in the same directory + os.replace).
+
+    A symlink's target is replaced, not the link; a device or FIFO (/dev/stdout) is written in
+    place (renaming over it would replace the device node); a directory is an
+    IsADirectoryError."""
     path = Path(path)
+    if path.exists() and not path.is_file():  # (through links: /dev/stdout is one)
+        if path.is_dir():
+            raise IsADirectoryError(errno.EISDIR, "is a directory", str(path))
+        with open(path, "wb") as f:
+            f.write(data)
+        return
+    if path.is_symlink():
+        path = Path(os.path.realpath(path))
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
     try:
         # mkstemp makes the file 0600; a result or scenario file is an ordinary file.
