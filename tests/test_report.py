@@ -153,6 +153,46 @@ def test_report_without_usable_outputs_exits_2_with_one_line(case, tmp_path):
     assert not (d / "report.html").exists()
 
 
+def _edit_json(d: Path, edit) -> None:
+    js = json.loads((d / "result.json").read_text())
+    edit(js)
+    (d / "result.json").write_text(json.dumps(js))
+
+
+def _edit_csv(d: Path, name: str, row: int, column: str, value: str) -> None:
+    rows = list(csv.reader(io.StringIO((d / name).read_text())))
+    rows[row][rows[0].index(column)] = value
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerows(rows)
+    (d / name).write_text(buf.getvalue())
+
+
+# Hand-edited outputs that were internal errors (exit 1): (edit, what the line names)
+EDITS = {
+    "K_text": (lambda d: _edit_json(d, lambda js: js["estimation"].__setitem__("K", "bad")),
+               "result.json"),
+    "R_2x2": (lambda d: _edit_json(d, lambda js: js["estimation"]["views"]["initial"]
+                                   .__setitem__("R", [[1, 2], [3, 4]])), "result.json"),
+    "tracking_text": (lambda d: _edit_json(d, lambda js: js.__setitem__("tracking", "x")),
+                      "tracking"),
+    "files_text": (lambda d: _edit_json(d, lambda js: js.__setitem__("files", "result.json")),
+                   "files"),
+    "t_nan": (lambda d: _edit_csv(d, "tracking.csv", 2, "t", "nan"), "tracking.csv"),
+    "R_not_rotation": (lambda d: _edit_csv(d, "baseline.csv", 3, "r11", "7"), "baseline.csv"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(EDITS))
+def test_malformed_saved_outputs_exit_2_naming_the_file(case, solved_all, tmp_path):
+    copy = _copy_data(solved_all["three"]["out"], tmp_path / "edited")
+    edit, named = EDITS[case]
+    edit(copy)
+    for command in ("report", "plot"):
+        code, stdout, stderr = _run([command, str(copy)])
+        assert code == 2 and "internal error" not in stderr, stderr
+        assert len(stderr.strip().splitlines()) == 1 and named in stderr, stderr
+
+
 def test_missing_plotly_exits_1_naming_the_fix(solved, tmp_path, monkeypatch):
     copy = _copy_data(solved["out"], tmp_path / "copy")
     monkeypatch.setitem(sys.modules, "plotly.offline", None)  # import plotly.offline fails

@@ -696,7 +696,7 @@ def intrinsics_line(report: dict) -> str:
     """One line on the intrinsics of an estimate ('refine' report of Estimate.intrinsics)."""
     if not report or report.get("mode") == "fixed":
         return "fixed (K_estimated)"
-    line = report["reason"]
+    line = report.get("reason", "refine")
     err = report.get("error_vs_true")
     if err:
         line += "; error vs true K " + ", ".join(f"{n} {v:+.3g}" for n, v in err.items()) + " px"

@@ -205,6 +205,13 @@ def _load_run(path: Path, name: str, m: int, summary: dict) -> Run:
     if "phase" not in header:
         raise OutputsError(f"{path}: missing column phase")
     phase = tuple(r[header.index("phase")] for r in rows)
+    if not np.all(np.isfinite(pose[:, [0, *range(2, 14)]])):
+        raise OutputsError(f"{path}: t and the pose columns must be finite numbers")
+    for k, (R, t) in enumerate(zip(pose[:, 5:].reshape(-1, 3, 3), pose[:, 2:5])):
+        try:
+            Pose(R, t)
+        except ValueError as exc:
+            raise OutputsError(f"{path}: data row {k + 1}: {exc}") from None
     return Run(name, pose[:, 0], pose[:, 1], pose[:, 5:].reshape(-1, 3, 3), pose[:, 2:5], twist,
                s_meas, s_ref, phase, summary)
 
@@ -240,6 +247,13 @@ def load_outputs(out_dir) -> Outputs:
         raise OutputsError(f"{rj}: not readable JSON: {exc}") from None
     if not isinstance(js, dict):
         raise OutputsError(f"{rj}: not a vsplan result (expected a JSON object)")
+    for key in ("scenario", "estimation", "plan", "tracking", "baseline", "desired_features",
+                "robot"):
+        if js.get(key) is not None and not isinstance(js[key], dict):
+            raise OutputsError(f"{rj}: {key}: expected a JSON object, got {type(js[key]).__name__}")
+    if not isinstance(js.get("files") or [], list) or not all(
+            isinstance(f, str) for f in js.get("files") or []):
+        raise OutputsError(f"{rj}: files: expected a list of file names")
     data = (js.get("scenario") or {}).get("data")
     if not isinstance(data, dict):
         raise OutputsError(f"{rj}: no scenario data (written by an older vsplan; solve again)")
@@ -251,6 +265,15 @@ def load_outputs(out_dir) -> Outputs:
     for name in files:
         if not (out / name).is_file():
             raise OutputsError(f"{out}: {name} is listed in result.json but missing")
+    try:  # hand-edited or foreign numbers: one line naming the part, never a traceback
+        return _load_parts(out, js, scenario, files)
+    except OutputsError:
+        raise
+    except (ValueError, TypeError, KeyError, IndexError, AttributeError) as exc:
+        raise OutputsError(f"{rj}: malformed saved outputs ({type(exc).__name__}: {exc})") from None
+
+
+def _load_parts(out: Path, js: dict, scenario, files: list) -> Outputs:
     m = scenario.target.feature_size
     est = js.get("estimation") or {}
     if (est.get("intrinsics") or {}).get("refined"):  # the plan and servo believed this K

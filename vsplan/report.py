@@ -670,8 +670,8 @@ def _intrinsics_html(o: Outputs) -> str:
     given = o.result["scenario"]["data"]["camera"]["K_estimated"]
     cols = {"K_estimated": [float(given[i][j]) for i, j in at.values()],
             "believed": [float(est["K"][i][j]) for i, j in at.values()]}
-    if info.get("refined"):
-        cols["std"] = [float(info["std_px"][n]) for n in NAMES]
+    if info.get("refined") and isinstance(info.get("std_px"), dict):
+        cols["std"] = [float(info["std_px"].get(n, math.nan)) for n in NAMES]
     if o.scenario.has_truth:
         cols["true K"] = [float(cam.K[i][j]) for i, j in at.values()]
         cols["error"] = [b - t for b, t in zip(cols["believed"], cols["true K"])]
