@@ -113,6 +113,7 @@ BAD_OPTIONS = [
     (["campaign", str(CAMPAIGN), "-o", "{tmp}"], "--runs", ["0", "1000000000000"]),
     (["campaign", str(CAMPAIGN), "-o", "{tmp}"], "--timeout", ["nan", "inf", "-1", "1e300"]),
     (["campaign", str(CAMPAIGN), "-o", "{tmp}"], "--dask", ["local:0", "local:100000"]),
+    (["campaign", str(CAMPAIGN), "-o", "{tmp}"], "--run", ["nomod:fn", "os:nope", "nocolon"]),
 ]
 
 

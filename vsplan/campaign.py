@@ -162,8 +162,8 @@ CAMPAIGN_SPEC = Object(
         "perturbation": Field(_PERTURBATION, "perturbation ranges", default={}),
         "timeout_s": Field(Number(exclusive_minimum=0, maximum=MAX_TIME_S),
                            "per-run time limit (s)", default=600.0),
-        "max_tries": Field(Number(integer=True, minimum=1), "draws of a perturbation before a "
-                           "run is recorded as invalid", default=20),
+        "max_tries": Field(Number(integer=True, minimum=1, maximum=1000), "draws of a "
+                           "perturbation before a run is recorded as invalid", default=20),
     },
     "A vsplan campaign: scenes x runs, each run perturbed from (seed, run index).",
     one_of=(("scenario", "generator", "scenes"),),

@@ -414,10 +414,14 @@ def _cmd_campaign(args) -> int:
             c = with_runs(c, args.runs)
         if args.dask:
             parse_dask(args.dask)
+    except (CampaignError, ValueError) as exc:
+        _error(f"vsplan campaign: {exc}")
+        return EXIT_INPUT
+    try:
         if args.run_fn:
             resolve(args.run_fn)
-    except (CampaignError, ValueError, ImportError, AttributeError) as exc:
-        _error(f"vsplan campaign: {exc}")
+    except Exception as exc:  # noqa: BLE001 - importing the user's module may raise anything
+        _error(f"vsplan campaign: --run {args.run_fn}: {type(exc).__name__}: {exc}")
         return EXIT_INPUT
     out = Path(args.output) if args.output else Path("out") / "campaigns" / re.sub(
         r"[^\w.-]+", "_", c.name).strip("._")
