@@ -1,9 +1,12 @@
 """Run the whole fuzz corpus (tests/fuzz_corpus.py) through `vsplan solve`, one subprocess per case.
 
 Usage: python scripts/fuzz.py [--cases 320] [--seed 20] [--time-limit 20] [--jobs 1] [--keep DIR]
+                             [--command solve|plan|estimate|render]
        python scripts/fuzz.py --stop-trials 10     (Ctrl-C / SIGTERM stop times)
+       python scripts/fuzz.py --limit-trials 6     (how late --time-limit lands)
 
-Each case runs as `vsplan solve FILE -o OUT --no-figures --time-limit T` under a memory cap
+Each case runs as `vsplan solve FILE -o OUT --no-figures --time-limit T` (or the --command's
+equivalent) under a memory cap
 (RLIMIT_AS, --memory-gib) and a wall-clock bound (T + 60 s). Prints the counts by outcome
 (exit code, and the result.json status for exit 1), the slowest cases, the peak memory
 (the child's own maximum RSS), and every case that broke the contract: an exit code other
@@ -31,8 +34,17 @@ sys.path.insert(0, str(ROOT / "tests"))
 from fuzz_corpus import corpus  # noqa: E402
 
 
-def run_case(case, work: Path, time_limit: float, memory: int) -> dict:
-    """Solve one case in a subprocess; its outcome, time, peak RSS and any contract breach."""
+def _argv(command: str, path: Path, out: Path, time_limit: float) -> list[str]:
+    """The vsplan command line of one case."""
+    limit = ["--time-limit", str(time_limit)]
+    return {"solve": ["solve", str(path), "-o", str(out), "--no-figures", "--no-report", *limit],
+            "plan": ["plan", str(path), "-o", str(out), *limit],
+            "estimate": ["estimate", str(path), *limit],
+            "render": ["render", str(path), "-o", str(out)]}[command]
+
+
+def run_case(case, work: Path, time_limit: float, memory: int, command: str = "solve") -> dict:
+    """Run one case in a subprocess; its outcome, time, peak RSS and any contract breach."""
     path = work / f"{case.name}.yaml"
     path.write_text(case.text, encoding="utf-8", errors="surrogateescape")
     out = work / f"{case.name}.out"
@@ -42,8 +54,7 @@ def run_case(case, work: Path, time_limit: float, memory: int) -> dict:
         resource.setrlimit(resource.RLIMIT_AS, (memory, memory))
 
     t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-m", "vsplan", "solve", str(path), "-o", str(out),
-                             "--no-figures", "--time-limit", str(time_limit)],
+    proc = subprocess.Popen([sys.executable, "-m", "vsplan", *_argv(command, path, out, time_limit)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env,
                             preexec_fn=cap)
     watchdog = threading.Timer(time_limit + 60, proc.kill)  # a hang is killed and reported
@@ -66,9 +77,62 @@ def run_case(case, work: Path, time_limit: float, memory: int) -> dict:
         problems.append("internal error")
     if code == 2 and len(err.splitlines()) != 1:
         problems.append(f"exit 2 with {len(err.splitlines())} lines")
+    if code in (0, 1) and command in ("solve", "plan"):
+        problems += _result_breaches(out / "result.json", code, command)
     return {"name": case.name, "code": code, "status": status, "seconds": elapsed,
             "rss_mib": usage.ru_maxrss / 1024,
             "problems": problems, "stderr": err.strip().splitlines()[-1:] if err else []}
+
+
+def _result_breaches(path: Path, code: int, command: str) -> list[str]:
+    """A success that is not one, or a failure whose result.json says success."""
+    if not path.is_file():
+        return [f"exit {code} without result.json"]
+    js = json.loads(path.read_text())
+    if (code == 0) != (js["status"] == "success"):
+        return [f"exit {code} with status {js['status']}"]
+    if code == 1:
+        return []
+    plan, run = js.get("plan") or {}, js.get("tracking") or {}
+    bad = []
+    if not plan.get("success") or not (plan.get("dense_check") or {}).get("satisfied"):
+        bad.append("success without a densely verified plan")
+    if "Succeeded" not in str(plan.get("solver_status")) and "Solved" not in str(
+            plan.get("solver_status")):
+        bad.append(f"success with solver status {plan.get('solver_status')}")
+    if command == "solve" and (not run.get("success") or run.get("violations")):
+        bad.append("success without a clean tracking run")
+    return bad
+
+
+def limit_overshoot(trials: int, work: Path) -> list[tuple[float, float, str]]:
+    """(limit s, stage time s, status) of `vsplan solve --time-limit` on a heavy generated
+    scene (8 spheres, 4 points, 4 obstacles, collocation 60, visibility): how late the limit
+    lands. The stage time is the sum of the progress lines' times after validation."""
+    import re
+
+    import yaml
+
+    sys.path.insert(0, str(ROOT))
+    from vsplan.generate import generate_data
+
+    data = generate_data(8, 4, 4, 3)
+    data["planner"] = {**data.get("planner", {}), "collocation": 60, "visibility": True}
+    scene = work / "heavy.yaml"
+    scene.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
+    out = []
+    for k in range(trials):
+        limit = 0.5 + 3.5 * k / max(trials - 1, 1)
+        proc = subprocess.run([sys.executable, "-m", "vsplan", "solve", str(scene), "-o",
+                               str(work / f"limit{k}"), "--no-figures", "--no-report",
+                               "--time-limit", f"{limit:.3f}"], capture_output=True, text=True,
+                              env=env, timeout=600)
+        times = [float(m.group(2)) for m in re.finditer(r"^(\w+)\s+([\d.]+) s ", proc.stdout, re.M)
+                 if m.group(1) not in ("validate", "write", "detect")]
+        status = json.loads((work / f"limit{k}" / "result.json").read_text())["status"]
+        out.append((limit, sum(times), status))
+    return out
 
 
 def stop_times(trials: int, work: Path) -> list[tuple[str, float, float, int]]:
@@ -107,9 +171,22 @@ def main() -> int:
     ap.add_argument("--stop-trials", type=int, default=0, metavar="N",
                     help="instead: measure the stop time of N interrupted solves (SIGINT and "
                     "SIGTERM in turn, during planning)")
+    ap.add_argument("--limit-trials", type=int, default=0, metavar="N",
+                    help="instead: measure how late --time-limit lands, N limits in 0.5-4 s")
+    ap.add_argument("--command", choices=("solve", "plan", "estimate", "render"), default="solve",
+                    help="the command each case runs (default solve)")
     args = ap.parse_args()
     work = Path(args.keep or tempfile.mkdtemp(prefix="vsplan-fuzz-"))
     work.mkdir(parents=True, exist_ok=True)
+    if args.limit_trials:
+        rows = limit_overshoot(args.limit_trials, work)
+        for limit, used, status in rows:
+            print(f"--time-limit {limit:5.2f} s: stages {used:6.2f} s, over by {used - limit:+.2f} s"
+                  f" ({status})")
+        worst = max(used - limit for limit, used, status in rows if status == "timeout")
+        print(f"worst overshoot {worst:+.2f} s over {len(rows)} limits (load average "
+              f"{os.getloadavg()[0]:.1f})")
+        return 0 if worst < 1.0 else 1
     if args.stop_trials:
         rows = stop_times(args.stop_trials, work)
         for name, delay, stop, code in rows:
@@ -123,7 +200,8 @@ def main() -> int:
     t0 = time.perf_counter()
     rows = []
     with ThreadPoolExecutor(args.jobs) as pool:
-        futures = [pool.submit(run_case, c, work, args.time_limit, memory) for c in cases]
+        futures = [pool.submit(run_case, c, work, args.time_limit, memory, args.command)
+                   for c in cases]
         for i, fut in enumerate(futures):
             rows.append(fut.result())
             r = rows[-1]

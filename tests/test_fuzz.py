@@ -8,6 +8,7 @@ cap (resource.setrlimit) and a time limit, each exit 0, 1 or 2 with its peak mem
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import resource
@@ -142,6 +143,9 @@ def test_noise_too_large_for_a_sphere_fails_the_estimate_naming_the_cause(tmp_pa
     assert code == 1 and "internal error" not in err, err
     assert "NOT converged" in out and "target.spheres[" in out
     assert "camera.noise.std_px = 500 px" in out
+    assert main(["estimate", str(path), "--json"]) == 1
+    est = json.loads(capsys.readouterr().out)  # nothing was fitted: no error against the truth
+    assert est["converged"] is False and est["rotation_error_deg"] is None
 
 
 def _png_header_only(path: Path, width: int, height: int) -> Path:
@@ -193,3 +197,13 @@ def test_an_output_path_that_is_a_link_or_a_fifo_is_written_through(tmp_path, ca
     assert main(["generate", "-o", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and "is a directory" in err
+
+
+def test_an_impossible_generator_request_names_the_option_to_change(tmp_path, capsys):
+    """No rotation leaves no room for an obstacle between the cameras: the hint was 'ask for
+    fewer entities' (of 3 spheres); it names the rotation now."""
+    code = main(["generate", "--spheres", "3", "--obstacles", "1", "--rotation-deg", "0", "0",
+                 "-o", str(tmp_path / "g.yaml")])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.splitlines()) == 1 and "--rotation-deg" in err, err
+    assert not (tmp_path / "g.yaml").exists()

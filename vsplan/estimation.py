@@ -527,6 +527,8 @@ def estimate_relative_pose(
     est = estimate_from_pixels(scenario, px_init, px_des, method=method, measurement=measurement,
                                accept_px=accept_px, ambiguity_px=ambiguity_px, restart=restart,
                                intrinsics=intrinsics)
+    if not np.isfinite(est.residual_px):  # nothing was fitted (_unusable): no pose to compare
+        return est
     rot_err, trans_err = pose_error(relative(scenario.initial, scenario.desired), est.relative)
     info = est.intrinsics
     if info.get("refined"):  # in simulation: the refined K against the true one

@@ -288,8 +288,11 @@ def _generate(n_spheres: int, n_points: int, n_obstacles: int, seed: int,
             break
         rejections.append(scene)
     else:
+        near = sum(r.where == "poses.initial.t" for r in rejections)
         raise _fail(f"a target of {n_spheres} sphere(s) and {n_points} point(s) visible from "
-                    "both poses", max_tries, rejections, "ask for fewer entities")
+                    "both poses", max_tries, rejections,
+                    "ask for a larger rotation (--rotation-deg) or no obstacles"
+                    if 2 * near > len(rejections) else "ask for fewer entities")
     # Stage 2: obstacles one at a time, each across the straight path, both ends still valid.
     for k in range(n_obstacles):
         rejections = []
