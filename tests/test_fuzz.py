@@ -207,3 +207,17 @@ def test_an_impossible_generator_request_names_the_option_to_change(tmp_path, ca
     err = capsys.readouterr().err
     assert code == 2 and len(err.splitlines()) == 1 and "--rotation-deg" in err, err
     assert not (tmp_path / "g.yaml").exists()
+
+
+@pytest.mark.parametrize("command", ["campaign", "solve", "render"])
+def test_an_output_directory_that_is_a_file_exits_2(command, tmp_path, capsys):
+    """`vsplan campaign SPEC -o FILE` was 'internal error: FileNotFoundError'."""
+    taken = tmp_path / "taken"
+    taken.write_text("mine\n")
+    src = {"campaign": [str(CAMPAIGN), "--runs", "1"], "solve": [str(THREE), "--no-figures"],
+           "render": [str(THREE)]}[command]
+    for out in (taken, taken / "sub"):
+        code = main([command, *src, "-o", str(out)])
+        err = capsys.readouterr().err
+        assert code == 2 and len(err.splitlines()) == 1 and str(out) in err, err
+    assert taken.read_text() == "mine\n"

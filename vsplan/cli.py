@@ -425,12 +425,25 @@ def _cmd_campaign(args) -> int:
         return EXIT_INPUT
     out = Path(args.output) if args.output else Path("out") / "campaigns" / re.sub(
         r"[^\w.-]+", "_", c.name).strip("._")
+    try:  # before any run: an output directory that cannot be written is invalid input
+        import tempfile
+
+        out.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=out).close()
+    except OSError as exc:
+        _error(f"vsplan campaign: cannot write to the output directory {out}: "
+               f"{exc.strerror or exc}")
+        return EXIT_INPUT
     try:
         res = run_campaign(c, out, workers=args.workers, dask=args.dask, resume=args.resume,
                            timeout=args.timeout, run_fn=args.run_fn or PIPELINE_RUN)
     except CampaignError as exc:
         _error(f"vsplan campaign: {exc}")
         return EXIT_INPUT
+    except OSError as exc:
+        _error(f"vsplan campaign: cannot write the results to {out}: {exc.strerror or exc} "
+               f"(the runs recorded so far are in {out}/runs.csv)")
+        return EXIT_FAILED
     except KeyboardInterrupt:
         _error(f"vsplan campaign: interrupted; the finished runs are in {out}/runs.csv "
                f"(continue with: vsplan campaign {args.spec} -o {out} --resume)")
