@@ -527,6 +527,8 @@ def estimate_relative_pose(
     est = estimate_from_pixels(scenario, px_init, px_des, method=method, measurement=measurement,
                                accept_px=accept_px, ambiguity_px=ambiguity_px, restart=restart,
                                intrinsics=intrinsics)
+    if not np.isfinite(est.residual_px):  # nothing was fitted (_unusable): no pose to compare
+        return est
     rot_err, trans_err = pose_error(relative(scenario.initial, scenario.desired), est.relative)
     info = est.intrinsics
     if info.get("refined"):  # in simulation: the refined K against the true one
@@ -696,7 +698,7 @@ def intrinsics_line(report: dict) -> str:
     """One line on the intrinsics of an estimate ('refine' report of Estimate.intrinsics)."""
     if not report or report.get("mode") == "fixed":
         return "fixed (K_estimated)"
-    line = report["reason"]
+    line = report.get("reason", "refine")
     err = report.get("error_vs_true")
     if err:
         line += "; error vs true K " + ", ".join(f"{n} {v:+.3g}" for n, v in err.items()) + " px"
