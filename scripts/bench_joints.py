@@ -8,7 +8,7 @@ Cases: the two shipped robot scenes, and the paper's two scenes (§4.1, §4.2) w
 Panda mounted so that the camera at F° is the arm at a nominal pose (base = F°·(FK(q_nom)·
 hand_eye)⁻¹), which makes the free plans there real solves. Each run is a fresh interpreter
 (imports excluded, NLP builds included): `free` is ``plan_scenario`` with the true poses,
-`joints` is ``arm.joint_problem`` (inverse kinematics of the end candidates, the free plan
+`joints` is ``arm.plan_joint_path`` (inverse kinematics of the end candidates, the free plan
 followed by the arm) plus ``plan_path`` of the joint problem, started from that free plan.
 The table gives the median over repeats, the status, solver iterations, the ratio joint/free
 and the load average (1 min) before each case; the goal is joints <= 3x free.
@@ -79,7 +79,7 @@ def run_one(case: str, mode: str) -> dict:
     if mode == "joints":
         problem = problem_from_scenario(sc, sc.initial, sc.desired)
         t2 = time.perf_counter()
-        jp = plan_path(arm.joint_problem(sc, problem, free))
+        jp = arm.plan_joint_path(sc, problem, free)
         t3 = time.perf_counter()
         out.update(joints_s=t3 - t2, joints_status=jp.status, joints_iter=jp.iterations,
                    joints_build_s=jp.build_time_s, joints_solve_s=jp.solve_time_s,

@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 from plan_oracle import compose, in_frame, pose_is_clear
 from robot_oracle import panda_dh, ur5_dh
 from vsplan import arm
-from vsplan.planner import plan_scenario, problem_from_scenario, plan_path
+from vsplan.planner import plan_scenario, problem_from_scenario
 from vsplan.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -124,7 +124,7 @@ def case(request):
     scene = load_scenario(ROOT / "scenarios" / file)
     free = plan_scenario(scene)
     problem = problem_from_scenario(scene, scene.initial, scene.desired)
-    joint = plan_path(arm.joint_problem(scene, problem, free))
+    joint = arm.plan_joint_path(scene, problem, free)
     return scene, dh, free, joint
 
 
@@ -157,7 +157,7 @@ def test_ur5_free_plan_crosses_the_wrist_limit_and_the_joint_plan_unwinds_it():
     assert Q[:, 5].max() > upper + 0.1
     assert abs(first["w_first"] - w[np.argmax(Q[:, 5] > upper)]) <= 1 / 250 + 1e-12
     problem = problem_from_scenario(scene, scene.initial, scene.desired)
-    joint = plan_path(arm.joint_problem(scene, problem, free))
+    joint = arm.plan_joint_path(scene, problem, free)
     q6 = np.array([joint.joints(x)[5] for x in w])
     assert joint.success and q6[-1] < q6[0] - 5.5 and q6.max() <= upper + 1e-9
 

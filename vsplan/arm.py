@@ -199,7 +199,36 @@ def check_plan(scenario, plan, samples: int = 501) -> dict:
     return path_verdict(scenario.robot, poses, w, scenario.control.lambda2)
 
 
-def joint_problem(scenario, problem, free=None, samples: int = 101):
+def plan_joint_path(scenario, problem, free=None, **options):
+    """The joint plan (planner.plan_path of ``joint_problem``) from the first end candidate q*
+    (the free plan's own branch), then, if that fails, from the others one at a time within
+    one time budget (planner.max_cpu_time); the first plan that succeeds, else the first
+    failure (docs/design.md §17)."""
+    import time
+    from dataclasses import replace
+
+    from .joint_path import MAX_ENDS, SAME_END
+    from .planner import plan_path
+
+    t0, first, tried = time.perf_counter(), None, []
+    for count in (1, MAX_ENDS):  # the other candidates' IK only when needed
+        full = joint_problem(scenario, problem, free, ends=count)
+        arm, budget = full.robot, full.config.max_cpu_time
+        for k, q_end in enumerate(arm.q_ends):
+            left = budget - (time.perf_counter() - t0)
+            if any(np.max(np.abs(q_end - q)) <= SAME_END for q in tried) or left <= 0:
+                continue
+            tried.append(q_end)
+            plan = plan_path(replace(full, robot=arm.only(k),
+                                     config=replace(full.config, max_cpu_time=max(left, 1.0))),
+                             **options)
+            if plan.success:
+                return plan
+            first = first or plan
+    return first
+
+
+def joint_problem(scenario, problem, free=None, samples: int = 41, ends: int | None = None):
     """The planning problem (planner.Problem in the frame of the estimated F°) with the arm's
     joint polynomials (joint_path.ArmProblem); free: a free-camera Plan whose followed joints
     start the solver. The camera moves by FK relative to the true F° = base·FK(q_initial)·
@@ -216,8 +245,11 @@ def joint_problem(scenario, problem, free=None, samples: int = 101):
         Q = follow(robot, [flange_target(spec, compose(scenario.initial, free.pose(x)))
                            for x in w], np.asarray(spec.q_initial, float))[0]
         guess = (w, Q)
+    from .joint_path import MAX_ENDS
+
     return replace(problem, robot=arm_problem(spec, robot, scenario.initial, problem.end,
-                                              scenario.control.lambda2, guess))
+                                              scenario.control.lambda2, guess,
+                                              MAX_ENDS if ends is None else ends))
 
 
 def verdict_line(v: dict, which: str = "free-camera plan") -> str:

@@ -17,7 +17,7 @@ symbols or numbers.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import casadi as ca
@@ -83,12 +83,16 @@ class ArmProblem:
     min_manipulability: float
     guesses: tuple = ()  # per end: tuple of coefficient vectors
 
+    def only(self, route: int) -> "ArmProblem":
+        """The same problem with one end q* (and its guesses): one route."""
+        return replace(self, q_ends=(self.q_ends[route],),
+                       guesses=(self.guesses[route],) if self.guesses else ())
+
     def to_dict(self, q_end) -> dict:
         """result.json plan.joint_path: model, joints, degree, q° and the q* used (rad)."""
         return {"model": self.robot.name, "joints": list(self.robot.joints),
                 "degree": self.shape.degree, "q_start": self.q_start.tolist(),
                 "q_end": np.asarray(q_end, float).tolist(),
-                "q_end_candidates": [q.tolist() for q in self.q_ends],
                 "min_manipulability": self.min_manipulability}
 
     def values(self, route: int) -> dict:
@@ -233,12 +237,13 @@ def wrapped(q, lower, upper) -> np.ndarray:
 
 
 def end_candidates(robot: Robot, target: np.ndarray, lower, upper, q_start, floor: float,
-                   first=None) -> list[np.ndarray]:
-    """Distinct IK solutions inside [lower, upper] at a flange pose (m); at most MAX_ENDS.
+                   first=None, count: int = MAX_ENDS) -> list[np.ndarray]:
+    """Distinct IK solutions inside [lower, upper] at a flange pose (m); at most count.
 
     first: joints near the goal on the arm's current branch (the end of the free-camera plan
     followed), tried first after wrapping by 2 pi into the limits; its solution comes first,
-    then the others nearest q_start, those with manipulability >= floor before the rest."""
+    then the others nearest q_start, those with manipulability >= floor before the rest
+    (count 1: the first solution found; else the best count of the first 2 count found)."""
     from .arm import manipulability
 
     seeds = ik_seeds(robot, lower, upper, wrapped(q_start, lower, upper))
@@ -249,19 +254,22 @@ def end_candidates(robot: Robot, target: np.ndarray, lower, upper, q_start, floo
         res = inverse_kinematics(robot, target, [s], lower, upper)
         if res.converged and all(np.max(np.abs(res.q - f)) > SAME_END for f in found):
             found.append(res.q)
+        if len(found) == (1 if count == 1 else 2 * count):  # each IK costs ~20-100 ms
+            break
     head = found[:1] if first is not None else []
 
     def key(q):
         return (manipulability(robot, q) < floor, float(np.linalg.norm(q - q_start)))
 
-    return (head + sorted(found[len(head):], key=key))[:MAX_ENDS]
+    return (head + sorted(found[len(head):], key=key))[:count]
 
 
 def arm_problem(spec, robot: Robot, initial: Pose, end: Pose, lambda2: float,
-                follow: tuple | None = None) -> ArmProblem:
+                follow: tuple | None = None, ends: int = MAX_ENDS) -> ArmProblem:
     """The ArmProblem of a RobotSpec in the planning frame ``initial`` (the camera pose at
-    q_initial, world), towards ``end`` (F* in that frame). follow: (w, Q) joints of an arm
-    following the free-camera plan (``arm.follow``; NaN where lost), an initial guess."""
+    q_initial, world), towards ``end`` (F* in that frame) with at most ``ends`` end
+    candidates. follow: (w, Q) joints of an arm following the free-camera plan
+    (``arm.follow``; NaN where lost), an initial guess."""
     from .arm import flange_target, limits
 
     lo, hi = limits(spec, robot)
@@ -270,12 +278,13 @@ def arm_problem(spec, robot: Robot, initial: Pose, end: Pose, lambda2: float,
     last = None
     if follow is not None and np.all(np.isfinite(follow[1][-1])):
         last = follow[1][-1]
-    ends = end_candidates(robot, goal, lo, hi, q0, spec.min_manipulability, last)
+    ends = end_candidates(robot, goal, lo, hi, q0, spec.min_manipulability, last, ends)
     if not ends:
         raise ValueError("poses.desired: no joints inside the limits reach F* (robot)")
     shape = JointShape(spec.model, spec.tool, robot.n, spec.joint_degree)
-    guesses = tuple(((fit(shape, follow[0], follow[1], q0, qe),) if follow is not None else ())
-                    for qe in ends)
+    # The followed free plan ends on the first end's branch: a guess for that end alone.
+    guesses = ((fit(shape, follow[0], follow[1], q0, ends[0]),),) + ((),) * (len(ends) - 1) \
+        if last is not None else ()
     return ArmProblem(
         shape=shape, robot=robot, frame=compose(invert(initial), spec.base),
         hand_eye=spec.hand_eye, scale=spec.scale, q_start=q0, q_ends=tuple(ends), lower=lo,

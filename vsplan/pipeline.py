@@ -341,11 +341,11 @@ def _joint_stage(sc: Scenario, down: Scenario, est, free, stage, parts: dict, er
     them and make the joint plan the plan; result.json `robot` keeps the free plan's verdict
     and adds `plan_used`, `free_plan` and `joint_plan` (docs/design.md §17). Returns (plan,
     status, reason)."""
-    from .arm import check_plan, joint_problem, verdict_line
-    from .planner import plan_path as solve_nlp, problem_from_scenario
+    from .arm import check_plan, plan_joint_path, verdict_line
+    from .planner import problem_from_scenario
 
     problem = problem_from_scenario(down, est.initial, est.desired)
-    plan = stage("joints", lambda: solve_nlp(joint_problem(sc, problem, free)), _plan_line)
+    plan = stage("joints", lambda: plan_joint_path(sc, problem, free), _plan_line)
     verdict = dict(parts.get("robot") or {})
     verdict["free_plan"] = None if free is None else {"status": free.status,
                                                       "message": free.message}

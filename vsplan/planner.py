@@ -742,8 +742,8 @@ def initial_guesses(st: Structure, values: dict, n_starts: int, orbit: bool = Fa
     (over, under, beside an obstacle: docs/design.md §7).
     """
     shape = st.shape
-    if isinstance(shape, JointShape):  # the joint straight line, the free-camera plan followed
-        return [np.zeros(shape.size)] + [np.asarray(g, float) for g in values.get("guesses", ())]
+    if isinstance(shape, JointShape):  # the free-camera plan followed, else the joint line
+        return [np.asarray(g, float) for g in values.get("guesses", ())] or [np.zeros(shape.size)]
     guesses = [np.zeros(shape.size)] + ([orbit_guess(st, values)] if orbit else [])
     if n_starts <= 1 or shape.n_trans == 0:
         return guesses
