@@ -8,7 +8,10 @@ naming the field. ``path_verdict`` follows a camera path with resolved-rate inve
 from q_initial (the continuous joint motion a robot executing it would make) and checks every
 sample against the position limits less joint_margin, the velocity limits times speed_scale
 (under the servo's timing w = 1 - exp(-lambda2 t)) and the reach; the first violation is named
-like ``joint q3 (elbow_joint) upper: -0.02 rad at w≈0.41``. It reports; it changes no plan.
+like ``joint q3 (elbow_joint) upper: -0.02 rad at w≈0.41``. It reports; it changes no plan
+(``check_plan`` applies the same checks to a joint plan's own q(w)). ``plan_joint_path`` makes
+the joint-space plan (vsplan.joint_path in the planner's NLP) from ``joint_problem``, trying
+the end joints q* one at a time.
 """
 
 from __future__ import annotations
@@ -191,7 +194,7 @@ def check_plan(scenario, plan, samples: int = 501) -> dict:
     w = np.linspace(0.0, 1.0, samples)
     if plan.problem.robot is not None:
         spec = scenario.robot
-        Q = np.array([plan.joints(x) for x in w])
+        Q = plan.joints(w)
         zero = np.zeros(samples)
         return _verdict(spec, kinematics(spec), Q, w, scenario.control.lambda2, zero + 1e-6,
                         zero, zero)
@@ -235,7 +238,7 @@ def joint_problem(scenario, problem, free=None, samples: int = 41, ends: int | N
     hand_eye, which the arm knows exactly."""
     from dataclasses import replace
 
-    from .joint_path import arm_problem
+    from .joint_path import MAX_ENDS, arm_problem
 
     spec = scenario.robot
     robot = kinematics(spec)
@@ -245,8 +248,6 @@ def joint_problem(scenario, problem, free=None, samples: int = 41, ends: int | N
         Q = follow(robot, [flange_target(spec, compose(scenario.initial, free.pose(x)))
                            for x in w], np.asarray(spec.q_initial, float))[0]
         guess = (w, Q)
-    from .joint_path import MAX_ENDS
-
     return replace(problem, robot=arm_problem(spec, robot, scenario.initial, problem.end,
                                               scenario.control.lambda2, guess,
                                               MAX_ENDS if ends is None else ends))

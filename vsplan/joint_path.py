@@ -4,15 +4,15 @@ With a robot the planner's path coefficients are those of the joint polynomials
 
     q(w) = (1 - w) q° + w q* + w (1 - w) sum_k a_k w^k,   k = 0 .. degree - 2,
 
-with q° = q_initial and q* an inverse-kinematics solution at F* (one route per candidate), and
-the camera pose in the planning frame F° is taken from forward kinematics,
-``frame · S(FK(q(w))) · hand_eye`` (docs/design.md §17: why FK, not an equality to a camera
-polynomial). ``rows`` are the joint rows the planner adds to the image margins: position limits
-less joint_margin (rad), speeds under the servo's timing dw/dt = lambda2 (1 - w) (rad/s) and
-the manipulability above its floor. ``arm_problem`` gathers the numbers (frames, limits, end
-candidates, initial guesses from following the free-camera plan); ``length_objective`` is the
-joint-space length. One formula for the NLP and for numbers: every function takes CasADi
-symbols or numbers.
+with q° = q_initial and q* an inverse-kinematics solution at F* (``end_candidates``, tried one
+at a time by vsplan.arm.plan_joint_path), and the camera pose in the planning frame F° is
+taken from forward kinematics, ``frame · S(FK(q(w))) · hand_eye`` (docs/design.md §17: why
+FK, not an equality to a camera polynomial). ``rows`` are the joint rows the planner adds to
+the image margins: position limits less joint_margin (rad), speeds under the servo's timing
+dw/dt = lambda2 (1 - w) (rad/s) and the manipulability above its floor. ``arm_problem``
+gathers the numbers (frames, limits, end candidates, initial guesses from following the
+free-camera plan); ``length_objective`` is the joint-space length. One formula for the NLP
+and for numbers: every function takes CasADi symbols or numbers.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from .robot import Robot, ik_seeds, inverse_kinematics
 
 #: unit of each joint row kind (report margins)
 JOINT_UNITS = {"joint": "rad", "joint_speed": "rad/s", "manipulability": "m-based"}
-#: at most this many inverse-kinematics solutions at F* are tried as routes, nearest first
+#: at most this many inverse-kinematics solutions at F* are tried as end joints q*
 MAX_ENDS = 3
 #: stands for an unbounded joint limit (rad, rad/s) in the NLP, which must not see inf
 UNBOUNDED = 1e3
