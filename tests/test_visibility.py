@@ -155,7 +155,7 @@ def test_relaxing_visibility_does_not_worsen_the_route(plans):
     feasible point of the visibility-off problem, so a route search keeping the best feasible
     plan must return an objective at most as large. Exactly so for one fixed NLP (uniform);
     the adaptive transcription holds different (w, row) pairs for the two problems and solves
-    the semi-infinite problem to rel 1e-4 (tests/test_adaptive_vs_uniform.py), hence that slack."""
+    the semi-infinite problem to rel 1e-4 (tests/test_transcription.py), hence that slack."""
     on, off = plans["on"][0], plans["off"][0]
     rel = 1e-4 if on.transcription.get("mode") == "adaptive" else 1e-6 / abs(on.objective)
     assert off.objective <= on.objective * (1 + rel), (off.objective, on.objective)
