@@ -153,6 +153,46 @@ def test_report_without_usable_outputs_exits_2_with_one_line(case, tmp_path):
     assert not (d / "report.html").exists()
 
 
+def _edit_json(d: Path, edit) -> None:
+    js = json.loads((d / "result.json").read_text())
+    edit(js)
+    (d / "result.json").write_text(json.dumps(js))
+
+
+def _edit_csv(d: Path, name: str, row: int, column: str, value: str) -> None:
+    rows = list(csv.reader(io.StringIO((d / name).read_text())))
+    rows[row][rows[0].index(column)] = value
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerows(rows)
+    (d / name).write_text(buf.getvalue())
+
+
+# Hand-edited outputs that were internal errors (exit 1): (edit, what the line names)
+EDITS = {
+    "K_text": (lambda d: _edit_json(d, lambda js: js["estimation"].__setitem__("K", "bad")),
+               "result.json"),
+    "R_2x2": (lambda d: _edit_json(d, lambda js: js["estimation"]["views"]["initial"]
+                                   .__setitem__("R", [[1, 2], [3, 4]])), "result.json"),
+    "tracking_text": (lambda d: _edit_json(d, lambda js: js.__setitem__("tracking", "x")),
+                      "tracking"),
+    "files_text": (lambda d: _edit_json(d, lambda js: js.__setitem__("files", "result.json")),
+                   "files"),
+    "t_nan": (lambda d: _edit_csv(d, "tracking.csv", 2, "t", "nan"), "tracking.csv"),
+    "R_not_rotation": (lambda d: _edit_csv(d, "baseline.csv", 3, "r11", "7"), "baseline.csv"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(EDITS))
+def test_malformed_saved_outputs_exit_2_naming_the_file(case, solved_all, tmp_path):
+    copy = _copy_data(solved_all["three"]["out"], tmp_path / "edited")
+    edit, named = EDITS[case]
+    edit(copy)
+    for command in ("report", "plot"):
+        code, stdout, stderr = _run([command, str(copy)])
+        assert code == 2 and "internal error" not in stderr, stderr
+        assert len(stderr.strip().splitlines()) == 1 and named in stderr, stderr
+
+
 def test_missing_plotly_exits_1_naming_the_fix(solved, tmp_path, monkeypatch):
     copy = _copy_data(solved["out"], tmp_path / "copy")
     monkeypatch.setitem(sys.modules, "plotly.offline", None)  # import plotly.offline fails
@@ -331,20 +371,23 @@ def test_failed_job_report_shows_what_it_has(browser, solved_all, tmp_path):
 
 
 def test_robot_report_has_a_joints_panel_against_the_urdf_limits(browser, tmp_path_factory):
-    # the UR5 scene: the free-camera plan takes q1 past its limit, the execution stops there
+    # a UR5 scene whose free-camera plan takes q1 past its limit: the execution stops there
     import xml.etree.ElementTree as ET
 
     import plotly.graph_objects as go
 
+    from robot_scenes import ur5_q1_data
+
     d = tmp_path_factory.mktemp("ur5")
-    code, _, stderr = _run(["solve", str(ROOT / "scenarios" / "ur5_three_spheres.yaml"), "-o",
-                            str(d), "--no-figures"])
+    data = ur5_q1_data()
+    (d / "ur5.yaml").write_text(json.dumps(data))  # JSON is YAML
+    code, _, stderr = _run(["solve", str(d / "ur5.yaml"), "-o", str(d), "--no-figures"])
     assert code == 1 and "joint q1 (shoulder_pan_joint) upper limit" in stderr
     fig = report.joints_figure(report.load_outputs(d))
     go.Figure(data=fig["data"], layout=fig["layout"])  # raises on an unknown property
     urdf = [j.find("limit") for j in ET.parse(ROOT / "vsplan" / "robots" / "ur5.urdf").getroot()
             .iter("joint") if j.get("type") == "revolute"]
-    margin = load_scenario(ROOT / "scenarios" / "ur5_three_spheres.yaml").robot.joint_margin
+    margin = data["robot"]["joint_margin"]
     log = _open(browser, d / "report.html")
     page = log["page"]
     try:
@@ -370,5 +413,9 @@ def test_robot_report_has_a_joints_panel_against_the_urdf_limits(browser, tmp_pa
                                ".map(s => ({name: s.name, y0: s.y0, x0: s.x0}))")
         instants = [s["x0"] for s in shapes if s["name"] == "instant joints"]
         assert len(instants) == len(urdf) and np.allclose(instants, last["t"], atol=1e-9)
+        arm = [t for t in _traces(page, "vsplan-scene") if t["meta"].get("role") == "arm"]
+        row = _last_row(d / "tracking.csv")  # the arm at the instant ends at the camera
+        assert len(arm) == 1 and np.max(np.abs(
+            [arm[0][c][-1] - row[f"t{c}"] for c in "xyz"])) < 1e-3
     finally:
         page.close()

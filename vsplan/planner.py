@@ -23,11 +23,14 @@ import numpy as np
 
 from . import constraints as cons, stopping
 from .camera import frustum_planes_expr
-from .geometry import Pose, camera_from_parent, relative, rotation_angle
-from .path import PathShape, Pivot, cayley_at, geodesic_pivot, length_objective, pose_at
+from .geometry import (Pose, camera_from_parent, cayley_from_matrix, matrix_from_cayley,
+                       relative, rotation_angle)
+from .path import (PathShape, Pivot, cayley_at, geodesic_pivot, length_objective, pose_at,
+                   translation_at)
 from .scenario import BoxObstacle, PlannerConfig, Scenario, SphereObstacle
 from .target import Point, Sphere, Target, stacked_feature_expr
-from . import transcription
+from . import joint_path, transcription
+from .joint_path import JointShape
 from .transcription import Selection
 
 # The NLP asks for this much more than each required margin so that the dense check can ask
@@ -41,6 +44,8 @@ BOTH_WAYS_DEG = 150.0
 # Turns at least this large also start from an orbit round the target (``orbit_guess``).
 ORBIT_GUESS_DEG = 90.0
 BORDERS = ("left", "right", "top", "bottom")
+# Phase 1 minimises e + this times the length objective (e: the worst scaled violation).
+ELASTIC_LENGTH_WEIGHT = 1e-3
 
 
 # --- the problem in the planning frame F° -------------------------------------------------------
@@ -56,6 +61,7 @@ class Problem:
     height: int
     obstacles: tuple = ()  # in F°
     config: PlannerConfig = PlannerConfig()
+    robot: joint_path.ArmProblem | None = None  # plan joint polynomials (docs/design.md §17)
 
 
 def _obstacle_in(pose: Pose, ob):
@@ -111,7 +117,7 @@ class Structure:
     n_points: int
     boxes: int
     balls: int
-    shape: PathShape
+    shape: PathShape | JointShape  # JointShape: the camera pose by FK of joint polynomials
     collocation: int
     objective: str
     point_occlusion: str
@@ -119,6 +125,14 @@ class Structure:
     solver: str
     max_iter: int
     max_cpu_time: float
+    # Phase 1 (``_phase_one``): one more variable e lowers every relaxable requirement by
+    # e times its scale (parameter "relax") and the objective is e.
+    elastic: bool = False
+
+    @property
+    def n_path(self) -> int:
+        """Decision variables shared by all points: the path coefficients (and e, elastic)."""
+        return self.shape.size + int(self.elastic)
 
     @property
     def n_rows(self) -> int:
@@ -128,7 +142,9 @@ class Structure:
         if self.point_occlusion == "off":
             pairs -= self.n_spheres * self.n_points
         return (5 * n + pairs + self.n_spheres + self.balls + self.boxes
-                + (n * (self.boxes + self.balls) if self.visibility else 0))
+                + (n * (self.boxes + self.balls) if self.visibility else 0)
+                + (len(joint_path.row_names(self.shape)) if isinstance(self.shape, JointShape)
+                   else 0))
 
 
 def _structure(problem: Problem, collocation: int | None = None, solver: str | None = None) -> Structure:
@@ -138,7 +154,8 @@ def _structure(problem: Problem, collocation: int | None = None, solver: str | N
         n_points=len(problem.target.points),
         boxes=sum(ob.kind == "box" for ob in problem.obstacles),
         balls=sum(ob.kind != "box" for ob in problem.obstacles),
-        shape=PathShape(cfg.degree_rotation, cfg.degree_translation),
+        shape=(PathShape(cfg.degree_rotation, cfg.degree_translation) if problem.robot is None
+               else problem.robot.shape),
         collocation=int(collocation or cfg.collocation),
         objective=cfg.objective,
         point_occlusion=cfg.point_occlusion,
@@ -163,7 +180,8 @@ class _Params:
             ("pivot", (3, 3)), ("q_0", (3, 1)),
             # NLP requirement of each report row in its unit: inside, at w = 0 and at w = 1.
             ("req", (st.n_rows, 1)), ("req_start", (st.n_rows, 1)), ("req_end", (st.n_rows, 1)),
-        ]
+            ("relax", (st.n_rows, 1)),  # phase 1: scale of each row's violation (0: hard)
+        ] + (joint_path.layout(st.shape) if isinstance(st.shape, JointShape) else [])
         self.size = sum(r * c for _, (r, c) in self.layout)
 
     def unpack(self, p) -> dict:
@@ -182,10 +200,10 @@ class _Params:
 
 
 def _param_values(problem: Problem, st: Structure, pivot: Pivot | None = None,
-                  ends: np.ndarray | None = None) -> dict:
+                  ends: np.ndarray | None = None, route: int = 0) -> dict:
     """Numbers of the parameter vector. pivot: of the path (default: halfway along the short
     turn); ends: report margins (n_rows, 2) at w = 0, 1, which cap the NLP requirement there
-    (``end_requirements``)."""
+    (``end_requirements``); route: a joint path's end q* (``ArmProblem.q_ends``)."""
     cfg = problem.config
     end = problem.end
     pivot = pivot or geodesic_pivot(end.R)
@@ -200,13 +218,14 @@ def _param_values(problem: Problem, st: Structure, pivot: Pivot | None = None,
         "centers": problem.target.centers.T, "radii": problem.target.radii,
         "K": problem.K, "image": [problem.width, problem.height],
         "pivot": pivot.R, "q_0": pivot.q_0,
-        "req": req, "req_start": req_start, "req_end": req_end,
+        "req": req, "req_start": req_start, "req_end": req_end, "relax": np.zeros(st.n_rows),
         "balls": np.array([[*b.center, b.radius] for b in balls]).T.reshape(4, len(balls)),
         "box_vertices": np.hstack([cons.box_vertices(b.center, b.size, b.R).T for b in boxes])
         if boxes else np.zeros((3, 0)),
         "box_frames": np.array(
             [[*b.center, *(0.5 * np.asarray(b.size)), *np.asarray(b.R).reshape(-1, order="F")]
              for b in boxes]).T.reshape(15, len(boxes)),
+        **(problem.robot.values(route) if isinstance(st.shape, JointShape) else {}),
     }
 
 
@@ -221,7 +240,8 @@ def _labels(st: Structure) -> list[str]:
     return [f"sphere[{i}]" for i in range(st.n_spheres)] + [f"point[{j}]" for j in range(st.n_points)]
 
 
-def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None = None):
+def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None = None,
+             extra: tuple = ()):
     """(nlp margins, report margins, rows) of the camera pose (R, t) in F°.
 
     S: separating-plane variables (4, boxes) [normal; offset] of this collocation point.
@@ -229,6 +249,7 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None
     layout: if a list, gets (first, stop, separator column or -1) of each report row's NLP rows.
     Report margins are in the units of docs/design.md §5 and aligned with ``rows``; each NLP
     margin is >= 0 iff its report margin is >= its requirement in req.
+    extra: (Row, report margin, nlp(requirement)) rows added last (a joint path's rows).
     """
     req = P["req"] if req is None else req
     labels = _labels(st)
@@ -311,6 +332,8 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None
                 add(Row("visibility", f"visibility {lab}/{name}", "length"),
                     cons.sight_clearance(t, ci, r[i], dist), plane if S is not None else None, col)
                 col += 1
+    for row, report, nlp in extra:
+        add(row, report, nlp)
     assert len(rows) == st.n_rows
     return ca.vertcat(*g), ca.vertcat(*rep), rows
 
@@ -318,7 +341,7 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None
 @lru_cache(maxsize=64)
 def _report_rows(st: Structure) -> tuple:
     """The report rows of a structure (names, kinds, units), without building a solver."""
-    return _pose_margins_function(_margin_structure(st))[1]
+    return margin_model(st).rows
 
 
 def _box(P: dict, k: int):
@@ -348,7 +371,9 @@ def required_margins(rows, margins) -> np.ndarray:
     """Required value of each report row, from the scenario's Margins."""
     by_kind = {"depth": margins.depth, "fov": margins.image_px, "occlusion": margins.occlusion_deg,
                "collision": margins.clearance, "occlusion_eq19": 0.0,
-               "visibility": margins.visibility}
+               "visibility": margins.visibility,
+               # joint rows: their limits, less joint_margin, and floor are in the margin
+               "joint": 0.0, "joint_speed": 0.0, "manipulability": 0.0}
     return np.array([by_kind[row.kind] for row in rows], float)
 
 
@@ -372,9 +397,10 @@ class Built:
     fixed: np.ndarray | None = None  # variables fixed at their start value (unused separators)
     rows_index: np.ndarray | None = None  # adaptive: NLP rows held, into the point-major vec(G)
 
-    def solver(self, warm: bool = False) -> ca.Function:
+    def solver(self, warm: bool = False, wall_s: float | None = None) -> ca.Function:
         """A fresh solver instance (~2 ms over the cached derivative functions); `warm`: IPOPT
-        starts from the given primal-dual point instead of pushing it into the interior.
+        starts from the given primal-dual point instead of pushing it into the interior;
+        wall_s: IPOPT stops after this many seconds of wall time (the plan's time left).
 
         Fresh for every solve because solvers keep state between calls (qpOASES hot-starts
         each QP from the previous call's active set), which made results depend on what was
@@ -382,10 +408,10 @@ class Built:
         if self.plugin == "sqpmethod":
             with _c_stdout_silenced():  # qpOASES prints its licence banner from C
                 return ca.nlpsol("planner", self.plugin, self.nlp, self.options)
-        opts = self.options
-        if warm:
-            opts = {**opts, "ipopt": {**opts["ipopt"], **_IPOPT_WARM}}
-        return ca.nlpsol("planner", self.plugin, self.nlp, opts)
+        ipopt = {**self.options["ipopt"], **(_IPOPT_WARM if warm else {})}
+        if wall_s is not None:
+            ipopt["max_wall_time"] = max(float(wall_s), 0.01)
+        return ca.nlpsol("planner", self.plugin, self.nlp, {**self.options, "ipopt": ipopt})
 
 
 # Re-solving from a previous primal-dual solution (scripts/bench.py, §4.2 with the goal moved
@@ -397,55 +423,123 @@ _IPOPT_WARM = {"warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
 _QPOASES_OPTIONS = {"printLevel": "none", "error_on_fail": False, "nWSR": 2000}
 
 
-def _point_derivatives(nlp_fn: ca.Function, n_path: int, full: bool) -> tuple[ca.Function, ca.Function]:
+def _point_derivatives(mm: "MarginModel", n_path: int, full: bool) -> tuple[ca.Function, ca.Function]:
     """Per-collocation-point Jacobian and Lagrangian-Hessian blocks of the NLP margins.
 
     With z = (path coefficients x, separators s) of one point: (g, dg/dx, dg/ds) and
-    (H_xx, H_xs, H_ss) of lam^T g, each block upper-triangular unless `full`. Derived on the
-    small per-point SX graph, so building costs do not grow with N (docs/design.md §7)."""
-    w, x, s, p = (ca.SX.sym(nlp_fn.name_in(i), nlp_fn.sparsity_in(i)) for i in range(4))
-    g = nlp_fn(w, x, s, p)
+    (H_xx, H_xs, H_ss) of lam^T g, each block upper-triangular unless `full`. The margins
+    depend on x only through the point's pose numbers y (Cayley vector and camera centre,
+    ``MarginModel.pose_fn``), which are affine in x: so g is differentiated in y (6 numbers
+    instead of 18 coefficients) and dg/dx = dg/dy A, H_xx = A^T H_yy A with A = dy/dx, exactly.
+    Derived on the small per-point SX graph, so building costs do not grow with N
+    (docs/design.md §7)."""
+    st = mm.structure
+    w, x = ca.SX.sym("w"), ca.SX.sym("x", n_path)
+    s, p = ca.SX.sym("s", 4, n_separators(st)), ca.SX.sym("p", mm.params.size)
+    y = mm.pose_fn(w, x, p)
+    A = ca.jacobian(y, x)  # free of x: y is affine in x
+    ys, sv = ca.SX.sym("y", y.numel()), ca.vec(s)
+    g = mm.inner_fn(ys, s, w, p)
     lam = ca.SX.sym("lam", g.numel())
-    sv = ca.vec(s)
-    z = ca.vertcat(x, sv)
-    H = ca.hessian(ca.dot(lam, g), z)[0]
-    tri = (lambda A: A) if full else ca.triu
-    jac = ca.Function("point_jac", [w, x, s, p], [g, ca.jacobian(g, x), ca.jacobian(g, sv)])
+    ny = ys.numel()
+    H = ca.hessian(ca.dot(lam, g), ca.vertcat(ys, sv))[0]
+    g, Jy, Js, Hyy, Hys, Hss = ca.substitute(
+        [g, ca.jacobian(g, ys), ca.jacobian(g, sv), H[:ny, :ny], H[:ny, ny:], H[ny:, ny:]], [ys], [y])
+    tri = (lambda M: M) if full else ca.triu
+    jac = ca.Function("point_jac", [w, x, s, p], [g, ca.mtimes(Jy, A), Js])
     hess = ca.Function("point_hess", [w, x, s, p, lam],
-                       [tri(H[:n_path, :n_path]), H[:n_path, n_path:], tri(H[n_path:, n_path:])])
+                       [tri(ca.mtimes([A.T, Hyy, A])), ca.mtimes(A.T, Hys), tri(Hss)])
     return jac, hess
+
+
+@dataclass(frozen=True)
+class MarginModel:
+    """The margins of a structure along a path, without derivatives or a solver: enough for
+    the end poses, the straight line and dense checks (``evaluate_margins``)."""
+
+    structure: Structure
+    params: _Params
+    margins_fn: ca.Function  # (w, x, p) -> report margins
+    nlp_fn: ca.Function  # (w, x, s, p) -> nlp margins
+    pose_fn: ca.Function  # (w, x, p) -> y: Cayley vector, camera centre (and e), affine in x
+    inner_fn: ca.Function  # (y, s, w, p) -> nlp margins
+    rows: tuple
+    layout: tuple  # (first, stop, separator column or -1) of each report row's NLP rows
+    m: int  # NLP rows per point
+
+
+def margin_model(st: Structure) -> MarginModel:
+    """Per-point margin functions of a structure (any collocation, solver or objective; cheap:
+    no derivatives, which for 24 spheres cost seconds and are needed only to solve)."""
+    return _margin_model(replace(st, collocation=1, objective="none", solver="ipopt",
+                                 max_iter=0, max_cpu_time=0.0))
+
+
+@lru_cache(maxsize=16)
+def _margin_model(st: Structure) -> MarginModel:
+    params = _Params(st)
+    shape = st.shape
+    n_sep = n_separators(st)
+    w, x = ca.SX.sym("w"), ca.SX.sym("x", st.n_path)
+    s = ca.SX.sym("s", 4, n_sep)
+    p = ca.SX.sym("p", params.size)
+    P = params.unpack(p)
+    if isinstance(shape, JointShape):  # the pose numbers are q(w), dq/dw: the camera by FK
+        q_x, dq_x = joint_path.joints_and_rates(shape, w, x[:shape.size], P["q_start"],
+                                                P["q_end"])
+        y_of_x = ca.vertcat(q_x, dq_x, x[shape.size:])
+        y = ca.SX.sym("y", y_of_x.numel())
+        q, dq = y[:shape.n], y[shape.n:2 * shape.n]
+        R, t = joint_path.camera_pose(joint_path.robot_of(shape), q, P["arm_frame"],
+                                      P["hand_eye"], P["arm_scale"])
+        extra = [(Row(*name), *row) for name, row in
+                 zip(joint_path.row_names(shape), joint_path.rows(shape, w, q, dq, P))]
+    else:
+        a, b = shape.split(x[:shape.size])
+        # The pose numbers of the point (R = R_p Cay(q), as vsplan.path.pose_at), affine in x.
+        y_of_x = ca.vertcat(cayley_at(w, P["q_f"], a, P["q_0"]),
+                            translation_at(w, P["t_f"], b, P["length"]), x[shape.size:])
+        y = ca.SX.sym("y", y_of_x.numel())
+        R, t = ca.mtimes(P["pivot"], matrix_from_cayley(y[:3])), y[3:6]
+        extra = ()
+    low = y[-1] * P["relax"] if st.elastic else 0  # e, the last pose number
+    req = ramped_requirement(P["req"] - low, P["req_start"] - low, P["req_end"] - low, w)
+    layout: list = []
+    g_nlp, g_rep, rows = _margins(st, R, t, P, S=s, req=req, layout=layout, extra=extra)
+    inner = ca.Function("nlp_margins_y", [y, s, w, p], [g_nlp])
+    report = ca.Function("margins_y", [y, w, p], [g_rep])
+    return MarginModel(st, params, ca.Function("margins", [w, x, p], [report(y_of_x, w, p)]),
+                       ca.Function("nlp_margins", [w, x, s, p], [inner(y_of_x, s, w, p)]),
+                       ca.Function("pose_y", [w, x, p], [y_of_x]), inner,
+                       tuple(rows), tuple(layout), int(g_nlp.numel()))
 
 
 @lru_cache(maxsize=16)
 def _point_functions(st: Structure) -> tuple:
     """Per-point functions of a structure (any collocation): params, NLP margins, report
     margins, their derivative blocks, the objective, rows and the NLP-row layout."""
-    params = _Params(st)
+    mm = margin_model(st)
+    params, nlp_fn, margins_fn = mm.params, mm.nlp_fn, mm.margins_fn
     shape = st.shape
-    n_path, n_sep = shape.size, n_separators(st)
-    w, x = ca.SX.sym("w"), ca.SX.sym("x", n_path)
-    s = ca.SX.sym("s", 4, n_sep)
-    p = ca.SX.sym("p", params.size)
+    n_path = st.n_path
+    x, p = ca.SX.sym("x", n_path), ca.SX.sym("p", params.size)
     P = params.unpack(p)
-    R, t = pose_at(shape, w, x, P["q_f"], P["t_f"], P["length"], P["q_0"], P["pivot"])
-    req = ramped_requirement(P["req"], P["req_start"], P["req_end"], w)
-    layout: list = []
-    g_nlp, g_rep, rows = _margins(st, R, t, P, S=s, req=req, layout=layout)
-    nlp_fn = ca.Function("nlp_margins", [w, x, s, p], [g_nlp])
-    margins_fn = ca.Function("margins", [w, x, p], [g_rep])
     full = st.solver == "sqpmethod"  # its QPs take the whole Hessian; IPOPT the upper triangle
-    point_jac, point_hess = _point_derivatives(nlp_fn, n_path, full)
-    if st.objective == "length":
-        obj = length_objective(shape, x, P["q_f"], P["t_f"], P["length"], P["q_0"])
+    point_jac, point_hess = _point_derivatives(mm, n_path, full)
+    if st.objective == "length" and isinstance(shape, JointShape):
+        obj = joint_path.length_objective(shape, x[:shape.size], P["q_start"], P["q_end"])
+    elif st.objective == "length":
+        obj = length_objective(shape, x[:shape.size], P["q_f"], P["t_f"], P["length"], P["q_0"])
     elif st.objective == "none":
         obj = ca.SX(0)
     else:
         raise ValueError(f"planner.objective: unknown objective {st.objective!r} (length | none)")
+    if st.elastic:  # the worst scaled violation, and a little length to keep the path tame
+        obj = x[shape.size] + ELASTIC_LENGTH_WEIGHT * obj
     H_obj = ca.hessian(obj, x)[0]
     objective = ca.Function("objective", [x, p], [obj, ca.gradient(obj, x),
                                                   H_obj if full else ca.triu(H_obj)])
-    return (params, nlp_fn, margins_fn, point_jac, point_hess, objective, tuple(rows),
-            tuple(layout), int(g_nlp.numel()))
+    return (params, nlp_fn, margins_fn, point_jac, point_hess, objective, mm.rows, mm.layout, mm.m)
 
 
 @lru_cache(maxsize=32)
@@ -460,7 +554,7 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
     t0 = time.perf_counter()
     params, nlp_fn, margins_fn, point_jac, point_hess, objective, rows, layout, m = \
         _point_functions(replace(st, collocation=1))
-    n_path, n_sep = st.shape.size, n_separators(st)
+    n_path, n_sep = st.n_path, n_separators(st)
     full = st.solver == "sqpmethod"
     if sel is None:
         grid = np.arange(1, st.collocation + 1) / (st.collocation + 1)  # ends checked apart
@@ -597,7 +691,13 @@ def _initial_separators(built: Built, values: dict, xpath: np.ndarray) -> np.nda
     S = np.zeros((4, n_sep, len(built.grid)))
     centers = np.asarray(values["centers"], float).reshape(3, -1)
     for j, w in enumerate(built.grid):
-        _, t = pose_at(shape, w, ca.DM(xpath), ca.DM(values["q_f"]), ca.DM(values["t_f"]), values["length"])
+        if isinstance(shape, JointShape):
+            t = joint_path.pose_at(shape, w, xpath[:shape.size],
+                                   {k: ca.DM(np.asarray(values[k], float))
+                                    for k, _ in joint_path.layout(shape)})[1]
+        else:
+            _, t = pose_at(shape, w, ca.DM(xpath[:shape.size]), ca.DM(values["q_f"]),
+                           ca.DM(values["t_f"]), values["length"])
         t = np.array(t).reshape(3)
         cols = [plane(t, obstacles[k]) for k in range(st.boxes)]
         if st.visibility:
@@ -642,6 +742,8 @@ def initial_guesses(st: Structure, values: dict, n_starts: int, orbit: bool = Fa
     (over, under, beside an obstacle: docs/design.md §7).
     """
     shape = st.shape
+    if isinstance(shape, JointShape):  # the joint straight line, the free-camera plan followed
+        return [np.zeros(shape.size)] + [np.asarray(g, float) for g in values.get("guesses", ())]
     guesses = [np.zeros(shape.size)] + ([orbit_guess(st, values)] if orbit else [])
     if n_starts <= 1 or shape.n_trans == 0:
         return guesses
@@ -660,12 +762,14 @@ def initial_guesses(st: Structure, values: dict, n_starts: int, orbit: bool = Fa
 
 
 def _solve_once(built: Built, pvec: np.ndarray, values: dict, xpath0: np.ndarray,
-                s0: np.ndarray | None = None, duals: tuple = ()) -> Attempt:
+                s0: np.ndarray | None = None, duals: tuple = (), deadline: float | None = None) -> Attempt:
     """One solve from a path guess (separators s0 or their initial planes; duals
-    (lam_g, lam_x) of a previous solution of this structure for a warm start)."""
+    (lam_g, lam_x) of a previous solution of this structure for a warm start); IPOPT stops at
+    the deadline (time.perf_counter() value), if given."""
     st = built.structure
     x0 = np.concatenate([xpath0, _initial_separators(built, values, xpath0) if s0 is None else s0])
-    solver = built.solver(warm=bool(duals))
+    solver = built.solver(warm=bool(duals),
+                          wall_s=None if deadline is None else deadline - time.perf_counter())
     start = {"x0": x0, "p": pvec, "lbg": 0.0, "ubg": np.inf}
     if built.fixed is not None and built.fixed.any():
         start.update(lbx=np.where(built.fixed, x0, -np.inf), ubx=np.where(built.fixed, x0, np.inf))
@@ -695,7 +799,32 @@ def _solve_once(built: Built, pvec: np.ndarray, values: dict, xpath0: np.ndarray
 
 SQP_COARSE_COLLOCATION = 10
 SCREEN_COLLOCATION = 12  # grid of the multi-start screening
+# Iteration limit of a screening solve: a start that needs more on the coarse grid ranks as
+# not converged (measured: 24-55 iterations on §4.1, 24-48 on the fly-around's good routes,
+# 86-250 on the infeasible ring).
+SCREEN_MAX_ITER = 80
 POLISHED_ROUTES = 2  # best screened routes re-solved on the full grid
+
+
+def relax_scales(rows, required, length: float) -> np.ndarray:
+    """Phase 1: the unit of each row's violation (its requirement, at least a small floor in
+    its unit); 0 keeps a row hard: depth, since behind the camera there is no image to check."""
+    floor = {"fov": 1.0, "occlusion": 0.1, "occlusion_eq19": 1e-3, "collision": 1e-3 * length,
+             "visibility": 1e-3 * length}
+    return np.array([0.0 if r.kind not in floor else max(float(q), floor[r.kind])
+                     for r, q in zip(rows, required)])
+
+
+def _phase_one(st: Structure, values: dict, scales: np.ndarray, xpath: np.ndarray,
+               e0: float, clock, deadline: float | None = None) -> Attempt:
+    """Phase 1 from a path guess: maximise the worst margin, each row's shortfall counted in
+    units of its scale (the elastic NLP of ``Structure.elastic``, on the screening grid).
+    Its x is the path then e, the worst scaled shortfall at the collocation points."""
+    est = replace(st, elastic=True, collocation=min(SCREEN_COLLOCATION, st.collocation))
+    built = clock.built(est)
+    vals = {**values, "relax": scales}
+    return clock.solved(_solve_once(built, built.params.pack(vals), vals, np.append(xpath, e0),
+                                    deadline=deadline))
 
 
 def _converged(a: "Attempt") -> bool:
@@ -718,17 +847,18 @@ def _c_stdout_silenced():
         os.close(saved)
 
 
-def _solve_start(built: Built, pvec: np.ndarray, values: dict, x0: np.ndarray) -> Attempt:
+def _solve_start(built: Built, pvec: np.ndarray, values: dict, x0: np.ndarray,
+                 deadline: float | None = None) -> Attempt:
     """Solve from one path guess. sqpmethod is tried from the guess itself (5 iterations,
     ~20 ms on §4.2); when it fails, as it can from infeasible starts (docs/design.md §7), it is
     warm-started by IPOPT on a coarse grid. The attempt's time counts every solve made."""
     st = built.structure
-    first = _solve_once(built, pvec, values, x0)
+    first = _solve_once(built, pvec, values, x0, deadline=deadline)
     if st.solver != "sqpmethod" or _converged(first):
         return first
     coarse = build(replace(st, solver="ipopt", collocation=min(SQP_COARSE_COLLOCATION, st.collocation)))
-    warm = _solve_once(coarse, pvec, values, x0)
-    second = _solve_once(built, pvec, values, warm.x[: st.shape.size])
+    warm = _solve_once(coarse, pvec, values, x0, deadline=deadline)
+    second = _solve_once(built, pvec, values, warm.x[: st.shape.size], deadline=deadline)
     return replace(second, solve_time_s=first.solve_time_s + warm.solve_time_s + second.solve_time_s)
 
 
@@ -746,7 +876,7 @@ class DenseCheck:
                 "satisfied": self.satisfied}
 
 
-def evaluate_margins(built: Built, pvec: np.ndarray, xpath: np.ndarray, w: np.ndarray) -> np.ndarray:
+def evaluate_margins(built: Built | MarginModel, pvec: np.ndarray, xpath: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Report margins (n_rows, len(w)) of a path at path parameters w."""
     w = np.asarray(w, float).reshape(1, -1)
     return np.array(built.margins_fn.map(w.shape[1])(w, xpath, pvec))
@@ -817,8 +947,41 @@ class Plan:
     dense_check_time_s: float = 0.0
     transcription: dict = field(default_factory=dict)  # mode; adaptive: rounds, pairs held
     selection: Selection | None = field(default=None, repr=False)  # adaptive: (w, row) pairs of x
+    q_end: np.ndarray | None = field(default=None, repr=False)  # joint path: its end q* (rad)
 
     # -- sampling the solution on any grid ------------------------------------------------------
+    def _joint_params(self) -> dict:
+        arm = self.problem.robot
+        values = {**arm.values(0), "q_end": self.q_end}
+        return {k: ca.DM(np.asarray(values[k], float)) for k, _ in joint_path.layout(arm.shape)}
+
+    def _pose_expr(self, w):
+        """(R(w), t(w)) of the plan at w (a number or a CasADi symbol), in F°."""
+        if self.problem.robot is not None:
+            shape = self.problem.robot.shape
+            return joint_path.pose_at(shape, w, ca.DM(self.x[: shape.size]),
+                                      self._joint_params())[:2]
+        shape, x, q_f, t_f, q_0, R_p = self._path()
+        return pose_at(shape, w, x, q_f, t_f, self.length, q_0, R_p)
+
+    def joints(self, w) -> np.ndarray | None:
+        """Planned joints q(w) in rad: (n,) for a number w, (len(w), n) for an array;
+        q(0) = robot.q_initial. None for a camera plan (no robot in its problem)."""
+        if self.problem.robot is None:
+            return None
+        if np.ndim(w):
+            return np.array([self.joint_rates(x)[0] for x in np.asarray(w, float)])
+        return self.joint_rates(w)[0]
+
+    def joint_rates(self, w: float) -> tuple[np.ndarray, np.ndarray]:
+        """(q(w), dq/dw(w)), each (n,) in rad (joint plans only; dq/dt = dq/dw dw/dt)."""
+        if self.problem.robot is None:
+            raise ValueError("a camera plan has no joints (the scenario has no robot)")
+        shape = self.problem.robot.shape
+        q, dq = joint_path.pose_at(shape, float(w), ca.DM(self.x[: shape.size]),
+                                   self._joint_params())[2:]
+        return np.array(q).reshape(-1), np.array(dq).reshape(-1)
+
     def _path(self):
         shape = PathShape(*self.degree)
         pv = self.pivot or geodesic_pivot(self.problem.end.R)
@@ -827,12 +990,17 @@ class Plan:
 
     def pose(self, w: float) -> Pose:
         """Planned camera pose at w (in F°)."""
-        shape, x, q_f, t_f, q_0, R_p = self._path()
-        R, t = pose_at(shape, float(w), x, q_f, t_f, self.length, q_0, R_p)
+        R, t = self._pose_expr(float(w))
         return Pose(np.array(R), np.array(t).reshape(3))
 
     def cayley(self, w: float) -> np.ndarray:
         """The path's own Cayley vector q(w), relative to its pivot rotation (R = R_p Cay(q))."""
+        if self.problem.robot is not None:  # of the FK rotation (NaN at a half turn)
+            pv = self.pivot or geodesic_pivot(self.problem.end.R)
+            try:
+                return cayley_from_matrix(pv.R.T @ self.pose(w).R)
+            except ValueError:
+                return np.full(3, np.nan)
         shape, x, q_f, _, q_0, _ = self._path()
         a, _ = shape.split(x)
         return np.array(cayley_at(float(w), q_f, a, q_0)).reshape(3)
@@ -868,13 +1036,14 @@ class Plan:
             "violations": self.violations, "starts": self.starts,
             "pivot": (self.pivot or geodesic_pivot(self.problem.end.R)).to_dict(),
             "end_margins": self.end_margins, "transcription": self.transcription,
+            **({"joint_path": self.problem.robot.to_dict(self.q_end)}
+               if self.problem.robot is not None else {}),
         }
 
 
 def _feature_functions(plan: Plan) -> ca.Function:
-    shape, x, q_f, t_f, q_0, R_p = plan._path()
     w = ca.SX.sym("w")
-    R, t = pose_at(shape, w, x, q_f, t_f, plan.length, q_0, R_p)
+    R, t = plan._pose_expr(w)
     tgt = plan.problem.target
     C = ca.horzcat(*[ca.mtimes(R.T, ca.DM(c) - t) for c in tgt.centers])
     s = stacked_feature_expr(tgt, [C[:, i] for i in range(C.shape[1])], tgt.radii)
@@ -928,12 +1097,12 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
     # Against the NLP's own requirement (inflated, capped near the ends), see transcription.
     req_nlp = ramped_requirement(values["req"], values["req_start"], values["req_end"], dense_w)
 
-    def check(a: Attempt) -> np.ndarray:
-        return _slack(clock.margins(built, pvec, a.x[:n_path], dense_w), req_nlp)
+    def check(a: Attempt, idx: np.ndarray) -> np.ndarray:
+        return _slack(clock.margins(built, pvec, a.x[:n_path], dense_w[idx]), req_nlp[:, idx])
 
     gap = np.asarray(values["req"], float).reshape(-1) - required
     start = warm.selection if warm is not None else transcription.cover(len(built.rows))
-    a, sel, slack, rounds = transcription.exchange(start, solve_sel, check, gap, dense_w,
+    a, sel, rounds = transcription.exchange(start, solve_sel, check, gap, dense_w,
                                                    out_of_time=lambda: time.perf_counter() > deadline)
     info = {"mode": "adaptive", "rounds": len(rounds), "points": len(sel.w), "pairs": sel.pairs,
             "uniform_pairs": st.collocation * len(built.rows),
@@ -955,6 +1124,13 @@ class _Clock:
 
     def __init__(self):
         self.build = self.solve = self.check = 0.0
+        self._last: dict = {}  # a few recent dense evaluations: the same path is checked twice
+
+    def model(self, st: Structure) -> MarginModel:
+        t0 = time.perf_counter()
+        out = margin_model(st)
+        self.build += time.perf_counter() - t0
+        return out
 
     def built(self, st: Structure, sel: Selection | None = None) -> Built:
         t0 = time.perf_counter()
@@ -966,10 +1142,16 @@ class _Clock:
         self.solve += attempt.solve_time_s
         return attempt
 
-    def margins(self, built: Built, pvec, xpath, w) -> np.ndarray:
+    def margins(self, built: Built | MarginModel, pvec, xpath, w) -> np.ndarray:
+        key = (id(built.margins_fn), *(np.asarray(v, float).tobytes() for v in (pvec, xpath, w)))
+        if key in self._last:
+            return self._last[key]
         t0 = time.perf_counter()
         out = evaluate_margins(built, pvec, xpath, w)
         self.check += time.perf_counter() - t0
+        if len(self._last) >= 4:
+            self._last.pop(next(iter(self._last)))
+        self._last[key] = out
         return out
 
 
@@ -997,12 +1179,14 @@ def _end_message(report: dict) -> str:
 
 
 def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None = None,
-              dense_samples: int | None = None, progress=None, warm_start: Plan | None = None) -> Plan:
+              dense_samples: int | None = None, progress=None, warm_start: Plan | None = None,
+              straight_line: bool = True) -> Plan:
     """Plan a path for a problem in F°: multi-start solve, dense check, refinement.
 
     warm_start: a plan of a nearby problem (a re-plan in a loop, a campaign neighbour). Its
     path, separators and multipliers start one solve; the route search runs only if that
-    solve fails. Its result is still densely checked like any other."""
+    solve fails. Its result is still densely checked like any other. straight_line=False
+    skips returning the straight line when it holds (benchmarks time the solves)."""
     cfg = problem.config
     st = _structure(problem, solver=solver)
     if st.solver == "sqpmethod" and n_separators(st) > 0:
@@ -1014,8 +1198,10 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     dense_w = np.linspace(0.0, 1.0, int(dense_samples or cfg.dense_samples))
     clock = _Clock()
     deadline = time.perf_counter() + cfg.max_cpu_time  # between solves; build and refinement too
-    built = clock.built(st)
-    rows = built.rows
+    # The solver (and the derivatives it needs) is built only when a solve is needed: the end
+    # poses and the straight line are checked on the margin functions alone.
+    model, built = clock.model(st), None
+    rows = model.rows
     required = required_margins(rows, cfg.margins)
     degree = (cfg.degree_rotation, cfg.degree_translation)
     zero = np.zeros(st.shape.size)
@@ -1023,21 +1209,30 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     # path (issue #5). Strict: every requirement; otherwise the hard limits (margin 0: in front,
     # inside the image, no overlap, no collision), and near an end whose margin is below the
     # requirement the plan asks only for that margin, ramping to the full one (issue #16).
-    ends = clock.margins(built, built.params.pack(_param_values(problem, st)), zero,
+    ends = clock.margins(model, model.params.pack(_param_values(problem, st)), zero,
                          np.array([0.0, 1.0]))
+    # Joint speeds at the ends depend on the path (dq/dw), not on the end poses.
+    ends[[row.kind == "joint_speed" for row in rows]] = np.inf
     strict = cfg.end_margins == "strict"
     end_report = _end_report(rows, required, ends, cfg.end_margins) if not strict else \
         {"mode": "strict", "ramp_width_w": 0.0, "relaxed": []}
-    pivots = route_pivots(problem.end.R)
-    values = [_param_values(problem, st, pv, ends) for pv in pivots]
-    pvecs = [built.params.pack(v) for v in values]
+    # A joint path's routes are its end joints q* (the pivot does not enter its pose).
+    pivots = (route_pivots(problem.end.R) if problem.robot is None
+              else [geodesic_pivot(problem.end.R)] * len(problem.robot.q_ends))
+    values = [_param_values(problem, st, pv, ends, route=k) for k, pv in enumerate(pivots)]
+    pvecs = [model.params.pack(v) for v in values]
     capped = np.minimum(required[:, None], ends)
     req_dense = ramped_requirement(required, capped[:, 0], capped[:, 1], dense_w)
     solves: list[Attempt] = []  # every solve made, for the honest total time
 
+    def spent() -> str:
+        """Why a failing plan stopped searching, when it is the time limit."""
+        return (f"; stopped: planner.max_cpu_time = {cfg.max_cpu_time:g} s spent"
+                if time.perf_counter() > deadline else "")
+
     def solve(b: Built, route: int, x0, s0=None, duals=()) -> Attempt:
-        a = _solve_start(b, pvecs[route], values[route], x0) if s0 is None and not duals else \
-            _solve_once(b, pvecs[route], values[route], x0, s0, duals)
+        a = _solve_start(b, pvecs[route], values[route], x0, deadline) if s0 is None and not duals \
+            else _solve_once(b, pvecs[route], values[route], x0, s0, duals, deadline)
         a = replace(a, route=route)
         solves.append(clock.solved(a))
         return a
@@ -1065,12 +1260,58 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             min_margin=by_kind, margins={r.name: float(v) for r, v in zip(rows, mins)},
             dense_check=dense, violations=viol, starts=starts,
             problem=problem, x=x, length=float(values[route]["length"]),
-            duals=best.duals if best is not None and (best.selection is not None or len(best.x) == built.n_x) else (),
+            duals=best.duals if best is not None and (
+                best.selection is not None or built is not None and len(best.x) == built.n_x) else (),
             pivot=pivots[route], end_margins=end_report, dense_check_time_s=clock.check,
             transcription=(best.transcription if best is not None and best.transcription
                            else {"mode": "uniform", "points": N, "pairs": N * len(rows)}),
             selection=best.selection if best is not None else None,
+            q_end=None if problem.robot is None else np.asarray(values[route]["q_end"], float),
         )
+
+    length = float(values[0]["length"])
+    scales = relax_scales(rows, required, length)
+
+    def scaled(M: np.ndarray, cols=slice(None)) -> np.ndarray:
+        """Each row's worst shortfall in units of its phase-1 scale (-inf: a hard row fails)."""
+        sl = (M - req_dense[:, cols]).min(axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out = np.where(scales > 0, sl / np.where(scales > 0, scales, 1.0),
+                           np.where(sl < -1e-9, -np.inf, np.inf))
+        return np.where(np.isnan(out), -np.inf, out)
+
+    def diagnose(screen: list):
+        """(infeasible Plan or None, (route, path) to polish from or None) by phase 1."""
+        worst = [scaled(clock.margins(model, pvecs[a.route], a.x[: st.shape.size], dense_w[sub]),
+                        sub).min() for a in screen]
+        i = int(np.argmax(worst))
+        a = screen[i]
+        e0 = 1.05 * max(0.0, -worst[i]) + 0.1 if np.isfinite(worst[i]) else 1.0
+        ph = replace(_phase_one(st, values[a.route], scales, a.x[: st.shape.size], e0, clock,
+                                deadline), route=a.route)
+        solves.append(ph)
+        xp = ph.x[: st.shape.size]
+        M = clock.margins(model, pvecs[a.route], xp, dense_w)
+        dense = _dense_check(rows, req_dense, M, dense_w)
+        e = float(ph.x[st.shape.size])
+        if dense.satisfied or (ph.solver_success and e <= 0):
+            return None, (a.route, xp)
+        if not ph.solver_success or not np.isfinite(e):
+            return None, None
+        by = scaled(M)
+        viol = sorted(_violations(rows, req_dense, M, dense_w, limit=len(rows)),
+                      key=lambda v: by[[r.name for r in rows].index(v["constraint"])])
+        viol = [v for v in viol if by[[r.name for r in rows].index(v["constraint"])]
+                <= 0.5 * by.min()][:5] or viol[:5]
+        info = {"tried": len(screen), "converged": 0, "polished": 0, "objective_min": None,
+                "objective_max": None, "screen_time_s": sum(b.solve_time_s for b in screen),
+                "warm_start": None, "turns_deg": [pv.turn_deg for pv in pivots],
+                "phase_one": {"worst_scaled_shortfall": e, "solver_status": ph.solver_status,
+                              "iterations": ph.iterations, "points": SCREEN_COLLOCATION}}
+        msg = (f"no feasible path found from {len(screen)} start(s): none converged on the coarse "
+               f"grid, and the path that maximises the worst margin (phase 1) still violates "
+               + "; ".join(describe_violation(v) for v in viol[:3]))
+        return make(False, "infeasible", msg, ph, M, dense, viol, info, st.collocation), None
 
     hard = required if strict else np.zeros(len(rows))
     end_viol = _violations(rows, hard, ends, np.array([0.0, 1.0]), limit=len(rows))
@@ -1089,13 +1330,20 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     # The straight line (all coefficients zero) minimises the length objective over all
     # paths with these ends (linear interpolation minimises the integral of |q'|^2 in the
     # pivot's chart), so when it passes the dense check it is the optimum and no solve is needed.
-    for route, v in enumerate(values):
-        M = clock.margins(built, pvecs[route], zero, dense_w)
+    # A violation on every 20th sample already rules the line out, without the whole grid.
+    sub = np.unique(np.linspace(0, len(dense_w) - 1, max(2, len(dense_w) // 20)).round().astype(int))
+    for route, v in enumerate(values if straight_line else ()):
+        M = clock.margins(model, pvecs[route], zero, dense_w[sub])
+        if not _dense_check(rows, req_dense[:, sub], M, dense_w[sub]).satisfied:
+            continue
+        M = clock.margins(model, pvecs[route], zero, dense_w)
         dense = _dense_check(rows, req_dense, M, dense_w)
         if dense.satisfied:
             dq = np.asarray(v["q_f"]) - np.asarray(v["q_0"])
             t_f = np.asarray(v["t_f"])
             length_cost = float(dq @ dq + t_f @ t_f / float(v["length"]) ** 2)
+            if problem.robot is not None:  # the joint straight line: |q* - q°|^2
+                length_cost = float(np.sum((np.asarray(v["q_end"]) - v["q_start"]) ** 2))
             line = Attempt(zero.copy(), length_cost if st.objective == "length" else 0.0,
                            "not_run: straight line feasible (optimal)", True, 0, 0.0, float("nan"),
                            route=route, transcription={"mode": cfg.transcription, "rounds": 0,
@@ -1103,6 +1351,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             return make(True, "success", "straight line verified densely (optimal, no solve needed)",
                         line, M, dense, [], {"tried": 0, "straight_line": True}, st.collocation)
 
+    built = clock.built(st)
     n_starts = int(n_starts if n_starts is not None else (cfg.starts if problem.obstacles else 1))
     attempts: list[Attempt] = []
     # Large turns also start from an orbit round the target (the straight line of a fly-around
@@ -1132,7 +1381,8 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         if len(routes) > POLISHED_ROUTES:
             # Route search, coarse to fine: every start is solved on a coarse grid (cheap), and
             # only the best coarse routes are polished on the full grid (docs/design.md §7, issue #10).
-            coarse = clock.built(replace(st, collocation=min(SCREEN_COLLOCATION, st.collocation)))
+            coarse = clock.built(replace(st, collocation=min(SCREEN_COLLOCATION, st.collocation),
+                                         max_iter=min(SCREEN_MAX_ITER, st.max_iter)))
             for k, x0 in routes:
                 if screen and time.perf_counter() > deadline:
                     break
@@ -1145,6 +1395,14 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                                                                screen[i].objective))[:POLISHED_ROUTES]
             coarse_x = [screen[i].x[: st.shape.size] if _converged(screen[i]) else None for i in ranked]
             routes = [routes[i] for i in ranked]
+            if not any(map(_converged, screen)):
+                # No start converged on the coarse grid: phase 1 from the least violated one
+                # either finds a path that holds (the polish starts there) or names what blocks.
+                verdict, start = diagnose(screen)
+                if verdict is not None:
+                    return verdict
+                if start is not None:
+                    routes, coarse_x = [start], [None]
         else:
             coarse_x = [None] * len(routes)
         for (k, x0), xc in zip(routes, coarse_x):
@@ -1171,7 +1429,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         dense = _dense_check(rows, req_dense, M, dense_w)
         msg = (f"no feasible path found from {len(attempts)} start(s) (solver: {best.solver_status})"
                + (f"; most violated: {'; '.join(describe_violation(v) for v in viol[:3])}"
-                  if viol else ""))
+                  if viol else "") + spent())
         status = "infeasible" if "Infeasible" in best.solver_status or viol else "plan_failed"
         return make(False, status, msg, best, M, dense, viol, starts, st.collocation)
 
@@ -1201,7 +1459,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     if dense.satisfied:
         return make(True, "success", "plan found and verified densely", best, M, dense, viol, starts, N_best)
     msg = f"plan fails the dense check: {describe_violation(viol[0])}" if viol else "dense check failed"
-    return make(False, "plan_failed", msg, best, M, dense, viol, starts, N_best)
+    return make(False, "plan_failed", msg + spent(), best, M, dense, viol, starts, N_best)
 
 
 def plan_scenario(scenario: Scenario, initial: Pose | None = None, desired: Pose | None = None,
