@@ -371,6 +371,28 @@ def test_occlusion_margin_matches_plain_cone_angles():
         assert best < 1e-9
 
 
+
+def test_paper_point_occlusion_end_pose_is_refused_by_eq19():
+    """With planner.point_occlusion: paper the planner holds eq (19), (|o|^2 - o.H) / |o|^2 >= 0
+    for sphere centre o and point H in the camera frame, at every w including the ends (a hard
+    limit, docs/math.md §3). §4.1's start fails it for point[0], so validation refuses the
+    file, quoting the value of the formula written out here; with the cone test it validates."""
+    d = raw(PAPER_41)
+    load_scenario(PAPER_41)
+    d["planner"] = {**(d.get("planner") or {}), "point_occlusion": "paper"}
+    p = d["poses"]["initial"]
+    C = _camera_frame(rot(p["rotvec"]), np.array(p["t"], float),
+                      [d["target"]["spheres"][0]["center"], *d["target"]["points"]])
+    o, H = C[0], C[1]
+    form = (o @ o - o @ H) / (o @ o)
+    assert form < 0
+    with pytest.raises(ScenarioError) as exc:
+        scenario_from_dict(d)
+    assert exc.value.path == "target.points[0]"
+    got = float(re.search(r"\(([-\d.e]+) < 0\)", exc.value.problem).group(1))
+    assert "eq (19) against target.spheres[0] at the initial pose" in exc.value.problem
+    assert got == pytest.approx(form, rel=1e-3)
+
 # --- round trips ----------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)

@@ -691,7 +691,7 @@ class EndMargin:
     """One margin at an end pose: its kind, the field blamed, value and requirement (units of
     docs/design.md §5: length, px, deg), and the message shown when it is violated."""
 
-    kind: str  # clearance | depth | fov | occlusion | visibility
+    kind: str  # clearance | depth | fov | occlusion | occlusion_eq19 | visibility
     pose: str  # initial | desired
     path: str
     value: float
@@ -710,7 +710,7 @@ class EndMargin:
         return self.value > 0 if self.strict else self.value >= 0
 
 
-_KIND_ORDER = ("clearance", "depth", "fov", "occlusion", "visibility")  # as validation checks
+_KIND_ORDER = ("clearance", "depth", "fov", "occlusion", "occlusion_eq19", "visibility")
 _ROW_ENTITY = re.compile(r"(sphere|point|obstacle ball|obstacle box)\[(\d+)\]")
 
 
@@ -723,8 +723,9 @@ def _planner_margins(s: Scenario, poses: list[Pose], K) -> tuple:
 
 
 def _pose_margins_all(s: Scenario) -> dict[str, list[EndMargin]]:
-    """Clearance, depth, field of view (both K), occlusion and visibility margins at each end
-    pose, in the order they are checked, with the planner's requirements and units."""
+    """Clearance, depth, field of view (both K), occlusion (eq 19 with point_occlusion: paper)
+    and visibility margins at each end pose, in the order they are checked, with the planner's
+    requirements and units."""
     poses = {which: getattr(s, which) for which in _POSES}
     paths, m = _entity_paths(s.target), s.planner.margins
     ns = len(s.target.spheres)
@@ -782,7 +783,11 @@ def _pose_margins_all(s: Scenario) -> dict[str, list[EndMargin]]:
                     f"hidden by {label} {at}" if d < 0 else
                     f"its viewing cone passes {_fmt(d)} from {label} {at}, less than "
                     f"planner.margins.visibility = {_fmt(m.visibility)}")
-            # occlusion_eq19 ('paper' point occlusion) is not a visibility test (docs/math.md §3)
+            elif row.kind == "occlusion_eq19":  # not a visibility test, but planned with
+                i, j = ent  # (docs/math.md §3): its hard limit 0 holds at the ends too
+                add((j, i), r, "occlusion_eq19", paths[j], d,
+                    f"fails eq (19) against {paths[i]} {at} ({_fmt(d)} < 0), a hard limit "
+                    "with planner.point_occlusion: paper")
         for (key, i), (px, r) in fov.items():
             K, side = ("K", "K_estimated")[key], rows[r].name.rsplit(" ", 1)[1]
             add((key, i), r, "fov", paths[i], px,
