@@ -4,14 +4,13 @@
 checkout. The scenes of an older checkout cannot be generated there (its generator has no
 rotation range), so this script carries them over, run by run:
 
-  export SPEC NEW/runs.csv SCENES.json [--runs N]   (this checkout) each run's generated scene as plain
-                                          data, with the campaign seed and run index
-  run SCENES.json OLD.csv [--timeout S]   (any checkout on PYTHONPATH, with this directory on
-                                          it too) the same runs, one at a time in that
-                                          checkout's campaign sandbox: its validation, its
-                                          pipeline, the same pipeline seeds (campaign seed, index)
-  table NEW/runs.csv OLD.csv [--figure PNG]   success rate and median plan-stage time per
-                                          rotation bin, side by side (Markdown), and a figure
+  export SPEC NEW/runs.csv SCENES.json [--runs N]
+      (this checkout) each run's generated scene as plain data, with its run index
+  run SCENES.json OLD.csv [--timeout S]
+      (the other checkout on PYTHONPATH, and this directory) the same runs, one at a time in
+      that checkout's campaign sandbox: its validation and pipeline, the same pipeline seeds
+  table NEW/runs.csv OLD.csv [--figure PNG]
+      success rate and median plan-stage time per rotation bin side by side (Markdown)
 
 A scene the other checkout refuses to load counts as a failure of that checkout (status
 invalid, its message in the reason column). Plan time is the plan stage's wall time
@@ -21,7 +20,6 @@ invalid, its message in the reason column). Plan time is the plan stage's wall t
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import sys
 from pathlib import Path
@@ -99,14 +97,10 @@ def run(scenes_json: str, out_csv: str, timeout: float) -> None:
 
 
 def _bins(rows_new, rows_old):
-    names = list(dict.fromkeys(r["scene"] for r in rows_new))
+    """[(scene name, [(new row, old row or None) of each run])] in the campaign's order."""
     old = {r["index"]: r for r in rows_old}
-    out = []
-    for name in names:
-        sel = [r for r in rows_new if r["scene"] == name]
-        pair = [(r, old.get(r["index"])) for r in sel]
-        out.append((name, pair))
-    return out
+    return [(name, [(r, old.get(r["index"])) for r in rows_new if r["scene"] == name])
+            for name in dict.fromkeys(r["scene"] for r in rows_new)]
 
 
 def _rate(rows, key="status") -> tuple[int, int]:
@@ -165,7 +159,7 @@ def table(new_csv: str, old_csv: str, figure: str | None) -> None:
         a2.plot(x, to, "s--", label="before #16")
         a2.set_ylabel("median plan stage time (s)")
         for a in (a1, a2):
-            a.set_xlabel("rotation from the initial to the desired pose (deg, bin mean)")
+            a.set_xlabel("rotation, initial to desired pose (deg, mean of the bin)")
             a.grid(alpha=0.3)
             a.legend(fontsize=8)
         fig.tight_layout()

@@ -1,7 +1,7 @@
 # Success rate and plan time against the rotation the plan must make, 0-180 deg (issue #16).
 # Run with:
 #   vsplan campaign scenarios/campaigns/rotation_sweep.yaml -o out/rotation_sweep
-# (--runs 5 --timeout 60 for a quick look: the figures in docs/performance.md were made so.)
+# (docs/performance.md: the spec as it is, with --timeout 60 --workers 1; --runs 3 for a quick look)
 # Every run generates a new scene (four spheres, no obstacle) whose initial pose is rotated
 # from the desired one by an angle drawn from its scene's range, about a random axis, with the
 # camera on its optical axis through the target (near 180 deg about an axis across the view it
