@@ -242,3 +242,31 @@ def test_damped_least_squares_is_exact_away_from_singularities_and_bounded_at_th
     dq = dls_rates(np.linalg.svd(singular, full_matrices=False), v)
     assert np.linalg.norm(dq) <= np.linalg.norm(v) / SINGULAR_EPS * (1 + 1e-9)
     assert np.linalg.norm(np.linalg.pinv(singular) @ v) > 1e3 * np.linalg.norm(dq)
+
+
+def test_a_redundant_arm_tracks_the_planned_joints_without_changing_the_camera_twist():
+    # Panda (7 joints): the null-space term moves the joints towards q_ref and leaves the
+    # camera twist as it is; the camera Jacobian here is central differences of the DH FK
+    from vsplan.arm_servo import ArmDrive
+
+    sc = load_scenario(PANDA_FILE)
+    drive = ArmDrive(sc)
+    he = _homogeneous(sc.robot.hand_eye.R, sc.robot.hand_eye.t)
+    q, h = drive.q.copy(), 1e-6
+    C = panda_dh(q) @ he
+    J = np.zeros((6, 7))
+    for i in range(7):
+        e = np.zeros(7)
+        e[i] = h
+        dC = (panda_dh(q + e) @ he - panda_dh(q - e) @ he) / (2 * h)
+        W = C[:3, :3].T @ dC[:3, :3]
+        J[:, i] = np.concatenate([C[:3, :3].T @ dC[:3, 3], [W[2, 1], W[0, 2], W[1, 0]]])
+    twist = np.array([0.01, -0.02, 0.005, 0.05, -0.03, 0.1])  # m/s, rad/s (scene in metres)
+    plain, _, _ = drive.rates(twist, 0.02, 0.0)
+    q_ref = q + np.array([0.2, -0.1, 0.3, 0.1, -0.2, 0.1, 0.2])
+    tracked, _, _ = drive.rates(twist, 0.02, 0.0, (q_ref, np.zeros(7)), 1.0)
+    extra = tracked - plain
+    assert np.linalg.norm(extra) > 1e-3  # it does something
+    assert np.max(np.abs(J @ extra)) < 1e-8  # ... in the null space: the same camera twist
+    assert np.max(np.abs(J @ plain - twist)) < 1e-8  # and the plain rates realise the twist
+    assert extra @ (q_ref - q) > 0  # towards the planned joints

@@ -137,12 +137,20 @@ class ArmDrive:
         self.svd = np.linalg.svd(self.J, full_matrices=False)
         self.sigma = float(self.svd[1][-1])
 
-    def rates(self, twist: np.ndarray, dt: float, time_s: float) -> tuple[np.ndarray, float,
-                                                                          dict | None]:
+    def rates(self, twist: np.ndarray, dt: float, time_s: float, joint_ref=None,
+              gain: float = 0.0) -> tuple[np.ndarray, float, dict | None]:
         """(joint rates (n,) rad/s within vmax, requested max |dq|/vmax, protective stop or
-        None) of a camera-frame twist (scenario length/s, rad/s) held for dt (s)."""
+        None) of a camera-frame twist (scenario length/s, rad/s) held for dt (s).
+
+        joint_ref: (q_ref, dq_ref/dt) planned joints; a redundant arm tracks them in the null
+        space of J (rates dq_ref + gain (q_ref - q), 1/s), which leaves the camera twist as is.
+        """
         v = np.concatenate([np.asarray(twist[:3], float) / self.scale, twist[3:]])
         dq = dls_rates(self.svd, v)
+        Vt = self.svd[2]
+        if joint_ref is not None and self.robot.n > Vt.shape[0]:
+            z = np.asarray(joint_ref[1], float) + gain * (np.asarray(joint_ref[0]) - self.q)
+            dq = dq + z - Vt.T @ (Vt @ z)
         ratio = float(np.max(np.abs(dq) / self.vmax))
         if ratio > 1.0:  # the drives' speed limit: slow down, keep the direction
             dq = dq / ratio

@@ -408,6 +408,7 @@ class _Phase:
     settle: bool  # stop when settled (else run for the full duration)
     gain: float  # feedback gain of this phase (1/s)
     noise_weighted: bool = False  # control law and settling floors in units of the goal's noise
+    joints: object = None  # k -> (q_ref, dq_ref/dt): planned joints for a redundant arm, or None
 
 
 def _lost(scenario: Scenario, pose: Pose, planes: np.ndarray) -> str | None:
@@ -633,7 +634,8 @@ def _simulate(scenario: Scenario, phases: list, goal: GoalImage, rng, cfg: Contr
                 record(w, s, s_ref, twist, phase_idx, err)
                 R, tv = kernel.step(R, tv, twist, cfg.dt)
             else:
-                dq, ratio, stop = drive.rates(twist, cfg.dt, t)
+                dq, ratio, stop = drive.rates(twist, cfg.dt, t,
+                                              ph.joints(k) if ph.joints else None, ph.gain)
                 if stop is not None:  # protective stop: the arm stays, the run ends failed
                     reason = stop["message"]
                     record(w, s, s_ref, zero_twist, phase_idx, err, None, ratio)
@@ -668,6 +670,24 @@ def _simulate(scenario: Scenario, phases: list, goal: GoalImage, rng, cfg: Contr
         target_distance=float(np.linalg.norm(tgt.centers.mean(axis=0) - scenario.desired.t)),
         settle_time_s=settle_time, check=check, options=options, lost=lost, joints=joints,
     )
+
+
+def _planned_joints(plan, ws: np.ndarray, lambda2: float, samples: int = 201):
+    """(tracking, regulation) joint references k -> (q_ref, dq_ref/dt) (rad, rad/s) of a plan
+    with its own joints (plan.joints, docs/design.md §17) at the tracking steps' w (sampled at
+    `samples` evenly spaced w and interpolated: a reference, not a check), and q(1) at rest;
+    (None, None) for a free-camera plan."""
+    own = getattr(plan, "joints", None)
+    grid = np.linspace(0.0, 1.0, samples)
+    Qg = own(grid) if callable(own) else None
+    if Qg is None:
+        return None, None
+    Qg = np.asarray(Qg, dtype=float).reshape(samples, -1)
+    dQg = np.gradient(Qg, grid, axis=0, edge_order=2)  # dq/dw
+    Q = np.column_stack([np.interp(ws, grid, c) for c in Qg.T])
+    dQ = np.column_stack([np.interp(ws, grid, c) for c in dQg.T]) * (lambda2 * (1.0 - ws))[:, None]
+    rest = np.zeros(Qg.shape[1])
+    return (lambda k: (Q[k], dQ[k])), (lambda k: (Qg[-1], rest))
 
 
 def _through_arm(scenario: Scenario, arm: bool | None) -> bool:
@@ -751,10 +771,12 @@ def track_plan(scenario: Scenario, plan, s_desired, rng_or_seed=None, *,
     def regulate_centers(k, s, from_depths):
         return C_star if cfg.interaction == "planned" else from_depths(s, C_end[:, 2])
 
+    through_arm = _through_arm(scenario, arm)
+    track_q, end_q = _planned_joints(plan, ws, l2) if through_arm else (None, None)
     phases = [
-        _Phase("track", cfg.duration, track_ref, track_centers, False, l1),
+        _Phase("track", cfg.duration, track_ref, track_centers, False, l1, joints=track_q),
         _Phase("regulate", cfg.regulation_time, lambda k, t: (1.0, s_star, None), regulate_centers,
-               True, cfg.regulation_gain, noise_weighted=True),
+               True, cfg.regulation_gain, noise_weighted=True, joints=end_q),
     ]
     options = {"lambda1": l1, "lambda2": l2, "dt": cfg.dt, "duration": cfg.duration,
                "regulation_time": cfg.regulation_time, "regulation_gain": cfg.regulation_gain,
@@ -762,9 +784,10 @@ def track_plan(scenario: Scenario, plan, s_desired, rng_or_seed=None, *,
                "feedforward": cfg.feedforward, "interaction": cfg.interaction,
                "regulation_noise_weighted": True,
                "settle_window_s": SETTLE_WINDOW_S,
-               "measurement": scenario.estimation.measurement}
+               "measurement": scenario.estimation.measurement,
+               "planned_joints_in_null_space": track_q is not None}
     return _simulate(scenario, phases, goal, _rng(rng_or_seed), cfg, "tracking", options, fast,
-                     _through_arm(scenario, arm))
+                     through_arm)
 
 
 def plain_ibvs(scenario: Scenario, s_desired, desired_depths, rng_or_seed=None, *,
