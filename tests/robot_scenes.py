@@ -9,7 +9,8 @@ UR5_FILE = Path(__file__).resolve().parents[1] / "scenarios" / "ur5_three_sphere
 
 def ur5_q1_data() -> dict:
     """The UR5 scene with the shoulder pan wound up, q1 = 6.1 rad, F* 0.5 rad further round the
-    base: the free-camera plan takes q1 past its upper limit."""
+    base: the free-camera plan takes q1 past its upper limit. Planned as a free camera
+    (robot.planning camera): its joint-aware plan needs long solves."""
     d = load_yaml(UR5_FILE.read_text())
     del d["poses"]["initial"]  # derived from q_initial
     d["poses"]["desired"] = {"rotvec": [-2.221248, 2.184183, -0.019783],
@@ -17,4 +18,5 @@ def ur5_q1_data() -> dict:
     d["target"]["spheres"] = [{"center": c, "radius": 20}
                               for c in ([362, 97, 100], [426, 163, 130], [423, 93, 70])]
     d["robot"]["q_initial"] = [6.1, -1.7, 1.7, -1.57, -1.57, 0.0]
+    d["robot"]["planning"] = "camera"
     return d

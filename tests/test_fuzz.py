@@ -8,6 +8,7 @@ cap (resource.setrlimit) and a time limit, each exit 0, 1 or 2 with its peak mem
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import resource
@@ -113,6 +114,7 @@ BAD_OPTIONS = [
     (["campaign", str(CAMPAIGN), "-o", "{tmp}"], "--runs", ["0", "1000000000000"]),
     (["campaign", str(CAMPAIGN), "-o", "{tmp}"], "--timeout", ["nan", "inf", "-1", "1e300"]),
     (["campaign", str(CAMPAIGN), "-o", "{tmp}"], "--dask", ["local:0", "local:100000"]),
+    (["campaign", str(CAMPAIGN), "-o", "{tmp}"], "--run", ["nomod:fn", "os:nope", "nocolon"]),
 ]
 
 
@@ -141,6 +143,9 @@ def test_noise_too_large_for_a_sphere_fails_the_estimate_naming_the_cause(tmp_pa
     assert code == 1 and "internal error" not in err, err
     assert "NOT converged" in out and "target.spheres[" in out
     assert "camera.noise.std_px = 500 px" in out
+    assert main(["estimate", str(path), "--json"]) == 1
+    est = json.loads(capsys.readouterr().out)  # nothing was fitted: no error against the truth
+    assert est["converged"] is False and est["rotation_error_deg"] is None
 
 
 def _png_header_only(path: Path, width: int, height: int) -> Path:
@@ -166,3 +171,53 @@ def test_an_oversized_image_exits_2_from_its_header(size, tmp_path, capsys):
     _, err = capsys.readouterr()
     assert code == 2 and len(err.splitlines()) == 1 and "big.png" in err, err
     assert "internal error" not in err
+
+
+def test_an_output_path_that_is_a_link_or_a_fifo_is_written_through(tmp_path, capsys):
+    """`vsplan schema -o /dev/full` renamed its temp file over the device node (as root); a
+    link to a file was replaced by a file. Now a FIFO / device is written in place, a link's
+    target is replaced, a directory is refused (exit 2)."""
+    import stat
+    import threading
+
+    target, link = tmp_path / "target.yaml", tmp_path / "link.yaml"
+    target.write_text("old\n")
+    link.symlink_to(target)
+    assert main(["init", "linked", "-o", str(link), "--force"]) == 0
+    assert link.is_symlink() and target.read_text().startswith("# A vsplan scenario")
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    got = []
+    reader = threading.Thread(target=lambda: got.append(fifo.read_bytes()))
+    reader.start()
+    assert main(["schema", "-o", str(fifo)]) == 0
+    reader.join(10)
+    assert stat.S_ISFIFO(os.stat(fifo).st_mode) and got[0].startswith(b"{")
+    capsys.readouterr()
+    assert main(["generate", "-o", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "is a directory" in err
+
+
+def test_an_impossible_generator_request_names_the_option_to_change(tmp_path, capsys):
+    """No rotation leaves no room for an obstacle between the cameras: the hint was 'ask for
+    fewer entities' (of 3 spheres); it names the rotation now."""
+    code = main(["generate", "--spheres", "3", "--obstacles", "1", "--rotation-deg", "0", "0",
+                 "-o", str(tmp_path / "g.yaml")])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.splitlines()) == 1 and "--rotation-deg" in err, err
+    assert not (tmp_path / "g.yaml").exists()
+
+
+@pytest.mark.parametrize("command", ["campaign", "solve", "render"])
+def test_an_output_directory_that_is_a_file_exits_2(command, tmp_path, capsys):
+    """`vsplan campaign SPEC -o FILE` was 'internal error: FileNotFoundError'."""
+    taken = tmp_path / "taken"
+    taken.write_text("mine\n")
+    src = {"campaign": [str(CAMPAIGN), "--runs", "1"], "solve": [str(THREE), "--no-figures"],
+           "render": [str(THREE)]}[command]
+    for out in (taken, taken / "sub"):
+        code = main([command, *src, "-o", str(out)])
+        err = capsys.readouterr().err
+        assert code == 2 and len(err.splitlines()) == 1 and str(out) in err, err
+    assert taken.read_text() == "mine\n"

@@ -23,12 +23,14 @@ import numpy as np
 
 from . import constraints as cons, stopping
 from .camera import frustum_planes_expr
-from .geometry import Pose, camera_from_parent, matrix_from_cayley, relative, rotation_angle
+from .geometry import (Pose, camera_from_parent, cayley_from_matrix, matrix_from_cayley,
+                       relative, rotation_angle)
 from .path import (PathShape, Pivot, cayley_at, geodesic_pivot, length_objective, pose_at,
                    translation_at)
 from .scenario import BoxObstacle, PlannerConfig, Scenario, SphereObstacle
 from .target import Point, Sphere, Target, stacked_feature_expr
-from . import transcription
+from . import joint_path, transcription
+from .joint_path import JointShape
 from .transcription import Selection
 
 # The NLP asks for this much more than each required margin so that the dense check can ask
@@ -59,6 +61,7 @@ class Problem:
     height: int
     obstacles: tuple = ()  # in F°
     config: PlannerConfig = PlannerConfig()
+    robot: joint_path.ArmProblem | None = None  # plan joint polynomials (docs/design.md §17)
 
 
 def _obstacle_in(pose: Pose, ob):
@@ -114,7 +117,7 @@ class Structure:
     n_points: int
     boxes: int
     balls: int
-    shape: PathShape
+    shape: PathShape | JointShape  # JointShape: the camera pose by FK of joint polynomials
     collocation: int
     objective: str
     point_occlusion: str
@@ -139,7 +142,9 @@ class Structure:
         if self.point_occlusion == "off":
             pairs -= self.n_spheres * self.n_points
         return (5 * n + pairs + self.n_spheres + self.balls + self.boxes
-                + (n * (self.boxes + self.balls) if self.visibility else 0))
+                + (n * (self.boxes + self.balls) if self.visibility else 0)
+                + (len(joint_path.row_names(self.shape)) if isinstance(self.shape, JointShape)
+                   else 0))
 
 
 def _structure(problem: Problem, collocation: int | None = None, solver: str | None = None) -> Structure:
@@ -149,7 +154,8 @@ def _structure(problem: Problem, collocation: int | None = None, solver: str | N
         n_points=len(problem.target.points),
         boxes=sum(ob.kind == "box" for ob in problem.obstacles),
         balls=sum(ob.kind != "box" for ob in problem.obstacles),
-        shape=PathShape(cfg.degree_rotation, cfg.degree_translation),
+        shape=(PathShape(cfg.degree_rotation, cfg.degree_translation) if problem.robot is None
+               else problem.robot.shape),
         collocation=int(collocation or cfg.collocation),
         objective=cfg.objective,
         point_occlusion=cfg.point_occlusion,
@@ -175,7 +181,7 @@ class _Params:
             # NLP requirement of each report row in its unit: inside, at w = 0 and at w = 1.
             ("req", (st.n_rows, 1)), ("req_start", (st.n_rows, 1)), ("req_end", (st.n_rows, 1)),
             ("relax", (st.n_rows, 1)),  # phase 1: scale of each row's violation (0: hard)
-        ]
+        ] + (joint_path.layout(st.shape) if isinstance(st.shape, JointShape) else [])
         self.size = sum(r * c for _, (r, c) in self.layout)
 
     def unpack(self, p) -> dict:
@@ -194,10 +200,10 @@ class _Params:
 
 
 def _param_values(problem: Problem, st: Structure, pivot: Pivot | None = None,
-                  ends: np.ndarray | None = None) -> dict:
+                  ends: np.ndarray | None = None, route: int = 0) -> dict:
     """Numbers of the parameter vector. pivot: of the path (default: halfway along the short
     turn); ends: report margins (n_rows, 2) at w = 0, 1, which cap the NLP requirement there
-    (``end_requirements``)."""
+    (``end_requirements``); route: a joint path's end q* (``ArmProblem.q_ends``)."""
     cfg = problem.config
     end = problem.end
     pivot = pivot or geodesic_pivot(end.R)
@@ -219,6 +225,7 @@ def _param_values(problem: Problem, st: Structure, pivot: Pivot | None = None,
         "box_frames": np.array(
             [[*b.center, *(0.5 * np.asarray(b.size)), *np.asarray(b.R).reshape(-1, order="F")]
              for b in boxes]).T.reshape(15, len(boxes)),
+        **(problem.robot.values(route) if isinstance(st.shape, JointShape) else {}),
     }
 
 
@@ -233,7 +240,8 @@ def _labels(st: Structure) -> list[str]:
     return [f"sphere[{i}]" for i in range(st.n_spheres)] + [f"point[{j}]" for j in range(st.n_points)]
 
 
-def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None = None):
+def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None = None,
+             extra: tuple = ()):
     """(nlp margins, report margins, rows) of the camera pose (R, t) in F°.
 
     S: separating-plane variables (4, boxes) [normal; offset] of this collocation point.
@@ -241,6 +249,7 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None
     layout: if a list, gets (first, stop, separator column or -1) of each report row's NLP rows.
     Report margins are in the units of docs/design.md §5 and aligned with ``rows``; each NLP
     margin is >= 0 iff its report margin is >= its requirement in req.
+    extra: (Row, report margin, nlp(requirement)) rows added last (a joint path's rows).
     """
     req = P["req"] if req is None else req
     labels = _labels(st)
@@ -323,6 +332,8 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None
                 add(Row("visibility", f"visibility {lab}/{name}", "length"),
                     cons.sight_clearance(t, ci, r[i], dist), plane if S is not None else None, col)
                 col += 1
+    for row, report, nlp in extra:
+        add(row, report, nlp)
     assert len(rows) == st.n_rows
     return ca.vertcat(*g), ca.vertcat(*rep), rows
 
@@ -360,7 +371,9 @@ def required_margins(rows, margins) -> np.ndarray:
     """Required value of each report row, from the scenario's Margins."""
     by_kind = {"depth": margins.depth, "fov": margins.image_px, "occlusion": margins.occlusion_deg,
                "collision": margins.clearance, "occlusion_eq19": 0.0,
-               "visibility": margins.visibility}
+               "visibility": margins.visibility,
+               # joint rows: their limits, less joint_margin, and floor are in the margin
+               "joint": 0.0, "joint_speed": 0.0, "manipulability": 0.0}
     return np.array([by_kind[row.kind] for row in rows], float)
 
 
@@ -471,16 +484,28 @@ def _margin_model(st: Structure) -> MarginModel:
     s = ca.SX.sym("s", 4, n_sep)
     p = ca.SX.sym("p", params.size)
     P = params.unpack(p)
-    a, b = shape.split(x[:shape.size])
-    # The pose numbers of the point (R = R_p Cay(q), as vsplan.path.pose_at), affine in x.
-    y_of_x = ca.vertcat(cayley_at(w, P["q_f"], a, P["q_0"]),
-                        translation_at(w, P["t_f"], b, P["length"]), x[shape.size:])
-    y = ca.SX.sym("y", y_of_x.numel())
-    R, t = ca.mtimes(P["pivot"], matrix_from_cayley(y[:3])), y[3:6]
-    low = y[6] * P["relax"] if st.elastic else 0
+    if isinstance(shape, JointShape):  # the pose numbers are q(w), dq/dw: the camera by FK
+        q_x, dq_x = joint_path.joints_and_rates(shape, w, x[:shape.size], P["q_start"],
+                                                P["q_end"])
+        y_of_x = ca.vertcat(q_x, dq_x, x[shape.size:])
+        y = ca.SX.sym("y", y_of_x.numel())
+        q, dq = y[:shape.n], y[shape.n:2 * shape.n]
+        R, t = joint_path.camera_pose(joint_path.robot_of(shape), q, P["arm_frame"],
+                                      P["hand_eye"], P["arm_scale"])
+        extra = [(Row(*name), *row) for name, row in
+                 zip(joint_path.row_names(shape), joint_path.rows(shape, w, q, dq, P))]
+    else:
+        a, b = shape.split(x[:shape.size])
+        # The pose numbers of the point (R = R_p Cay(q), as vsplan.path.pose_at), affine in x.
+        y_of_x = ca.vertcat(cayley_at(w, P["q_f"], a, P["q_0"]),
+                            translation_at(w, P["t_f"], b, P["length"]), x[shape.size:])
+        y = ca.SX.sym("y", y_of_x.numel())
+        R, t = ca.mtimes(P["pivot"], matrix_from_cayley(y[:3])), y[3:6]
+        extra = ()
+    low = y[-1] * P["relax"] if st.elastic else 0  # e, the last pose number
     req = ramped_requirement(P["req"] - low, P["req_start"] - low, P["req_end"] - low, w)
     layout: list = []
-    g_nlp, g_rep, rows = _margins(st, R, t, P, S=s, req=req, layout=layout)
+    g_nlp, g_rep, rows = _margins(st, R, t, P, S=s, req=req, layout=layout, extra=extra)
     inner = ca.Function("nlp_margins_y", [y, s, w, p], [g_nlp])
     report = ca.Function("margins_y", [y, w, p], [g_rep])
     return MarginModel(st, params, ca.Function("margins", [w, x, p], [report(y_of_x, w, p)]),
@@ -501,7 +526,9 @@ def _point_functions(st: Structure) -> tuple:
     P = params.unpack(p)
     full = st.solver == "sqpmethod"  # its QPs take the whole Hessian; IPOPT the upper triangle
     point_jac, point_hess = _point_derivatives(mm, n_path, full)
-    if st.objective == "length":
+    if st.objective == "length" and isinstance(shape, JointShape):
+        obj = joint_path.length_objective(shape, x[:shape.size], P["q_start"], P["q_end"])
+    elif st.objective == "length":
         obj = length_objective(shape, x[:shape.size], P["q_f"], P["t_f"], P["length"], P["q_0"])
     elif st.objective == "none":
         obj = ca.SX(0)
@@ -664,8 +691,13 @@ def _initial_separators(built: Built, values: dict, xpath: np.ndarray) -> np.nda
     S = np.zeros((4, n_sep, len(built.grid)))
     centers = np.asarray(values["centers"], float).reshape(3, -1)
     for j, w in enumerate(built.grid):
-        _, t = pose_at(shape, w, ca.DM(xpath[:shape.size]), ca.DM(values["q_f"]),
-                       ca.DM(values["t_f"]), values["length"])
+        if isinstance(shape, JointShape):
+            t = joint_path.pose_at(shape, w, xpath[:shape.size],
+                                   {k: ca.DM(np.asarray(values[k], float))
+                                    for k, _ in joint_path.layout(shape)})[1]
+        else:
+            _, t = pose_at(shape, w, ca.DM(xpath[:shape.size]), ca.DM(values["q_f"]),
+                           ca.DM(values["t_f"]), values["length"])
         t = np.array(t).reshape(3)
         cols = [plane(t, obstacles[k]) for k in range(st.boxes)]
         if st.visibility:
@@ -710,6 +742,8 @@ def initial_guesses(st: Structure, values: dict, n_starts: int, orbit: bool = Fa
     (over, under, beside an obstacle: docs/design.md §7).
     """
     shape = st.shape
+    if isinstance(shape, JointShape):  # the joint straight line, the free-camera plan followed
+        return [np.zeros(shape.size)] + [np.asarray(g, float) for g in values.get("guesses", ())]
     guesses = [np.zeros(shape.size)] + ([orbit_guess(st, values)] if orbit else [])
     if n_starts <= 1 or shape.n_trans == 0:
         return guesses
@@ -913,8 +947,41 @@ class Plan:
     dense_check_time_s: float = 0.0
     transcription: dict = field(default_factory=dict)  # mode; adaptive: rounds, pairs held
     selection: Selection | None = field(default=None, repr=False)  # adaptive: (w, row) pairs of x
+    q_end: np.ndarray | None = field(default=None, repr=False)  # joint path: its end q* (rad)
 
     # -- sampling the solution on any grid ------------------------------------------------------
+    def _joint_params(self) -> dict:
+        arm = self.problem.robot
+        values = {**arm.values(0), "q_end": self.q_end}
+        return {k: ca.DM(np.asarray(values[k], float)) for k, _ in joint_path.layout(arm.shape)}
+
+    def _pose_expr(self, w):
+        """(R(w), t(w)) of the plan at w (a number or a CasADi symbol), in F°."""
+        if self.problem.robot is not None:
+            shape = self.problem.robot.shape
+            return joint_path.pose_at(shape, w, ca.DM(self.x[: shape.size]),
+                                      self._joint_params())[:2]
+        shape, x, q_f, t_f, q_0, R_p = self._path()
+        return pose_at(shape, w, x, q_f, t_f, self.length, q_0, R_p)
+
+    def joints(self, w) -> np.ndarray | None:
+        """Planned joints q(w) in rad: (n,) for a number w, (len(w), n) for an array;
+        q(0) = robot.q_initial. None for a camera plan (no robot in its problem)."""
+        if self.problem.robot is None:
+            return None
+        if np.ndim(w):
+            return np.array([self.joint_rates(x)[0] for x in np.asarray(w, float)])
+        return self.joint_rates(w)[0]
+
+    def joint_rates(self, w: float) -> tuple[np.ndarray, np.ndarray]:
+        """(q(w), dq/dw(w)), each (n,) in rad (joint plans only; dq/dt = dq/dw dw/dt)."""
+        if self.problem.robot is None:
+            raise ValueError("a camera plan has no joints (the scenario has no robot)")
+        shape = self.problem.robot.shape
+        q, dq = joint_path.pose_at(shape, float(w), ca.DM(self.x[: shape.size]),
+                                   self._joint_params())[2:]
+        return np.array(q).reshape(-1), np.array(dq).reshape(-1)
+
     def _path(self):
         shape = PathShape(*self.degree)
         pv = self.pivot or geodesic_pivot(self.problem.end.R)
@@ -923,12 +990,17 @@ class Plan:
 
     def pose(self, w: float) -> Pose:
         """Planned camera pose at w (in F°)."""
-        shape, x, q_f, t_f, q_0, R_p = self._path()
-        R, t = pose_at(shape, float(w), x, q_f, t_f, self.length, q_0, R_p)
+        R, t = self._pose_expr(float(w))
         return Pose(np.array(R), np.array(t).reshape(3))
 
     def cayley(self, w: float) -> np.ndarray:
         """The path's own Cayley vector q(w), relative to its pivot rotation (R = R_p Cay(q))."""
+        if self.problem.robot is not None:  # of the FK rotation (NaN at a half turn)
+            pv = self.pivot or geodesic_pivot(self.problem.end.R)
+            try:
+                return cayley_from_matrix(pv.R.T @ self.pose(w).R)
+            except ValueError:
+                return np.full(3, np.nan)
         shape, x, q_f, _, q_0, _ = self._path()
         a, _ = shape.split(x)
         return np.array(cayley_at(float(w), q_f, a, q_0)).reshape(3)
@@ -964,13 +1036,14 @@ class Plan:
             "violations": self.violations, "starts": self.starts,
             "pivot": (self.pivot or geodesic_pivot(self.problem.end.R)).to_dict(),
             "end_margins": self.end_margins, "transcription": self.transcription,
+            **({"joint_path": self.problem.robot.to_dict(self.q_end)}
+               if self.problem.robot is not None else {}),
         }
 
 
 def _feature_functions(plan: Plan) -> ca.Function:
-    shape, x, q_f, t_f, q_0, R_p = plan._path()
     w = ca.SX.sym("w")
-    R, t = pose_at(shape, w, x, q_f, t_f, plan.length, q_0, R_p)
+    R, t = plan._pose_expr(w)
     tgt = plan.problem.target
     C = ca.horzcat(*[ca.mtimes(R.T, ca.DM(c) - t) for c in tgt.centers])
     s = stacked_feature_expr(tgt, [C[:, i] for i in range(C.shape[1])], tgt.radii)
@@ -1138,11 +1211,15 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     # requirement the plan asks only for that margin, ramping to the full one (issue #16).
     ends = clock.margins(model, model.params.pack(_param_values(problem, st)), zero,
                          np.array([0.0, 1.0]))
+    # Joint speeds at the ends depend on the path (dq/dw), not on the end poses.
+    ends[[row.kind == "joint_speed" for row in rows]] = np.inf
     strict = cfg.end_margins == "strict"
     end_report = _end_report(rows, required, ends, cfg.end_margins) if not strict else \
         {"mode": "strict", "ramp_width_w": 0.0, "relaxed": []}
-    pivots = route_pivots(problem.end.R)
-    values = [_param_values(problem, st, pv, ends) for pv in pivots]
+    # A joint path's routes are its end joints q* (the pivot does not enter its pose).
+    pivots = (route_pivots(problem.end.R) if problem.robot is None
+              else [geodesic_pivot(problem.end.R)] * len(problem.robot.q_ends))
+    values = [_param_values(problem, st, pv, ends, route=k) for k, pv in enumerate(pivots)]
     pvecs = [model.params.pack(v) for v in values]
     capped = np.minimum(required[:, None], ends)
     req_dense = ramped_requirement(required, capped[:, 0], capped[:, 1], dense_w)
@@ -1189,6 +1266,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             transcription=(best.transcription if best is not None and best.transcription
                            else {"mode": "uniform", "points": N, "pairs": N * len(rows)}),
             selection=best.selection if best is not None else None,
+            q_end=None if problem.robot is None else np.asarray(values[route]["q_end"], float),
         )
 
     length = float(values[0]["length"])
@@ -1264,6 +1342,8 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             dq = np.asarray(v["q_f"]) - np.asarray(v["q_0"])
             t_f = np.asarray(v["t_f"])
             length_cost = float(dq @ dq + t_f @ t_f / float(v["length"]) ** 2)
+            if problem.robot is not None:  # the joint straight line: |q* - q°|^2
+                length_cost = float(np.sum((np.asarray(v["q_end"]) - v["q_start"]) ** 2))
             line = Attempt(zero.copy(), length_cost if st.objective == "length" else 0.0,
                            "not_run: straight line feasible (optimal)", True, 0, 0.0, float("nan"),
                            route=route, transcription={"mode": cfg.transcription, "rounds": 0,
