@@ -27,6 +27,7 @@ from vsplan.pipeline import solve
 from vsplan.plots import arm_points, arm_poses, figure_names, load_outputs
 from vsplan.results import summary_table
 from vsplan.scenario import load_scenario, scenario_from_dict
+from vsplan.spec import load_yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 PANDA_FILE = ROOT / "scenarios" / "panda_sphere_points.yaml"
@@ -63,19 +64,21 @@ def _solve(scenario, out: Path) -> dict:
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """'stop': the q1 scene; 'ok': q1 wound back by 2pi, speed_scale 0.5."""
+    """'stop': the q1 scene; 'ok': q1 wound back by 2pi, speed_scale 0.5; 'joint': the shipped
+    scene and its joint-space plan."""
     data = ur5_q1_data()
     wound = copy.deepcopy(data)
     wound["robot"]["q_initial"][0] -= 2 * math.pi
     wound["robot"]["speed_scale"] = 0.5
     out = {}
-    for name, d in (("stop", data), ("ok", wound)):
+    shipped = load_yaml(UR5_FILE.read_text())  # planned in joint space (the wrist unwinds)
+    for name, d in (("stop", data), ("ok", wound), ("joint", shipped)):
         run = _solve(scenario_from_dict(d, str(UR5_FILE)), tmp_path_factory.mktemp(name))
         out[name] = dict(run, data=d)
     return out
 
 
-@pytest.mark.parametrize("name", ["stop", "ok"])
+@pytest.mark.parametrize("name", ["stop", "ok", "joint"])
 @pytest.mark.parametrize("file", ["joints.csv", "baseline_joints.csv"])
 def test_joint_trajectory_stays_inside_the_urdf_limits_sample_by_sample(runs, name, file):
     run = runs[name]
@@ -86,10 +89,15 @@ def test_joint_trajectory_stays_inside_the_urdf_limits_sample_by_sample(runs, na
     scale = run["data"]["robot"].get("speed_scale", 1.0)
     cols = read_csv(run["out"] / file)
     assert len(cols["t"]) > 2
+    worst = np.inf
     for i, (lo, hi, vel) in enumerate(limits.values()):
         q, dq = cols[f"q{i + 1}"], cols[f"dq{i + 1}"]
         assert np.all(q >= lo + margin) and np.all(q <= hi - margin), (name, file, i)
         assert np.all(np.abs(dq) <= vel * scale * (1 + 1e-12)), (name, file, i)
+        worst = min(worst, float(np.min(q - lo - margin)), float(np.min(hi - margin - q)))
+    # result.json's executed joint margin is the same number
+    which = "tracking" if file == "joints.csv" else "baseline"
+    assert abs(run["json"][which]["min_margin"]["joint"] - worst) < 1e-12
     if name == "ok" and file == "baseline_joints.csv":  # plain IBVS asked for more: slowed
         assert arm["speed_limited"]["max_requested_ratio"] > 1.0
         assert max(np.max(np.abs(cols[f"dq{i + 1}"]) / (v[2] * scale))
@@ -106,7 +114,7 @@ def test_joint_rates_are_the_finite_differences_of_the_joints(runs, name):
         assert dq[-1] == 0.0  # the last row carries no command
 
 
-@pytest.mark.parametrize("name", ["stop", "ok"])
+@pytest.mark.parametrize("name", ["stop", "ok", "joint"])
 @pytest.mark.parametrize("which", ["tracking", "baseline"])
 def test_executed_camera_pose_is_the_dh_fk_of_the_joint_columns(runs, name, which, record_error):
     run = runs[name]
@@ -157,6 +165,19 @@ def test_wound_back_arm_tracks_the_same_plan_to_success(runs):
     d = runs["ok"]["json"]
     assert d["status"] == "success" and d["robot"]["satisfied"]
     assert d["tracking"]["arm"]["outcome"] == "ok" and d["tracking"]["arm"]["stop"] is None
+
+
+def test_a_joint_plan_is_tracked_through_the_arm_and_drawn_from_plan_csv(runs):
+    run = runs["joint"]
+    d = run["json"]
+    assert d["robot"]["plan_used"] == "joints" and d["status"] == "success"
+    assert d["tracking"]["arm"]["stop"] is None
+    assert "plan_joints.csv" not in d["files"]  # a joint plan's q1..qn are in plan.csv
+    o = load_outputs(run["out"])
+    plan = read_csv(run["out"] / "plan.csv")
+    w, Q = o.joints["plan"]
+    assert np.array_equal(w, plan["w"]) and np.array_equal(Q[:, 5], plan["q6"])
+    assert Q[0].tolist() == run["data"]["robot"]["q_initial"]  # q(0) = q_initial
 
 
 def test_camera_jacobian_is_the_derivative_of_the_dh_camera_pose(record_error):

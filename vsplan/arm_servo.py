@@ -1,8 +1,8 @@
 """Execution through the arm: the servo's camera twist becomes joint velocities (eye-in-hand).
 
 ``camera_kinematics`` is one casadi.Function q -> (camera pose in the world, camera-frame
-Jacobian), composed from the robot's FK and geometric Jacobian (vsplan.robot, CasADi AD) with
-the base and hand-eye transforms. ``ArmDrive`` is the joint-velocity controller the servo loop
+Jacobian): the pose is the planner's (``joint_path.camera_pose``), the Jacobian the robot's
+geometric Jacobian (vsplan.robot, adam / CasADi AD) moved to the camera and its frame. ``ArmDrive`` is the joint-velocity controller the servo loop
 runs when the scenario has a robot: damped least squares of the camera twist with damping that
 grows as the smallest singular value falls below ``SINGULAR_EPS`` (Chiaverini's variable
 damping), joint speeds scaled down together to the velocity limits times speed_scale, joints
@@ -32,18 +32,19 @@ DAMPING_MAX = 0.02
 def camera_kinematics(spec, robot) -> ca.Function:
     """q (rad) -> (R camera->world, t camera centre in the world (scenario length), J (6, n):
     camera-frame twist [v / scale (m/s); omega (rad/s)] per joint rate) of a RobotSpec."""
+    from .joint_path import camera_pose
+
     q = ca.SX.sym("q", robot.n)
     H, Jf = robot.fk(q), robot.jacobian(q)
-    Rf, pf = H[:3, :3], H[:3, 3]
-    r = Rf @ ca.DM(spec.hand_eye.t / spec.scale)  # flange origin -> camera centre, root frame (m)
-    Rc = Rf @ ca.DM(spec.hand_eye.R)  # camera -> root
+    R, t = camera_pose(robot, q, *(ca.DM(np.hstack([p.R, p.t.reshape(3, 1)]))
+                                   for p in (spec.base, spec.hand_eye)), spec.scale)
+    r = H[:3, :3] @ ca.DM(spec.hand_eye.t / spec.scale)  # flange -> camera centre, root (m)
+    Rc = H[:3, :3] @ ca.DM(spec.hand_eye.R)  # camera -> root
     rx = ca.vertcat(ca.horzcat(0, -r[2], r[1]), ca.horzcat(r[2], 0, -r[0]),
                     ca.horzcat(-r[1], r[0], 0))
     v = Jf[:3, :] - rx @ Jf[3:, :]  # v_camera = v_flange + omega x r
     J = ca.vertcat(Rc.T @ v, Rc.T @ Jf[3:, :])
-    Rb = ca.DM(spec.base.R)
-    t = Rb @ (spec.scale * (pf + r)) + ca.DM(spec.base.t)
-    return ca.Function("camera_kinematics", [q], [Rb @ Rc, t, J], ["q"], ["R", "t", "J"])
+    return ca.Function("camera_kinematics", [q], [R, t, J], ["q"], ["R", "t", "J"])
 
 
 def dls_rates(svd: tuple, twist: np.ndarray, eps: float = SINGULAR_EPS,
@@ -91,6 +92,14 @@ class JointRun:
         if np.any(self.sigma < SINGULAR_EPS):
             return "near_singularity"
         return "speed_limited" if np.any(self.ratio > 1.0) else "ok"
+
+    def min_margins(self) -> dict:
+        """{'joint': min over steps and joints of the distance to the limits less joint_margin
+        (rad), 'joint_speed': of vmax - |dq| (rad/s)}: the plan's joint kinds, executed."""
+        pos = np.minimum(self.q - self.lower, self.upper - self.q)
+        return {"joint": float(pos.min()) if pos.size else None,
+                "joint_speed": float((self.vmax - np.abs(self.dq)).min()) if self.dq.size
+                else None}
 
     def to_dict(self, t: np.ndarray) -> dict:
         """The 'arm' part of a run in result.json (docs/design.md §5); t: the run's times (s)."""
