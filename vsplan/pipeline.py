@@ -351,11 +351,9 @@ def _joint_stage(sc: Scenario, down: Scenario, est, free, stage, parts: dict, er
                                                       "message": free.message}
     verdict["plan_used"] = "joints"
     if plan is not None and plan.success:
-        from .arm_servo import plan_joints
-
         verdict["joint_plan"] = stage("arm", lambda: check_plan(sc, plan),
                                       lambda v: verdict_line(v, "joint plan"))
-        parts["plan_joints"] = plan_joints(sc, plan)  # the planned joints themselves
+    parts["plan_joints"] = None  # the free plan's joints; the joint plan's are in plan.csv
     parts["robot"], parts["plan"] = verdict, plan
     if plan is None:
         return None, "plan_failed", f"joint planning raised {errors['joints']}"

@@ -725,7 +725,9 @@ def figure_joints(o: Outputs, *, title: str | None = None):
     fig = _new_figure("joints")
     axes = fig.subplots(nrow, ncol, squeeze=False, sharex=True)
     lam2 = o.scenario.control.lambda2
-    verdict = (o.result.get("robot") or {}).get("first_violation") or {}
+    robot_js = o.result.get("robot") or {}  # the verdict on the plan drawn (the joint plan's)
+    verdict = ((robot_js.get("joint_plan") if robot_js.get("plan_used") == "joints"
+                else robot_js) or {}).get("first_violation") or {}
     ends = [o.joints[r][0][-1] for r in ("tracking", "baseline") if r in o.joints]
     if verdict.get("w_first") is not None and verdict["w_first"] < 0.99:
         ends.append(1.25 * float(_plan_time(verdict["w_first"], lam2)))  # show where it fails
