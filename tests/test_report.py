@@ -398,7 +398,8 @@ def test_robot_report_has_a_joints_panel_against_the_urdf_limits(browser, tmp_pa
         last = _last_row(d / "joints.csv")
         assert sorted(executed) == list(range(len(urdf)))
         for i, t in executed.items():  # the curve ends at the last row of joints.csv
-            assert abs(t["x"][-1] - last["t"]) < 1e-5 and abs(t["y"][-1] - last[f"q{i + 1}"]) < 1e-6
+            assert abs(t["x"][-1] - last["t"]) < 1e-5
+            assert abs(t["y"][-1] - last[f"q{i + 1}"]) < 1e-6
         stops = [t for t in traces if t["meta"].get("role") == "joint-stop"]
         assert {t["meta"]["run"] for t in stops} == {"tracking", "baseline"}
         shapes = page.evaluate("() => document.getElementById('vsplan-joints').layout.shapes"

@@ -2,11 +2,13 @@
 
 ``camera_kinematics`` is one casadi.Function q -> (camera pose in the world, camera-frame
 Jacobian): the pose is the planner's (``joint_path.camera_pose``), the Jacobian the robot's
-geometric Jacobian (vsplan.robot, adam / CasADi AD) moved to the camera and its frame. ``ArmDrive`` is the joint-velocity controller the servo loop
-runs when the scenario has a robot: damped least squares of the camera twist with damping that
-grows as the smallest singular value falls below ``SINGULAR_EPS`` (Chiaverini's variable
-damping), joint speeds scaled down together to the velocity limits times speed_scale, joints
-integrated exactly (zero-order hold: q is piecewise linear), camera pose = FK(q)·hand_eye.
+geometric Jacobian (vsplan.robot, adam / CasADi AD) moved to the camera and its frame.
+``ArmDrive`` is the joint-velocity controller the servo loop runs when the scenario has a robot:
+damped least squares of the camera twist with damping that grows as the smallest singular
+value falls below ``SINGULAR_EPS`` (Chiaverini's variable damping), a redundant arm kept on a
+joint plan's joints in the null space, joint speeds scaled down together to the velocity
+limits times speed_scale, joints integrated exactly (zero-order hold: q is piecewise linear),
+camera pose = FK(q)·hand_eye.
 A command that would take a joint past its position limit less joint_margin is refused: a
 protective stop, the run ends failed with the joint and the time named (``JointRun.stop``).
 Jacobian rows are [v / scale; omega]: metres and radians whatever the scenario's length unit.
@@ -93,10 +95,14 @@ class JointRun:
             return "near_singularity"
         return "speed_limited" if np.any(self.ratio > 1.0) else "ok"
 
+    def position_margins(self) -> np.ndarray:
+        """(steps, n) distance of each joint to its nearer limit less joint_margin (rad)."""
+        return np.minimum(self.q - self.lower, self.upper - self.q)
+
     def min_margins(self) -> dict:
         """{'joint': min over steps and joints of the distance to the limits less joint_margin
         (rad), 'joint_speed': of vmax - |dq| (rad/s)}: the plan's joint kinds, executed."""
-        pos = np.minimum(self.q - self.lower, self.upper - self.q)
+        pos = self.position_margins()
         return {"joint": float(pos.min()) if pos.size else None,
                 "joint_speed": float((self.vmax - np.abs(self.dq)).min()) if self.dq.size
                 else None}
@@ -107,7 +113,7 @@ class JointRun:
         k = int(np.argmin(self.sigma)) if self.sigma.size else 0
         sat = np.flatnonzero(self.ratio > 1.0)
         damped = np.flatnonzero(self.sigma < SINGULAR_EPS)
-        margin = np.minimum(self.q - self.lower, self.upper - self.q)  # (steps, n) rad
+        margin = self.position_margins()
         i_m = np.unravel_index(int(np.argmin(margin)), margin.shape) if margin.size else (0, 0)
         return {
             "model": self.model, "joints": list(self.joints), "outcome": self.outcome(),
@@ -178,8 +184,8 @@ class ArmDrive:
                 "index": i, "side": side, "time_s": float(time_s), "q": float(self.q[i]),
                 "dq": float(dq[i]), "limit": float(lim),
                 "message": f"joint {joint_label(self.robot, i)} {side} limit {lim:.4g} rad "
-                           f"(URDF {urdf:.4g} less joint_margin {self.margin:g}) would be crossed at "
-                           f"t = {time_s:.2f} s (q = {self.q[i]:.4g} rad, "
+                           f"(URDF {urdf:.4g} less joint_margin {self.margin:g}) would be "
+                           f"crossed at t = {time_s:.2f} s (q = {self.q[i]:.4g} rad, "
                            f"{dq[i]:+.3g} rad/s): protective stop"}
         return np.zeros_like(dq), ratio, stop
 
@@ -198,28 +204,24 @@ class ArmDrive:
 
 @dataclass(frozen=True)
 class PlanJoints:
-    """Joints along a plan: q (k, n) rad at path parameters w (k,). source: 'plan' (the plan's
-    own joint path, ``plan.joints``) or 'follow' (resolved-rate IK of the camera path from
-    q_initial, ``arm.follow``; NaN from the first pose the arm cannot reach)."""
+    """The joints an arm following a free-camera plan makes: q (k, n) rad at path parameters
+    w (k,), resolved-rate IK of the camera path from q_initial (``arm.follow``; NaN from the
+    first pose the arm cannot reach). A joint plan's own joints are ``plan.joints``."""
 
     joints: tuple[str, ...]
     w: np.ndarray = field(repr=False)
     q: np.ndarray = field(repr=False)
-    source: str = "follow"
 
 
 def plan_joints(scenario, plan, rows: int = 201, reach_tol: float = 1e-6) -> PlanJoints:
-    """PlanJoints of a Plan (in F°) executed from the true F°, at `rows` evenly spaced w."""
+    """PlanJoints of a free-camera Plan (in F°) executed from the true F°, at `rows` evenly
+    spaced w."""
     from .geometry import compose
 
     spec = scenario.robot
     robot = arm.kinematics(spec)
     w = np.linspace(0.0, 1.0, int(rows))
-    own = getattr(plan, "joints", None)
-    Q = None if not callable(own) else own(w)
-    if Q is not None:
-        return PlanJoints(robot.joints, w, np.asarray(Q, float).reshape(len(w), robot.n), "plan")
     targets = [arm.flange_target(spec, compose(scenario.initial, plan.pose(x))) for x in w]
     Q, ep, er = arm.follow(robot, targets, np.array(spec.q_initial, float), reach_tol)
     Q[~(np.maximum(ep, er) <= reach_tol)] = np.nan  # the missed pose and all after it
-    return PlanJoints(robot.joints, w, Q, "follow")
+    return PlanJoints(robot.joints, w, Q)

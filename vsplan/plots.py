@@ -285,6 +285,8 @@ def _load_parts(out: Path, js: dict, scenario, files: list) -> Outputs:
     goal = js.get("desired_features") or {}
     s_star = np.array(goal["s"], float) if goal.get("s") is not None else None
     plan_w = plan_poses = None
+    joints = {name: _load_joints(out / file) for name, file in JOINT_FILES.items()
+              if file in files and scenario.robot is not None}
     if "plan.csv" in files:
         path = out / "plan.csv"
         header, rows = _read_csv(path)
@@ -292,14 +294,12 @@ def _load_parts(out: Path, js: dict, scenario, files: list) -> Outputs:
                      + [f"r{i}{j}" for i in (1, 2, 3) for j in (1, 2, 3)])
         plan_w = P[:, 0]
         plan_poses = tuple(Pose(r[4:].reshape(3, 3), r[1:4]) for r in P)
+        if scenario.robot is not None and "q1" in header:  # a joint plan's own q1..qn
+            joints["plan"] = _load_joints(path)[:2]
     runs = {}
     for name, file in (("tracking", "tracking.csv"), ("baseline", "baseline.csv")):
         if file in files:
             runs[name] = _load_run(out / file, name, m, js.get(name) or {})
-    joints = {name: _load_joints(out / file) for name, file in JOINT_FILES.items()
-              if file in files and scenario.robot is not None}
-    if scenario.robot is not None and "plan.csv" in files and "q1" in header:
-        joints["plan"] = _load_joints(out / "plan.csv")[:2]  # a joint plan's own q1..qn
     return Outputs(out, js, scenario, est_initial, est_desired, s_star, plan_w, plan_poses,
                    runs.get("tracking"), runs.get("baseline"), joints)
 
@@ -712,9 +712,34 @@ def _plan_time(w: np.ndarray, lambda2: float) -> np.ndarray:
         return -np.log1p(-np.asarray(w, float)) / lambda2
 
 
+def joint_curves(o: Outputs) -> tuple[list, float, dict]:
+    """([(run, t, q (k, n))], t_end, the plan verdict's first violation or {}) of the joints
+    figure and panel: the plan at the servo's timing up to t_end, execution, baseline. t_end:
+    the runs' end, or where the plan fails (+25 %) if later; the verdict is the joint plan's
+    when it is the plan drawn."""
+    lam2 = o.scenario.control.lambda2
+    robot_js = o.result.get("robot") or {}
+    verdict = ((robot_js.get("joint_plan") if robot_js.get("plan_used") == "joints"
+                else robot_js) or {}).get("first_violation") or {}
+    ends = [o.joints[r][0][-1] for r in ("tracking", "baseline") if r in o.joints]
+    if verdict.get("w_first") is not None and verdict["w_first"] < 0.99:
+        ends.append(1.25 * float(_plan_time(verdict["w_first"], lam2)))
+    t_end = max(ends) if ends else float(_plan_time(0.99, lam2))
+    curves = []
+    if "plan" in o.joints:
+        w, Q = o.joints["plan"]
+        t = _plan_time(w, lam2)
+        curves.append(("plan", t[t <= t_end], Q[t <= t_end]))
+    curves += [(r, o.joints[r][0], o.joints[r][1]) for r in ("tracking", "baseline")
+               if r in o.joints]
+    return curves, t_end, verdict
+
+
 def figure_joints(o: Outputs, *, title: str | None = None):
     """Joint positions over t against their limits: plan (at the servo's timing w(t)),
     execution and baseline; URDF limits solid red, less joint_margin dashed, stops as x."""
+    from matplotlib.lines import Line2D
+
     from .arm import kinematics
 
     spec = o.scenario.robot
@@ -725,25 +750,10 @@ def figure_joints(o: Outputs, *, title: str | None = None):
     fig = _new_figure("joints")
     axes = fig.subplots(nrow, ncol, squeeze=False, sharex=True)
     lam2 = o.scenario.control.lambda2
-    robot_js = o.result.get("robot") or {}  # the verdict on the plan drawn (the joint plan's)
-    verdict = ((robot_js.get("joint_plan") if robot_js.get("plan_used") == "joints"
-                else robot_js) or {}).get("first_violation") or {}
-    ends = [o.joints[r][0][-1] for r in ("tracking", "baseline") if r in o.joints]
-    if verdict.get("w_first") is not None and verdict["w_first"] < 0.99:
-        ends.append(1.25 * float(_plan_time(verdict["w_first"], lam2)))  # show where it fails
-    t_end = max(ends) if ends else float(_plan_time(0.99, lam2))
-    curves = []  # (run, t, q)
-    if "plan" in o.joints:
-        w, Q = o.joints["plan"]
-        t = _plan_time(w, lam2)
-        keep = t <= t_end
-        curves.append(("plan", t[keep], Q[keep]))
-    curves += [(r, o.joints[r][0], o.joints[r][1]) for r in ("tracking", "baseline")
-               if r in o.joints]
-    labels = {"plan": "planned" + (" (the arm following the free-camera plan)"
-                                    if (o.result.get("plan_joints") or {}).get("source") == "follow"
-                                    else ""),
-              "tracking": "executed", "baseline": "plain IBVS (baseline)"}
+    curves, t_end, verdict = joint_curves(o)
+    follow = " (the arm following the free-camera plan)" if o.result.get("plan_joints") else ""
+    labels = {"plan": "planned" + follow, "tracking": "executed",
+              "baseline": "plain IBVS (baseline)"}
     stops = [(r, (o.result.get(r) or {}).get("arm") or {}) for r in ("tracking", "baseline")]
     for i in range(n):
         ax = axes.flat[i]
@@ -782,8 +792,6 @@ def figure_joints(o: Outputs, *, title: str | None = None):
         if i + ncol >= n:
             axes.flat[i].set_xlabel("time t (s)")
             axes.flat[i].tick_params(labelbottom=True)
-    from matplotlib.lines import Line2D
-
     handles = [Line2D([], [], label=labels[r], **PATH_STYLES[r][1]) for r, _, _ in curves]
     handles += [Line2D([], [], color=VIOLATION, linewidth=1.0, label="URDF limit"),
                 Line2D([], [], color=VIOLATION, linestyle="--", linewidth=0.8,

@@ -568,20 +568,11 @@ def joints_figure(o: Outputs) -> dict | None:
     if not o.joints or o.scenario.robot is None:
         return None
     from .arm import kinematics
-    from .plots import _plan_time, joint_range
+    from .plots import joint_curves, joint_range
 
     spec = o.scenario.robot
     robot = kinematics(spec)
-    lam2 = o.scenario.control.lambda2
-    curves = []  # (run, t, q)
-    ends = [o.joints[r][0][-1] for r in ("tracking", "baseline") if r in o.joints]
-    if "plan" in o.joints:
-        w, Q = o.joints["plan"]
-        t = _plan_time(w, lam2)
-        keep = t <= max(ends + [float(_plan_time(0.99, lam2))])
-        curves.append(("plan", t[keep], Q[keep]))
-    curves += [(r, o.joints[r][0], o.joints[r][1]) for r in ("tracking", "baseline")
-               if r in o.joints]
+    curves = joint_curves(o)[0]
     n, nc = robot.n, 2
     nr = (n + nc - 1) // nc
     traces, shapes = [], []

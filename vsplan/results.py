@@ -101,7 +101,7 @@ class Result:
     out_dir: str | None = None
     files: tuple = ()
     detections: dict | None = field(default=None, repr=False)  # view -> from_images.ViewDetection
-    plan_joints: object = field(default=None, repr=False)  # arm_servo.PlanJoints (with a robot)
+    plan_joints: object = field(default=None, repr=False)  # arm_servo.PlanJoints (free plan)
 
     def __post_init__(self):
         if self.status not in STATUSES:
@@ -132,7 +132,7 @@ class Result:
             "plan": plan.to_dict() if plan is not None else None,
             "robot": self.robot,
             "plan_joints": None if self.plan_joints is None else {
-                "source": self.plan_joints.source, "rows": len(self.plan_joints.w)},
+                "source": "follow", "rows": len(self.plan_joints.w)},
             "desired_features": goal,
             "tracking": self.tracking.to_dict() if self.tracking is not None else None,
             "baseline": self.baseline.to_dict() if self.baseline is not None else None,
@@ -249,8 +249,8 @@ def write_stage(result: Result, stage, out_dir) -> Result:
         texts["tracking.csv"] = tracking_csv(result.tracking)
     if result.baseline is not None:
         texts["baseline.csv"] = tracking_csv(result.baseline)
-    if result.plan_joints is not None and result.plan_joints.source == "follow":
-        texts["plan_joints.csv"] = plan_joints_csv(result.plan_joints)  # a joint plan: plan.csv
+    if result.plan_joints is not None:  # a free-camera plan's (a joint plan's are in plan.csv)
+        texts["plan_joints.csv"] = plan_joints_csv(result.plan_joints)
     for name, run in (("joints.csv", result.tracking), ("baseline_joints.csv", result.baseline)):
         if run is not None and getattr(run, "joints", None) is not None:
             texts[name] = joints_csv(run)
