@@ -728,7 +728,8 @@ def initial_guesses(st: Structure, values: dict, n_starts: int, orbit: bool = Fa
 
 
 def _solve_once(built: Built, pvec: np.ndarray, values: dict, xpath0: np.ndarray,
-                s0: np.ndarray | None = None, duals: tuple = (), deadline: float | None = None) -> Attempt:
+                s0: np.ndarray | None = None, duals: tuple = (),
+                deadline: float | None = None) -> Attempt:
     """One solve from a path guess (separators s0 or their initial planes; duals
     (lam_g, lam_x) of a previous solution of this structure for a warm start); IPOPT stops at
     the deadline (time.perf_counter() value), if given."""
@@ -769,6 +770,7 @@ SCREEN_COLLOCATION = 12  # grid of the multi-start screening
 # not converged (measured: 24-55 iterations on §4.1, 24-48 on the fly-around's good routes,
 # 86-250 on the infeasible ring).
 SCREEN_MAX_ITER = 80
+SCREEN_SHARE = 0.5  # of the plan's time left that the screening may spend
 POLISHED_ROUTES = 2  # best screened routes re-solved on the full grid
 
 
@@ -842,7 +844,8 @@ class DenseCheck:
                 "satisfied": self.satisfied}
 
 
-def evaluate_margins(built: Built | MarginModel, pvec: np.ndarray, xpath: np.ndarray, w: np.ndarray) -> np.ndarray:
+def evaluate_margins(built: Built | MarginModel, pvec: np.ndarray, xpath: np.ndarray,
+                     w: np.ndarray) -> np.ndarray:
     """Report margins (n_rows, len(w)) of a path at path parameters w."""
     w = np.asarray(w, float).reshape(1, -1)
     return np.array(built.margins_fn.map(w.shape[1])(w, xpath, pvec))
@@ -1030,7 +1033,7 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
     gap = np.asarray(values["req"], float).reshape(-1) - required
     start = warm.selection if warm is not None else transcription.cover(len(built.rows))
     a, sel, rounds = transcription.exchange(start, solve_sel, check, gap, dense_w,
-                                                   out_of_time=lambda: time.perf_counter() > deadline)
+                                            out_of_time=lambda: time.perf_counter() > deadline)
     info = {"mode": "adaptive", "rounds": len(rounds), "points": len(sel.w), "pairs": sel.pairs,
             "uniform_pairs": st.collocation * len(built.rows),
             "round_log": [r.to_dict() for r in rounds]}
@@ -1124,7 +1127,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                          "variables fail); use solver: ipopt")
     dense_w = np.linspace(0.0, 1.0, int(dense_samples or cfg.dense_samples))
     clock = _Clock()
-    deadline = time.perf_counter() + cfg.max_cpu_time  # between solves; build and refinement too
+    deadline = time.perf_counter() + cfg.max_cpu_time  # wall time; build and refinement too
     # The solver (and the derivatives it needs) is built only when a solve is needed: the end
     # poses and the straight line are checked on the margin functions alone.
     model, built = clock.model(st), None
@@ -1153,9 +1156,10 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         return (f"; stopped: planner.max_cpu_time = {cfg.max_cpu_time:g} s spent"
                 if time.perf_counter() > deadline else "")
 
-    def solve(b: Built, route: int, x0, s0=None, duals=()) -> Attempt:
-        a = _solve_start(b, pvecs[route], values[route], x0, deadline) if s0 is None and not duals \
-            else _solve_once(b, pvecs[route], values[route], x0, s0, duals, deadline)
+    def solve(b: Built, route: int, x0, s0=None, duals=(), until: float | None = None) -> Attempt:
+        until = deadline if until is None else until
+        a = _solve_start(b, pvecs[route], values[route], x0, until) if s0 is None and not duals \
+            else _solve_once(b, pvecs[route], values[route], x0, s0, duals, until)
         a = replace(a, route=route)
         solves.append(clock.solved(a))
         return a
@@ -1220,11 +1224,11 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             return None, (a.route, xp)
         if not ph.solver_success or not np.isfinite(e):
             return None, None
-        by = scaled(M)
+        by = dict(zip((r.name for r in rows), scaled(M)))  # worst first, in units of scale
         viol = sorted(_violations(rows, req_dense, M, dense_w, limit=len(rows)),
-                      key=lambda v: by[[r.name for r in rows].index(v["constraint"])])
-        viol = [v for v in viol if by[[r.name for r in rows].index(v["constraint"])]
-                <= 0.5 * by.min()][:5] or viol[:5]
+                      key=lambda v: by[v["constraint"]])
+        worst = min(by.values())
+        viol = [v for v in viol if by[v["constraint"]] <= 0.5 * worst][:5] or viol[:5]
         info = {"tried": len(screen), "converged": 0, "polished": 0, "objective_min": None,
                 "objective_max": None, "screen_time_s": sum(b.solve_time_s for b in screen),
                 "warm_start": None, "turns_deg": [pv.turn_deg for pv in pivots],
@@ -1303,10 +1307,12 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             # only the best coarse routes are polished on the full grid (docs/design.md §7, issue #10).
             coarse = clock.built(replace(st, collocation=min(SCREEN_COLLOCATION, st.collocation),
                                          max_iter=min(SCREEN_MAX_ITER, st.max_iter)))
+            # The screening may spend half of the time limit, so that the polish has its turn.
+            until = time.perf_counter() + SCREEN_SHARE * max(deadline - time.perf_counter(), 0.0)
             for k, x0 in routes:
-                if screen and time.perf_counter() > deadline:
+                if screen and time.perf_counter() > until:
                     break
-                screen.append(solve(coarse, k, x0))
+                screen.append(solve(coarse, k, x0, until=until))
             # Polish from the original guesses of the best routes with obstacles: re-solving
             # from the coarse optimum was measured to land in worse local optima there (1.85
             # vs 1.55 on §4.1). Without obstacles (a large turn), from the coarse optimum: the
@@ -1350,7 +1356,10 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         msg = (f"no feasible path found from {len(attempts)} start(s) (solver: {best.solver_status})"
                + (f"; most violated: {'; '.join(describe_violation(v) for v in viol[:3])}"
                   if viol else "") + spent())
-        status = "infeasible" if "Infeasible" in best.solver_status or viol else "plan_failed"
+        # A solver stopped by a limit (iterations, time) proves nothing: plan_failed.
+        limited = best.solver_status.startswith("Maximum_")
+        status = "infeasible" if not limited and ("Infeasible" in best.solver_status or viol) \
+            else "plan_failed"
         return make(False, status, msg, best, M, dense, viol, starts, st.collocation)
 
     best = min(feasible, key=lambda a: a.objective)
