@@ -771,6 +771,7 @@ SCREEN_COLLOCATION = 12  # grid of the multi-start screening
 # 86-250 on the infeasible ring).
 SCREEN_MAX_ITER = 80
 SCREEN_SHARE = 0.5  # of the plan's time left that the screening may spend
+DIAGNOSIS_SHARE = 0.15  # of the time limit that the polish leaves to phase 1
 POLISHED_ROUTES = 2  # best screened routes re-solved on the full grid
 
 
@@ -1164,12 +1165,16 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         solves.append(clock.solved(a))
         return a
 
+    # The polish leaves a share of the time limit to phase 1, which names what blocks.
+    polish_until = deadline - DIAGNOSIS_SHARE * cfg.max_cpu_time
+
     def polish(route: int, x0, warm: Plan | None = None) -> Attempt:
         """A solve on the full transcription: N uniform points, or the exchange loop."""
         if cfg.transcription == "uniform":
-            return solve(built, route, x0)
-        return _exchange(built, route, x0, solve, clock, pvecs[route], values[route],
-                         required, req_dense, dense_w, warm, deadline)
+            return solve(built, route, x0, until=polish_until)
+        return _exchange(built, route, x0, lambda *a: solve(*a, until=polish_until), clock,
+                         pvecs[route], values[route], required, req_dense, dense_w, warm,
+                         polish_until)
 
     def make(success, status, message, best: Attempt | None, M, dense, viol, starts, N):
         x = best.x if best is not None else zero
@@ -1206,12 +1211,13 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                            np.where(sl < -1e-9, -np.inf, np.inf))
         return np.where(np.isnan(out), -np.inf, out)
 
-    def diagnose(screen: list):
-        """(infeasible Plan or None, (route, path) to polish from or None) by phase 1."""
+    def diagnose(tried: list, why: str, info: dict):
+        """(infeasible Plan or None, (route, path) to polish from or None) by phase 1 from the
+        least violated of the attempts tried; why, info: what was tried, for the verdict."""
         worst = [scaled(clock.margins(model, pvecs[a.route], a.x[: st.shape.size], dense_w[sub]),
-                        sub).min() for a in screen]
+                        sub).min() for a in tried]
         i = int(np.argmax(worst))
-        a = screen[i]
+        a = tried[i]
         e0 = 1.05 * max(0.0, -worst[i]) + 0.1 if np.isfinite(worst[i]) else 1.0
         ph = replace(_phase_one(st, values[a.route], scales, a.x[: st.shape.size], e0, clock,
                                 deadline), route=a.route)
@@ -1229,13 +1235,10 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                       key=lambda v: by[v["constraint"]])
         worst = min(by.values())
         viol = [v for v in viol if by[v["constraint"]] <= 0.5 * worst][:5] or viol[:5]
-        info = {"tried": len(screen), "converged": 0, "polished": 0, "objective_min": None,
-                "objective_max": None, "screen_time_s": sum(b.solve_time_s for b in screen),
-                "warm_start": None, "turns_deg": [pv.turn_deg for pv in pivots],
-                "phase_one": {"worst_scaled_shortfall": e, "solver_status": ph.solver_status,
-                              "iterations": ph.iterations, "points": SCREEN_COLLOCATION}}
-        msg = (f"no feasible path found from {len(screen)} start(s): none converged on the coarse "
-               f"grid, and the path that maximises the worst margin (phase 1) still violates "
+        info = {**info, "phase_one": {"worst_scaled_shortfall": e, "solver_status": ph.solver_status,
+                                      "iterations": ph.iterations, "points": SCREEN_COLLOCATION}}
+        msg = (f"no feasible path found from {info['tried']} start(s){why}, and the path that "
+               f"maximises the worst margin (phase 1) still violates "
                + "; ".join(describe_violation(v) for v in viol[:3]))
         return make(False, "infeasible", msg, ph, M, dense, viol, info, st.collocation), None
 
@@ -1302,7 +1305,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     if warm is not None and _converged(warm):
         attempts, routes = [warm], [(warm.route, xw[: st.shape.size])]
     else:
-        if len(routes) > POLISHED_ROUTES:
+        if len(routes) > 1:
             # Route search, coarse to fine: every start is solved on a coarse grid (cheap), and
             # only the best coarse routes are polished on the full grid (docs/design.md §7, issue #10).
             coarse = clock.built(replace(st, collocation=min(SCREEN_COLLOCATION, st.collocation),
@@ -1324,7 +1327,10 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             if not any(map(_converged, screen)):
                 # No start converged on the coarse grid: phase 1 from the least violated one
                 # either finds a path that holds (the polish starts there) or names what blocks.
-                verdict, start = diagnose(screen)
+                verdict, start = diagnose(screen, ": none converged on the coarse grid", {
+                    "tried": len(screen), "converged": 0, "polished": 0, "objective_min": None,
+                    "objective_max": None, "screen_time_s": sum(b.solve_time_s for b in screen),
+                    "warm_start": None, "turns_deg": [pv.turn_deg for pv in pivots]})
                 if verdict is not None:
                     return verdict
                 if start is not None:
@@ -1348,6 +1354,16 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
               "screen_time_s": sum(a.solve_time_s for a in screen),
               "warm_start": None if warm is None else _converged(warm),
               "turns_deg": [pv.turn_deg for pv in pivots]}
+    if not feasible and time.perf_counter() < deadline:
+        # Every polish failed: phase 1 names what blocks, or finds a path to polish once more.
+        verdict, start = diagnose(attempts + screen, "", starts)
+        if verdict is not None:
+            return verdict
+        if start is not None:
+            routes.append(start)
+            attempts.append(polish(*start))
+            starts["polished"] += 1
+            feasible = [a for a in attempts if _converged(a)]
     if not feasible:
         best = max(attempts, key=lambda a: a.min_slack)
         M = clock.margins(built, pvecs[best.route], best.x[: st.shape.size], dense_w)
