@@ -111,15 +111,12 @@ def limit_overshoot(trials: int, work: Path) -> list[tuple[float, float, str]]:
     lands. The stage time is the sum of the progress lines' times after validation."""
     import re
 
-    import yaml
-
     sys.path.insert(0, str(ROOT))
-    from vsplan.generate import generate_data
+    from vsplan.generate import generate_data, generated_yaml
 
-    data = generate_data(8, 4, 4, 3)
-    data["planner"] = {**data.get("planner", {}), "collocation": 60, "visibility": True}
     scene = work / "heavy.yaml"
-    scene.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+    scene.write_text(generated_yaml(generate_data(8, 4, 4, 3), comments=False)
+                     + "planner: {collocation: 60, visibility: true}\n", encoding="utf-8")
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
     out = []
     for k in range(trials):
