@@ -146,6 +146,7 @@ def test_noise_too_large_for_a_sphere_fails_the_estimate_naming_the_cause(tmp_pa
     assert main(["estimate", str(path), "--json"]) == 1
     est = json.loads(capsys.readouterr().out)  # nothing was fitted: no error against the truth
     assert est["converged"] is False and est["rotation_error_deg"] is None
+    assert est["intrinsics"]["mode"] == "refine" and est["intrinsics"]["refined"] is False
 
 
 def _png_header_only(path: Path, width: int, height: int) -> Path:

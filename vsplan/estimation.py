@@ -591,7 +591,9 @@ def estimate_from_pixels(
             residual_px=float("inf"), iterations={"desired": 0, "initial": 0},
             rotation_error_deg=float("nan"), translation_error=float("nan"), fit_initial=fit_i,
             fit_desired=fit_d, method=method, measurement=measurement, s_initial=s_init,
-            s_desired=s_des, K=np.array(K_est, dtype=float))
+            s_desired=s_des, K=np.array(K_est, dtype=float),
+            intrinsics={} if mode == "fixed" else {
+                "mode": "refine", "refined": False, "reason": "kept K_estimated: nothing fitted"})
     fit_d = fit_view_robust(target, s_des, K_est, start, cfg, method, accept_px,
                             "nominal desired pose", restart, ambiguity_px)
     fit_i = fit_view_robust(target, s_init, K_est, fit_d.pose, cfg, method, accept_px,
