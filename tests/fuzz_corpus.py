@@ -60,7 +60,7 @@ def _sphere(i: int) -> dict:
 
 
 def fixed_cases() -> list[Case]:
-    """The findings of issue 20, each as one file."""
+    """The findings of issue 20 and later sessions, each as one file."""
     three = _load(ROOT / "scenarios" / "paper_three_spheres.yaml")
     out: list[Case] = []
 
@@ -71,6 +71,9 @@ def fixed_cases() -> list[Case]:
         out.append(Case(label, _dump(d)))
 
     case("noise_50_50", camera__noise={"std_px": 50, "clip_px": 50})
+    # session 4: valid files whose job must fail cleanly (a noisy outline with s3 < 0)
+    case("noise_500_1000", camera__noise={"std_px": 500, "clip_px": 1000})
+    case("radius_1e-12", target__spheres__0__radius=1e-12)
     case("focal_1e-3", camera__K=[[1e-3, 0, 400], [0, 1e-3, 300], [0, 0, 1]])
     case("collocation_1e6", planner__collocation=1000000)
     case("dense_1e8", planner__dense_samples=100000000)

@@ -78,7 +78,7 @@ def _solve(path: Path, out: Path) -> tuple[int, str, float, int]:
 
 
 # Valid files of issue 20 that reach the solver (its invalid ones are checked above).
-@pytest.mark.parametrize("name", ["noise_50_50", "degree_1_1", "merge_key"])
+@pytest.mark.parametrize("name", ["noise_50_50", "degree_1_1", "merge_key", "noise_500_1000"])
 def test_solve_is_bounded(name, tmp_path):
     case = next(c for c in CASES if c.name == name)
     code, err, elapsed, peak = _solve(_write(tmp_path, case), tmp_path / "out")
