@@ -222,3 +222,28 @@ def test_an_output_directory_that_is_a_file_exits_2(command, tmp_path, capsys):
         err = capsys.readouterr().err
         assert code == 2 and len(err.splitlines()) == 1 and str(out) in err, err
     assert taken.read_text() == "mine\n"
+
+
+_JOINT = ('<robot name="x"><link name="a"/><link name="b"/><joint name="j" type="revolute">'
+          '<parent link="a"/>{child}<origin xyz="0 0 0.1" rpy="0 0 0"/><axis xyz="0 0 1"/>'
+          '<limit lower="{lo}" upper="1" velocity="{v}" effort="1"/></joint></robot>')
+URDFS = {  # hand-written URDFs that were 'internal error' (exit 1) in validate
+    "reversed_limits": _JOINT.format(child='<child link="b"/>', lo="2", v="1"),
+    "text_velocity": _JOINT.format(child='<child link="b"/>', lo="-1", v="abc"),
+    "no_child": _JOINT.format(child="", lo="-1", v="1"),
+    "no_origin": _JOINT.format(child='<child link="b"/>', lo="-1", v="1").replace(
+        '<origin xyz="0 0 0.1" rpy="0 0 0"/>', ""),
+}
+
+
+@pytest.mark.parametrize("case", sorted(URDFS))
+def test_a_broken_urdf_exits_2_naming_robot_model(case, tmp_path, capsys):
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text(URDFS[case])
+    scene = tmp_path / "arm.yaml"
+    text = (ROOT / "scenarios" / "ur5_three_spheres.yaml").read_text(encoding="utf-8")
+    scene.write_text(text.replace("model: ur5", f"model: {urdf}"))
+    code = main(["validate", str(scene)])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.splitlines()) == 1 and "robot.model: " in err, err
+    assert "internal error" not in err

@@ -105,6 +105,16 @@ def load_robot(model: str, tool: str | None = None) -> Robot:
         tree = ET.parse(path).getroot()
     except (OSError, ET.ParseError) as exc:
         raise RobotError(f"cannot read the URDF {path}: {exc}") from None
+    try:  # a hand-written URDF may lack elements or numbers: one line, not a traceback
+        return _robot(adam_casadi, model, path, tree, tool)
+    except RobotError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - ElementTree, float() or adam's parser
+        raise RobotError(f"the URDF {path} is not usable: {type(exc).__name__}: {exc}") from None
+
+
+def _robot(adam_casadi, model: str, path: Path, tree: ET.Element, tool: str | None) -> Robot:
+    """load_robot's work on a parsed URDF tree."""
     root, tool, chain = _chain(tree, tool)
     moving = [j for j in chain if j.get("type") != "fixed"]
     for j in moving:
@@ -121,6 +131,9 @@ def load_robot(model: str, tool: str | None = None) -> Robot:
         lower.append(float(lim.get("lower", "-inf")) if bounded else -np.inf)
         upper.append(float(lim.get("upper", "inf")) if bounded else np.inf)
         velocity.append(float(lim.get("velocity", "inf")) if lim is not None else np.inf)
+        if not (lower[-1] <= upper[-1] and velocity[-1] > 0):
+            raise RobotError(f"joint {j.get('name')!r}: needs lower <= upper and velocity > 0, "
+                             f"got [{lower[-1]:g}, {upper[-1]:g}], velocity {velocity[-1]:g}")
     kd = adam_casadi.KinDynComputations(str(path), list(names))
     q = ca.SX.sym("q", len(names))
     H = kd.forward_kinematics(tool, ca.SX.eye(4), q)
