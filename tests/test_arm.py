@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from robot_oracle import panda_dh, panda_frames, ur5_dh, ur5_shoulder_pan
+from robot_scenes import ur5_q1_data
 from vsplan import arm
 from vsplan.cli import main
 from vsplan.geometry import Pose, compose, invert, matrix_from_rotvec
@@ -29,6 +30,11 @@ def ur5_data():
 @pytest.fixture(scope="module")
 def ur5_scene():
     return load_scenario(UR5_FILE)
+
+
+@pytest.fixture(scope="module")
+def ur5_q1_scene():
+    return scenario_from_dict(ur5_q1_data())
 
 
 def _with(data, path, value):
@@ -130,7 +136,8 @@ def _plain(x):
     return x
 
 
-def test_free_camera_plan_crosses_the_shoulder_pan_limit(ur5_scene):
+def test_free_camera_plan_crosses_the_shoulder_pan_limit(ur5_q1_scene):
+    ur5_scene = ur5_q1_scene
     plan = plan_scenario(ur5_scene)
     assert plan.success
     v = arm.check_plan(ur5_scene, plan, samples=251)
@@ -158,13 +165,14 @@ def test_free_camera_plan_crosses_the_shoulder_pan_limit(ur5_scene):
     assert abs(v["margins"]["joint q1 upper"]["min_margin"] - (upper - q1.max())) < 1e-6
 
 
-def test_solve_reports_the_verdict_and_keeps_the_plan_status(ur5_scene):
+def test_solve_reports_the_verdict_and_keeps_the_plan_status(ur5_q1_scene):
     from vsplan.pipeline import solve
 
-    res = solve(ur5_scene, progress=None, stop_after="plan")
+    res = solve(ur5_q1_scene, progress=None, stop_after="plan")  # robot.planning: camera
     d = res.to_dict()
     assert d["plan"]["success"] and d["status"] == "success"
     assert d["robot"]["first_violation"]["constraint"] == "joint q1 upper"
+    assert "joint_path" not in d["plan"] and "plan_used" not in d["robot"]
 
 
 def test_reachable_desired_pose_is_found_inside_the_limits(ur5_scene):
