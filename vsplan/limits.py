@@ -45,7 +45,7 @@ MAX_RENDER_RAYS = 16 * MAX_RENDER_PIXELS  # vsplan render: pixels x supersample^
 MAX_BLUR_PX = 50.0  # vsplan render --blur (the filter costs pixels x 8 sigma per axis)
 MAX_GREY_NOISE = 255.0  # vsplan render --noise (std, grey levels: beyond, the image is noise)
 MAX_CAMPAIGN_RUNS = 100_000  # runs of a campaign, all scenes (its task list is held in memory)
-WORKERS_PER_CORE = 4  # vsplan campaign --workers, --dask local:N: each is an interpreter (~0.3 GB)
+WORKERS_PER_CORE = 4  # vsplan campaign --workers, --dask local:N: each an interpreter (0.1-0.2 GB)
 
 LIMITS = (
     ("target.spheres + target.points", f"<= {MAX_ENTITIES}", "the planner has one occlusion "
