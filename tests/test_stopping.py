@@ -164,3 +164,23 @@ def test_the_time_limit_does_not_cut_cleanup_short():
                 cleaned.append(True)
     assert cleaned == [True]
     time.sleep(0.2)  # no tick after the block: nothing is raised here
+
+
+def test_a_stop_turned_into_another_error_exits_as_the_stop(monkeypatch, capsys):
+    """Ctrl-C inside numpy's conversion of a CasADi DM came out as 'internal error:
+    SystemError: DM.__array__ returned a result with an exception set' (exit 1)."""
+    from vsplan import cli
+
+    def interrupted_in_c_code(args):
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(1.0)  # the handler raises Interrupted here
+        except BaseException:  # noqa: BLE001 - what the C code does with it
+            raise SystemError("<function DM.__array__> returned a result with an exception "
+                              "set") from None
+        return 0
+
+    monkeypatch.setattr(cli, "_cmd_validate", interrupted_in_c_code)
+    code = cli.main(["validate", str(THREE)])
+    err = capsys.readouterr().err
+    assert code == 130 and "interrupted by SIGINT" in err and "internal error" not in err, err

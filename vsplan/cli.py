@@ -716,13 +716,19 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INPUT
     from .detect import DetectionError, ImageFileError
     from .scenario import ScenarioError
-    from .stopping import Interrupted, stop_guard
+    from .stopping import Interrupted, reraise, stop_guard
 
     try:
         # campaign stops its workers itself on KeyboardInterrupt
         guard = nullcontext() if args.command == "campaign" else stop_guard()
         with guard, np_quiet():
-            code = args.run(args)
+            try:
+                code = args.run(args)
+            except Exception:
+                # a stop that C code turned into another error (SystemError: DM.__array__
+                # returned a result with an exception set) is the stop, not a bug
+                reraise()
+                raise
             sys.stdout.flush()  # a full disk or a closed pipe shows here, not at exit
         return code
     except ScenarioError as exc:
