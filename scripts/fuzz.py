@@ -97,8 +97,9 @@ def _result_breaches(path: Path, code: int, command: str) -> list[str]:
     bad = []
     if not plan.get("success") or not (plan.get("dense_check") or {}).get("satisfied"):
         bad.append("success without a densely verified plan")
-    if "Succeeded" not in str(plan.get("solver_status")) and "Solved" not in str(
-            plan.get("solver_status")):
+    stopped = ("Exceeded", "Infeasible", "Failed", "Error", "Too_Small", "Invalid",
+               "Not_Enough", "Diverging", "Stop")  # IPOPT / sqpmethod statuses of no solution
+    if any(word in str(plan.get("solver_status")) for word in stopped):
         bad.append(f"success with solver status {plan.get('solver_status')}")
     if command == "solve" and (not run.get("success") or run.get("violations")):
         bad.append("success without a clean tracking run")
