@@ -762,7 +762,8 @@ def initial_guesses(st: Structure, values: dict, n_starts: int, orbit: bool = Fa
 
 
 def _solve_once(built: Built, pvec: np.ndarray, values: dict, xpath0: np.ndarray,
-                s0: np.ndarray | None = None, duals: tuple = (), deadline: float | None = None) -> Attempt:
+                s0: np.ndarray | None = None, duals: tuple = (),
+                deadline: float | None = None) -> Attempt:
     """One solve from a path guess (separators s0 or their initial planes; duals
     (lam_g, lam_x) of a previous solution of this structure for a warm start); IPOPT stops at
     the deadline (time.perf_counter() value), if given."""
@@ -803,6 +804,8 @@ SCREEN_COLLOCATION = 12  # grid of the multi-start screening
 # not converged (measured: 24-55 iterations on §4.1, 24-48 on the fly-around's good routes,
 # 86-250 on the infeasible ring).
 SCREEN_MAX_ITER = 80
+SCREEN_SHARE = 0.5  # of the plan's time left that the screening may spend
+DIAGNOSIS_SHARE = 0.15  # of the time limit that the polish leaves to phase 1
 POLISHED_ROUTES = 2  # best screened routes re-solved on the full grid
 
 
@@ -876,7 +879,8 @@ class DenseCheck:
                 "satisfied": self.satisfied}
 
 
-def evaluate_margins(built: Built | MarginModel, pvec: np.ndarray, xpath: np.ndarray, w: np.ndarray) -> np.ndarray:
+def evaluate_margins(built: Built | MarginModel, pvec: np.ndarray, xpath: np.ndarray,
+                     w: np.ndarray) -> np.ndarray:
     """Report margins (n_rows, len(w)) of a path at path parameters w."""
     w = np.asarray(w, float).reshape(1, -1)
     return np.array(built.margins_fn.map(w.shape[1])(w, xpath, pvec))
@@ -1103,7 +1107,7 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
     gap = np.asarray(values["req"], float).reshape(-1) - required
     start = warm.selection if warm is not None else transcription.cover(len(built.rows))
     a, sel, rounds = transcription.exchange(start, solve_sel, check, gap, dense_w,
-                                                   out_of_time=lambda: time.perf_counter() > deadline)
+                                            out_of_time=lambda: time.perf_counter() > deadline)
     info = {"mode": "adaptive", "rounds": len(rounds), "points": len(sel.w), "pairs": sel.pairs,
             "uniform_pairs": st.collocation * len(built.rows),
             "round_log": [r.to_dict() for r in rounds]}
@@ -1197,7 +1201,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                          "variables fail); use solver: ipopt")
     dense_w = np.linspace(0.0, 1.0, int(dense_samples or cfg.dense_samples))
     clock = _Clock()
-    deadline = time.perf_counter() + cfg.max_cpu_time  # between solves; build and refinement too
+    deadline = time.perf_counter() + cfg.max_cpu_time  # wall time; build and refinement too
     # The solver (and the derivatives it needs) is built only when a solve is needed: the end
     # poses and the straight line are checked on the margin functions alone.
     model, built = clock.model(st), None
@@ -1230,19 +1234,24 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         return (f"; stopped: planner.max_cpu_time = {cfg.max_cpu_time:g} s spent"
                 if time.perf_counter() > deadline else "")
 
-    def solve(b: Built, route: int, x0, s0=None, duals=()) -> Attempt:
-        a = _solve_start(b, pvecs[route], values[route], x0, deadline) if s0 is None and not duals \
-            else _solve_once(b, pvecs[route], values[route], x0, s0, duals, deadline)
+    def solve(b: Built, route: int, x0, s0=None, duals=(), until: float | None = None) -> Attempt:
+        until = deadline if until is None else until
+        a = _solve_start(b, pvecs[route], values[route], x0, until) if s0 is None and not duals \
+            else _solve_once(b, pvecs[route], values[route], x0, s0, duals, until)
         a = replace(a, route=route)
         solves.append(clock.solved(a))
         return a
 
+    # The polish leaves a share of the time limit to phase 1, which names what blocks.
+    polish_until = deadline - DIAGNOSIS_SHARE * cfg.max_cpu_time
+
     def polish(route: int, x0, warm: Plan | None = None) -> Attempt:
         """A solve on the full transcription: N uniform points, or the exchange loop."""
         if cfg.transcription == "uniform":
-            return solve(built, route, x0)
-        return _exchange(built, route, x0, solve, clock, pvecs[route], values[route],
-                         required, req_dense, dense_w, warm, deadline)
+            return solve(built, route, x0, until=polish_until)
+        return _exchange(built, route, x0, lambda *a: solve(*a, until=polish_until), clock,
+                         pvecs[route], values[route], required, req_dense, dense_w, warm,
+                         polish_until)
 
     def make(success, status, message, best: Attempt | None, M, dense, viol, starts, N):
         x = best.x if best is not None else zero
@@ -1280,12 +1289,13 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                            np.where(sl < -1e-9, -np.inf, np.inf))
         return np.where(np.isnan(out), -np.inf, out)
 
-    def diagnose(screen: list):
-        """(infeasible Plan or None, (route, path) to polish from or None) by phase 1."""
+    def diagnose(tried: list, why: str, info: dict):
+        """(infeasible Plan or None, (route, path) to polish from or None) by phase 1 from the
+        least violated of the attempts tried; why, info: what was tried, for the verdict."""
         worst = [scaled(clock.margins(model, pvecs[a.route], a.x[: st.shape.size], dense_w[sub]),
-                        sub).min() for a in screen]
+                        sub).min() for a in tried]
         i = int(np.argmax(worst))
-        a = screen[i]
+        a = tried[i]
         e0 = 1.05 * max(0.0, -worst[i]) + 0.1 if np.isfinite(worst[i]) else 1.0
         ph = replace(_phase_one(st, values[a.route], scales, a.x[: st.shape.size], e0, clock,
                                 deadline), route=a.route)
@@ -1298,18 +1308,15 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             return None, (a.route, xp)
         if not ph.solver_success or not np.isfinite(e):
             return None, None
-        by = scaled(M)
+        by = dict(zip((r.name for r in rows), scaled(M)))  # worst first, in units of scale
         viol = sorted(_violations(rows, req_dense, M, dense_w, limit=len(rows)),
-                      key=lambda v: by[[r.name for r in rows].index(v["constraint"])])
-        viol = [v for v in viol if by[[r.name for r in rows].index(v["constraint"])]
-                <= 0.5 * by.min()][:5] or viol[:5]
-        info = {"tried": len(screen), "converged": 0, "polished": 0, "objective_min": None,
-                "objective_max": None, "screen_time_s": sum(b.solve_time_s for b in screen),
-                "warm_start": None, "turns_deg": [pv.turn_deg for pv in pivots],
-                "phase_one": {"worst_scaled_shortfall": e, "solver_status": ph.solver_status,
-                              "iterations": ph.iterations, "points": SCREEN_COLLOCATION}}
-        msg = (f"no feasible path found from {len(screen)} start(s): none converged on the coarse "
-               f"grid, and the path that maximises the worst margin (phase 1) still violates "
+                      key=lambda v: by[v["constraint"]])
+        worst = min(by.values())
+        viol = [v for v in viol if by[v["constraint"]] <= 0.5 * worst][:5] or viol[:5]
+        info = {**info, "phase_one": {"worst_scaled_shortfall": e, "solver_status": ph.solver_status,
+                                      "iterations": ph.iterations, "points": SCREEN_COLLOCATION}}
+        msg = (f"no feasible path found from {info['tried']} start(s){why}, and the path that "
+               f"maximises the worst margin (phase 1) still violates "
                + "; ".join(describe_violation(v) for v in viol[:3]))
         return make(False, "infeasible", msg, ph, M, dense, viol, info, st.collocation), None
 
@@ -1378,15 +1385,17 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     if warm is not None and _converged(warm):
         attempts, routes = [warm], [(warm.route, xw[: st.shape.size])]
     else:
-        if len(routes) > POLISHED_ROUTES:
+        if len(routes) > 1:
             # Route search, coarse to fine: every start is solved on a coarse grid (cheap), and
             # only the best coarse routes are polished on the full grid (docs/design.md §7, issue #10).
             coarse = clock.built(replace(st, collocation=min(SCREEN_COLLOCATION, st.collocation),
                                          max_iter=min(SCREEN_MAX_ITER, st.max_iter)))
+            # The screening may spend half of the time limit, so that the polish has its turn.
+            until = time.perf_counter() + SCREEN_SHARE * max(deadline - time.perf_counter(), 0.0)
             for k, x0 in routes:
-                if screen and time.perf_counter() > deadline:
+                if screen and time.perf_counter() > until:
                     break
-                screen.append(solve(coarse, k, x0))
+                screen.append(solve(coarse, k, x0, until=until))
             # Polish from the original guesses of the best routes with obstacles: re-solving
             # from the coarse optimum was measured to land in worse local optima there (1.85
             # vs 1.55 on §4.1). Without obstacles (a large turn), from the coarse optimum: the
@@ -1398,7 +1407,10 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             if not any(map(_converged, screen)):
                 # No start converged on the coarse grid: phase 1 from the least violated one
                 # either finds a path that holds (the polish starts there) or names what blocks.
-                verdict, start = diagnose(screen)
+                verdict, start = diagnose(screen, ": none converged on the coarse grid", {
+                    "tried": len(screen), "converged": 0, "polished": 0, "objective_min": None,
+                    "objective_max": None, "screen_time_s": sum(b.solve_time_s for b in screen),
+                    "warm_start": None, "turns_deg": [pv.turn_deg for pv in pivots]})
                 if verdict is not None:
                     return verdict
                 if start is not None:
@@ -1422,6 +1434,16 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
               "screen_time_s": sum(a.solve_time_s for a in screen),
               "warm_start": None if warm is None else _converged(warm),
               "turns_deg": [pv.turn_deg for pv in pivots]}
+    if not feasible and time.perf_counter() < deadline:
+        # Every polish failed: phase 1 names what blocks, or finds a path to polish once more.
+        verdict, start = diagnose(attempts + screen, "", starts)
+        if verdict is not None:
+            return verdict
+        if start is not None:
+            routes.append(start)
+            attempts.append(polish(*start))
+            starts["polished"] += 1
+            feasible = [a for a in attempts if _converged(a)]
     if not feasible:
         best = max(attempts, key=lambda a: a.min_slack)
         M = clock.margins(built, pvecs[best.route], best.x[: st.shape.size], dense_w)
@@ -1430,7 +1452,10 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         msg = (f"no feasible path found from {len(attempts)} start(s) (solver: {best.solver_status})"
                + (f"; most violated: {'; '.join(describe_violation(v) for v in viol[:3])}"
                   if viol else "") + spent())
-        status = "infeasible" if "Infeasible" in best.solver_status or viol else "plan_failed"
+        # A solver stopped by a limit (iterations, time) proves nothing: plan_failed.
+        limited = best.solver_status.startswith("Maximum_")
+        status = "infeasible" if not limited and ("Infeasible" in best.solver_status or viol) \
+            else "plan_failed"
         return make(False, status, msg, best, M, dense, viol, starts, st.collocation)
 
     best = min(feasible, key=lambda a: a.objective)
