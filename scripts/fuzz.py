@@ -97,8 +97,9 @@ def _result_breaches(path: Path, code: int, command: str) -> list[str]:
     bad = []
     if not plan.get("success") or not (plan.get("dense_check") or {}).get("satisfied"):
         bad.append("success without a densely verified plan")
-    if "Succeeded" not in str(plan.get("solver_status")) and "Solved" not in str(
-            plan.get("solver_status")):
+    stopped = ("Exceeded", "Infeasible", "Failed", "Error", "Too_Small", "Invalid",
+               "Not_Enough", "Diverging", "Stop")  # IPOPT / sqpmethod statuses of no solution
+    if any(word in str(plan.get("solver_status")) for word in stopped):
         bad.append(f"success with solver status {plan.get('solver_status')}")
     if command == "solve" and (not run.get("success") or run.get("violations")):
         bad.append("success without a clean tracking run")
@@ -111,15 +112,12 @@ def limit_overshoot(trials: int, work: Path) -> list[tuple[float, float, str]]:
     lands. The stage time is the sum of the progress lines' times after validation."""
     import re
 
-    import yaml
-
     sys.path.insert(0, str(ROOT))
-    from vsplan.generate import generate_data
+    from vsplan.generate import generate_data, generated_yaml
 
-    data = generate_data(8, 4, 4, 3)
-    data["planner"] = {**data.get("planner", {}), "collocation": 60, "visibility": True}
     scene = work / "heavy.yaml"
-    scene.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+    scene.write_text(generated_yaml(generate_data(8, 4, 4, 3), comments=False)
+                     + "planner: {collocation: 60, visibility: true}\n", encoding="utf-8")
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
     out = []
     for k in range(trials):

@@ -1,12 +1,14 @@
 """Execution through the arm: the servo's camera twist becomes joint velocities (eye-in-hand).
 
 ``camera_kinematics`` is one casadi.Function q -> (camera pose in the world, camera-frame
-Jacobian), composed from the robot's FK and geometric Jacobian (vsplan.robot, CasADi AD) with
-the base and hand-eye transforms. ``ArmDrive`` is the joint-velocity controller the servo loop
-runs when the scenario has a robot: damped least squares of the camera twist with damping that
-grows as the smallest singular value falls below ``SINGULAR_EPS`` (Chiaverini's variable
-damping), joint speeds scaled down together to the velocity limits times speed_scale, joints
-integrated exactly (zero-order hold: q is piecewise linear), camera pose = FK(q)·hand_eye.
+Jacobian): the pose is the planner's (``joint_path.camera_pose``), the Jacobian the robot's
+geometric Jacobian (vsplan.robot, adam / CasADi AD) moved to the camera and its frame.
+``ArmDrive`` is the joint-velocity controller the servo loop runs when the scenario has a robot:
+damped least squares of the camera twist with damping that grows as the smallest singular
+value falls below ``SINGULAR_EPS`` (Chiaverini's variable damping), a redundant arm kept on a
+joint plan's joints in the null space, joint speeds scaled down together to the velocity
+limits times speed_scale, joints integrated exactly (zero-order hold: q is piecewise linear),
+camera pose = FK(q)·hand_eye.
 A command that would take a joint past its position limit less joint_margin is refused: a
 protective stop, the run ends failed with the joint and the time named (``JointRun.stop``).
 Jacobian rows are [v / scale; omega]: metres and radians whatever the scenario's length unit.
@@ -32,18 +34,19 @@ DAMPING_MAX = 0.02
 def camera_kinematics(spec, robot) -> ca.Function:
     """q (rad) -> (R camera->world, t camera centre in the world (scenario length), J (6, n):
     camera-frame twist [v / scale (m/s); omega (rad/s)] per joint rate) of a RobotSpec."""
+    from .joint_path import camera_pose
+
     q = ca.SX.sym("q", robot.n)
     H, Jf = robot.fk(q), robot.jacobian(q)
-    Rf, pf = H[:3, :3], H[:3, 3]
-    r = Rf @ ca.DM(spec.hand_eye.t / spec.scale)  # flange origin -> camera centre, root frame (m)
-    Rc = Rf @ ca.DM(spec.hand_eye.R)  # camera -> root
+    R, t = camera_pose(robot, q, *(ca.DM(np.hstack([p.R, p.t.reshape(3, 1)]))
+                                   for p in (spec.base, spec.hand_eye)), spec.scale)
+    r = H[:3, :3] @ ca.DM(spec.hand_eye.t / spec.scale)  # flange -> camera centre, root (m)
+    Rc = H[:3, :3] @ ca.DM(spec.hand_eye.R)  # camera -> root
     rx = ca.vertcat(ca.horzcat(0, -r[2], r[1]), ca.horzcat(r[2], 0, -r[0]),
                     ca.horzcat(-r[1], r[0], 0))
     v = Jf[:3, :] - rx @ Jf[3:, :]  # v_camera = v_flange + omega x r
     J = ca.vertcat(Rc.T @ v, Rc.T @ Jf[3:, :])
-    Rb = ca.DM(spec.base.R)
-    t = Rb @ (spec.scale * (pf + r)) + ca.DM(spec.base.t)
-    return ca.Function("camera_kinematics", [q], [Rb @ Rc, t, J], ["q"], ["R", "t", "J"])
+    return ca.Function("camera_kinematics", [q], [R, t, J], ["q"], ["R", "t", "J"])
 
 
 def dls_rates(svd: tuple, twist: np.ndarray, eps: float = SINGULAR_EPS,
@@ -92,13 +95,25 @@ class JointRun:
             return "near_singularity"
         return "speed_limited" if np.any(self.ratio > 1.0) else "ok"
 
+    def position_margins(self) -> np.ndarray:
+        """(steps, n) distance of each joint to its nearer limit less joint_margin (rad)."""
+        return np.minimum(self.q - self.lower, self.upper - self.q)
+
+    def min_margins(self) -> dict:
+        """{'joint': min over steps and joints of the distance to the limits less joint_margin
+        (rad), 'joint_speed': of vmax - |dq| (rad/s)}: the plan's joint kinds, executed."""
+        pos = self.position_margins()
+        return {"joint": float(pos.min()) if pos.size else None,
+                "joint_speed": float((self.vmax - np.abs(self.dq)).min()) if self.dq.size
+                else None}
+
     def to_dict(self, t: np.ndarray) -> dict:
         """The 'arm' part of a run in result.json (docs/design.md §5); t: the run's times (s)."""
         t = np.asarray(t, float)
         k = int(np.argmin(self.sigma)) if self.sigma.size else 0
         sat = np.flatnonzero(self.ratio > 1.0)
         damped = np.flatnonzero(self.sigma < SINGULAR_EPS)
-        margin = np.minimum(self.q - self.lower, self.upper - self.q)  # (steps, n) rad
+        margin = self.position_margins()
         i_m = np.unravel_index(int(np.argmin(margin)), margin.shape) if margin.size else (0, 0)
         return {
             "model": self.model, "joints": list(self.joints), "outcome": self.outcome(),
@@ -137,12 +152,20 @@ class ArmDrive:
         self.svd = np.linalg.svd(self.J, full_matrices=False)
         self.sigma = float(self.svd[1][-1])
 
-    def rates(self, twist: np.ndarray, dt: float, time_s: float) -> tuple[np.ndarray, float,
-                                                                          dict | None]:
+    def rates(self, twist: np.ndarray, dt: float, time_s: float, joint_ref=None,
+              gain: float = 0.0) -> tuple[np.ndarray, float, dict | None]:
         """(joint rates (n,) rad/s within vmax, requested max |dq|/vmax, protective stop or
-        None) of a camera-frame twist (scenario length/s, rad/s) held for dt (s)."""
+        None) of a camera-frame twist (scenario length/s, rad/s) held for dt (s).
+
+        joint_ref: (q_ref, dq_ref/dt) planned joints; a redundant arm tracks them in the null
+        space of J (rates dq_ref + gain (q_ref - q), 1/s), which leaves the camera twist as is.
+        """
         v = np.concatenate([np.asarray(twist[:3], float) / self.scale, twist[3:]])
         dq = dls_rates(self.svd, v)
+        Vt = self.svd[2]
+        if joint_ref is not None and self.robot.n > Vt.shape[0]:
+            z = np.asarray(joint_ref[1], float) + gain * (np.asarray(joint_ref[0]) - self.q)
+            dq = dq + z - Vt.T @ (Vt @ z)
         ratio = float(np.max(np.abs(dq) / self.vmax))
         if ratio > 1.0:  # the drives' speed limit: slow down, keep the direction
             dq = dq / ratio
@@ -161,8 +184,8 @@ class ArmDrive:
                 "index": i, "side": side, "time_s": float(time_s), "q": float(self.q[i]),
                 "dq": float(dq[i]), "limit": float(lim),
                 "message": f"joint {joint_label(self.robot, i)} {side} limit {lim:.4g} rad "
-                           f"(URDF {urdf:.4g} less joint_margin {self.margin:g}) would be crossed at "
-                           f"t = {time_s:.2f} s (q = {self.q[i]:.4g} rad, "
+                           f"(URDF {urdf:.4g} less joint_margin {self.margin:g}) would be "
+                           f"crossed at t = {time_s:.2f} s (q = {self.q[i]:.4g} rad, "
                            f"{dq[i]:+.3g} rad/s): protective stop"}
         return np.zeros_like(dq), ratio, stop
 
@@ -181,28 +204,24 @@ class ArmDrive:
 
 @dataclass(frozen=True)
 class PlanJoints:
-    """Joints along a plan: q (k, n) rad at path parameters w (k,). source: 'plan' (the plan's
-    own joint path, ``plan.joints``) or 'follow' (resolved-rate IK of the camera path from
-    q_initial, ``arm.follow``; NaN from the first pose the arm cannot reach)."""
+    """The joints an arm following a free-camera plan makes: q (k, n) rad at path parameters
+    w (k,), resolved-rate IK of the camera path from q_initial (``arm.follow``; NaN from the
+    first pose the arm cannot reach). A joint plan's own joints are ``plan.joints``."""
 
     joints: tuple[str, ...]
     w: np.ndarray = field(repr=False)
     q: np.ndarray = field(repr=False)
-    source: str = "follow"
 
 
 def plan_joints(scenario, plan, rows: int = 201, reach_tol: float = 1e-6) -> PlanJoints:
-    """PlanJoints of a Plan (in F°) executed from the true F°, at `rows` evenly spaced w."""
+    """PlanJoints of a free-camera Plan (in F°) executed from the true F°, at `rows` evenly
+    spaced w."""
     from .geometry import compose
 
     spec = scenario.robot
     robot = arm.kinematics(spec)
     w = np.linspace(0.0, 1.0, int(rows))
-    own = getattr(plan, "joints", None)
-    Q = None if not callable(own) else own(w)
-    if Q is not None:
-        return PlanJoints(robot.joints, w, np.asarray(Q, float).reshape(len(w), robot.n), "plan")
     targets = [arm.flange_target(spec, compose(scenario.initial, plan.pose(x))) for x in w]
     Q, ep, er = arm.follow(robot, targets, np.array(spec.q_initial, float), reach_tol)
     Q[~(np.maximum(ep, er) <= reach_tol)] = np.nan  # the missed pose and all after it
-    return PlanJoints(robot.joints, w, Q, "follow")
+    return PlanJoints(robot.joints, w, Q)
