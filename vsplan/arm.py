@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 
+import casadi as ca
 import numpy as np
 
 from .constraints import manipulability_squared
@@ -49,9 +50,13 @@ def limits(spec, robot: Robot) -> tuple[np.ndarray, np.ndarray]:
 
 
 def camera_pose(spec, robot: Robot, q) -> Pose:
-    """Camera pose in the world (scenario lengths) at joints q (rad)."""
-    H = np.array(robot.fk(np.asarray(q, float)))
-    return compose(compose(spec.base, Pose(H[:3, :3], H[:3, 3] * spec.scale)), spec.hand_eye)
+    """Camera pose in the world (scenario lengths) at joints q (rad); the one formula is
+    joint_path.camera_pose, evaluated here on numbers."""
+    from .joint_path import camera_pose as formula, frame_matrix
+
+    R, t = formula(robot, ca.DM(np.asarray(q, float)), ca.DM(frame_matrix(spec.base)),
+                   ca.DM(frame_matrix(spec.hand_eye)), spec.scale)
+    return Pose(np.array(R, float), np.array(t, float).ravel())
 
 
 def flange_target(spec, camera: Pose) -> np.ndarray:

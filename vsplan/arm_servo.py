@@ -34,12 +34,12 @@ DAMPING_MAX = 0.02
 def camera_kinematics(spec, robot) -> ca.Function:
     """q (rad) -> (R camera->world, t camera centre in the world (scenario length), J (6, n):
     camera-frame twist [v / scale (m/s); omega (rad/s)] per joint rate) of a RobotSpec."""
-    from .joint_path import camera_pose
+    from .joint_path import camera_pose, frame_matrix
 
     q = ca.SX.sym("q", robot.n)
     H, Jf = robot.fk(q), robot.jacobian(q)
-    R, t = camera_pose(robot, q, *(ca.DM(np.hstack([p.R, p.t.reshape(3, 1)]))
-                                   for p in (spec.base, spec.hand_eye)), spec.scale)
+    R, t = camera_pose(robot, q, *(ca.DM(frame_matrix(p)) for p in (spec.base, spec.hand_eye)),
+                       spec.scale)
     r = H[:3, :3] @ ca.DM(spec.hand_eye.t / spec.scale)  # flange -> camera centre, root (m)
     Rc = H[:3, :3] @ ca.DM(spec.hand_eye.R)  # camera -> root
     rx = ca.vertcat(ca.horzcat(0, -r[2], r[1]), ca.horzcat(r[2], 0, -r[0]),

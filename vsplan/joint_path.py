@@ -97,13 +97,10 @@ class ArmProblem:
 
     def values(self, route: int) -> dict:
         """The planner's parameter values of route ``route`` (its end q*)."""
-        def frame(p: Pose):
-            return np.hstack([p.R, p.t.reshape(3, 1)])
-
         def bounded(v):  # continuous joints, no velocity limit: a large number, not inf
             return np.clip(v, -UNBOUNDED, UNBOUNDED)
 
-        return {"arm_frame": frame(self.frame), "hand_eye": frame(self.hand_eye),
+        return {"arm_frame": frame_matrix(self.frame), "hand_eye": frame_matrix(self.hand_eye),
                 "arm_scale": self.scale, "q_start": self.q_start, "q_end": self.q_ends[route],
                 "q_lower": bounded(self.lower), "q_upper": bounded(self.upper),
                 "q_speed": bounded(self.speed), "lambda2": self.lambda2,
@@ -133,6 +130,11 @@ def joints_at(shape: JointShape, w, x, q_start, q_end):
     for k in reversed(range(a.shape[1])):  # Horner
         poly = poly * w + a[:, k]
     return (1 - w) * q_start + w * q_end + w * (1 - w) * poly
+
+
+def frame_matrix(p: Pose) -> np.ndarray:
+    """(3, 4) [R | t] of a pose, as camera_pose takes its frames."""
+    return np.hstack([p.R, p.t.reshape(3, 1)])
 
 
 def camera_pose(robot: Robot, q, frame, hand_eye, scale):
