@@ -3,13 +3,15 @@
 
     python scripts/bench_joints.py               # every case, each in its own subprocess
     python scripts/bench_joints.py --cases ur5-three-spheres --repeats 3
+    python scripts/bench_joints.py --transcription uniform   # the joint plans' transcription
 
 Cases: the two shipped robot scenes, and the paper's two scenes (§4.1, §4.2) with a UR5 or a
 Panda mounted so that the camera at F° is the arm at a nominal pose (base = F°·(FK(q_nom)·
 hand_eye)⁻¹), which makes the free plans there real solves. Each run is a fresh interpreter
 (imports excluded, NLP builds included): `free` is ``plan_scenario`` with the true poses,
 `joints` is ``arm.plan_joint_path`` (inverse kinematics of the end candidates, the free plan
-followed by the arm) plus ``plan_path`` of the joint problem, started from that free plan.
+followed by the arm) plus ``plan_path`` of the joint problem, started from that free plan,
+with ``robot.transcription`` (default adaptive; the free plan keeps the scene's uniform).
 The table gives the median over repeats, the status, solver iterations, the ratio joint/free
 and the load average (1 min) before each case; the goal is joints <= 3x free.
 """
@@ -64,14 +66,17 @@ def scene(case: str):
     return scenario_from_dict(data)
 
 
-def run_one(case: str, mode: str) -> dict:
-    """Time one plan of a case in this process."""
+def run_one(case: str, mode: str, transcription: str = "adaptive") -> dict:
+    """Time one plan of a case in this process (joint plans with that transcription)."""
+    from dataclasses import replace
+
     import numpy as np
 
     from vsplan import arm
     from vsplan.planner import plan_path, plan_scenario, problem_from_scenario
 
     sc = scene(case)
+    sc = replace(sc, robot=replace(sc.robot, transcription=transcription))
     t0 = time.perf_counter()
     free = plan_scenario(sc)
     t1 = time.perf_counter()
@@ -83,6 +88,7 @@ def run_one(case: str, mode: str) -> dict:
         t3 = time.perf_counter()
         out.update(joints_s=t3 - t2, joints_status=jp.status, joints_iter=jp.iterations,
                    joints_build_s=jp.build_time_s, joints_solve_s=jp.solve_time_s,
+                   rounds=jp.transcription.get("rounds"),
                    q_end=np.asarray(jp.q_end).round(3).tolist(), message=jp.message[:90])
     return out
 
@@ -92,14 +98,17 @@ def main(argv=None) -> int:
     ap.add_argument("--cases", nargs="*", default=CASES, choices=CASES)
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--timeout", type=float, default=600.0, help="seconds per run")
+    ap.add_argument("--transcription", choices=("adaptive", "uniform"), default="adaptive",
+                    help="robot.transcription of the joint plans")
     ap.add_argument("--one", nargs=2, metavar=("CASE", "MODE"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.one:
-        print(json.dumps(run_one(*args.one)))
+        print(json.dumps(run_one(*args.one, args.transcription)))
         return 0
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(ROOT))
+    print(f"joint plans: robot.transcription = {args.transcription}")
     print(f"{'case':<24}{'load':>6}{'free s':>9}{'it':>5}  {'free status':<12}"
-          f"{'joints s':>9}{'it':>5}  {'joints status':<14}{'ratio':>7}")
+          f"{'joints s':>9}{'it':>5}  {'joints status':<14}{'ratio':>7}{'rounds':>7}")
     for case in args.cases:
         runs, load = [], os.getloadavg()[0]
         for _ in range(args.repeats):
@@ -107,7 +116,8 @@ def main(argv=None) -> int:
             res = {}
             for mode in ("free", "joints"):
                 try:
-                    p = subprocess.run([sys.executable, __file__, "--one", case, mode], env=env,
+                    p = subprocess.run([sys.executable, __file__, "--one", case, mode,
+                                        "--transcription", args.transcription], env=env,
                                        capture_output=True, text=True, timeout=args.timeout)
                     r = json.loads(p.stdout.strip().splitlines()[-1])
                 except (subprocess.TimeoutExpired, IndexError, json.JSONDecodeError) as exc:
@@ -126,7 +136,7 @@ def main(argv=None) -> int:
               f"{last['free'].get('free_status', last['free'].get('error')):<12}"
               f"{joints_s:9.2f}{last['joints'].get('joints_iter', -1):5d}  "
               f"{last['joints'].get('joints_status', last['joints'].get('error')):<14}"
-              f"{joints_s / free_s:7.2f}", flush=True)
+              f"{joints_s / free_s:7.2f}{last['joints'].get('rounds') or '-':>7}", flush=True)
     print(f"load average after: {os.getloadavg()}")
     return 0
 

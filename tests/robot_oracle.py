@@ -1,7 +1,9 @@
 """Independent robot models for the tests: numpy DH tables of the UR5 and the Panda from their
-published parameters, and the UR5's closed-form shoulder-pan angle (no vsplan, no URDF)."""
+published parameters, their Jacobian by central differences, and the UR5's closed-form
+shoulder-pan angle (no vsplan, no URDF)."""
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 
 def _rz(a):
@@ -57,3 +59,15 @@ def ur5_shoulder_pan(flange: np.ndarray) -> tuple[float, float]:
     psi = np.arctan2(p05[1], p05[0])
     phi = np.arccos(0.10915 / np.hypot(p05[0], p05[1]))
     return psi + phi + np.pi / 2, psi - phi + np.pi / 2
+
+
+def dh_jacobian(dh, q, h=1e-6) -> np.ndarray:
+    """Geometric Jacobian [v; omega] of a DH flange pose by central differences (metres)."""
+    J = np.zeros((6, len(q)))
+    for k in range(len(q)):
+        e = np.zeros(len(q))
+        e[k] = h
+        A, B = dh(q + e), dh(q - e)
+        J[:3, k] = (A[:3, 3] - B[:3, 3]) / (2 * h)
+        J[3:, k] = Rotation.from_matrix(A[:3, :3] @ B[:3, :3].T).as_rotvec() / (2 * h)
+    return J

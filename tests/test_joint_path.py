@@ -8,6 +8,8 @@ DH pose, and the image margins by exact pixel extremes (tests/plan_oracle.py).
 """
 
 import xml.etree.ElementTree as ET
+from dataclasses import replace
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +17,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from plan_oracle import compose, in_frame, pose_is_clear
-from robot_oracle import panda_dh, ur5_dh
+from robot_oracle import dh_jacobian, panda_dh, ur5_dh
 from vsplan import arm
 from vsplan.planner import plan_scenario, problem_from_scenario
 from vsplan.scenario import load_scenario
@@ -37,18 +39,6 @@ def camera_world(scene, dh, q) -> tuple[np.ndarray, np.ndarray]:
     H = dh(q)
     R, t = compose(spec.base.R, spec.base.t, H[:3, :3], spec.scale * H[:3, 3])
     return compose(R, t, spec.hand_eye.R, spec.hand_eye.t)
-
-
-def dh_jacobian(dh, q, h=1e-6) -> np.ndarray:
-    """Geometric Jacobian [v; omega] of the DH flange pose by central differences (metres)."""
-    J = np.zeros((6, len(q)))
-    for k in range(len(q)):
-        e = np.zeros(len(q))
-        e[k] = h
-        A, B = dh(q + e), dh(q - e)
-        J[:3, k] = (A[:3, 3] - B[:3, 3]) / (2 * h)
-        J[3:, k] = Rotation.from_matrix(A[:3, :3] @ B[:3, :3].T).as_rotvec() / (2 * h)
-    return J
 
 
 def follow_dh(scene, dh, cameras, q0) -> np.ndarray:
@@ -117,10 +107,10 @@ def recheck(scene, dh, plan, samples: int = 2001) -> dict:
     return out
 
 
-@pytest.fixture(scope="module", params=sorted(SCENES))
-def case(request):
-    """(scene, DH model, free-camera plan, joint plan), planned with the true poses."""
-    file, dh = SCENES[request.param]
+@lru_cache(maxsize=None)
+def planned(name: str):
+    """(scene, DH model, free-camera plan, joint plan) of a shipped scene, true poses."""
+    file, dh = SCENES[name]
     scene = load_scenario(ROOT / "scenarios" / file)
     free = plan_scenario(scene)
     problem = problem_from_scenario(scene, scene.initial, scene.desired)
@@ -128,9 +118,16 @@ def case(request):
     return scene, dh, free, joint
 
 
+@pytest.fixture(scope="module", params=sorted(SCENES))
+def case(request):
+    """planned() of each shipped robot scene."""
+    return planned(request.param)
+
+
 def test_free_plan_breaks_the_arm_and_the_joint_plan_does_not(case):
     scene, dh, free, joint = case
     assert free.success and joint.success, joint.message
+    assert joint.transcription["mode"] == "adaptive"  # robot.transcription's default
     v = arm.check_plan(scene, free, samples=251)
     assert not v["satisfied"]
     r = recheck(scene, dh, joint)
@@ -138,6 +135,20 @@ def test_free_plan_breaks_the_arm_and_the_joint_plan_does_not(case):
     assert r["manipulability"] >= scene.robot.min_manipulability - 1e-6
     assert r["pose"] < 1e-9 and r["end"] < 1e-6  # FK is the DH model; the plan ends at F*
     assert arm.check_plan(scene, joint, samples=251)["satisfied"]
+
+
+def test_uniform_joint_plan_agrees_with_the_adaptive_one():
+    """robot.transcription uniform on the Panda scene (the UR5's joint plan is the joint
+    straight line, no solve): the same optimum, both re-checked independently."""
+    scene, dh, free, joint = planned("panda")
+    assert joint.transcription["rounds"] >= 1
+    uniform = replace(scene, robot=replace(scene.robot, transcription="uniform"))
+    problem = problem_from_scenario(uniform, uniform.initial, uniform.desired)
+    other = arm.plan_joint_path(uniform, problem, free)
+    assert other.success and other.transcription["mode"] == "uniform"
+    assert abs(other.objective - joint.objective) <= 1e-4 * abs(joint.objective)
+    r = recheck(uniform, dh, other)
+    assert r["limit"] >= -1e-9 and r["speed"] >= -1e-9 and r["end"] < 1e-6
 
 
 def test_ur5_free_plan_crosses_the_wrist_limit_and_the_joint_plan_unwinds_it():

@@ -6,7 +6,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from robot_oracle import panda_dh, ur5_dh
+from robot_oracle import dh_jacobian, panda_dh, ur5_dh
 from vsplan.robot import RobotError, ik_seeds, inverse_kinematics, load_robot, urdf_path
 
 
@@ -68,6 +68,46 @@ def test_jacobian_matches_finite_differences_of_fk(arm):
             worst = max(worst, np.abs(J[:, i] - np.concatenate([v, w])).max())
     print(f"max |J - FD(FK)|: {worst:.2e}")
     assert worst < 1e-7
+
+
+def _det_errors(robot, dh, Q):
+    """Largest |det(S S^T) - det(J J^T)| / max(det(J J^T), 1e-4) over joint vectors Q, with S
+    the robot's joint screws and J the DH Jacobian by central differences."""
+    out = 0.0
+    for q in Q:
+        S, J = np.array(robot.screws(q)), dh_jacobian(dh, q)
+        a, b = np.linalg.det(S @ S.T), np.linalg.det(J @ J.T)
+        out = max(out, abs(a - b) / max(b, 1e-4))
+    return out
+
+
+def test_joint_screws_keep_the_manipulability_of_the_jacobian(arm):
+    """det(S S^T) of the screws in the middle joint's frame is Yoshikawa's det(J J^T)."""
+    _, robot, dh = arm
+    Q = np.random.default_rng(4).uniform(robot.lower, robot.upper, size=(200, robot.n))
+    err = _det_errors(robot, dh, Q)
+    print(f"max relative det error vs DH: {err:.2e}")
+    assert err < 1e-7  # central differences, h = 1e-6
+    assert robot.screws.n_instructions() < robot.jacobian.n_instructions() / 2
+
+
+def test_joint_screws_with_fixed_joints_inside_the_chain(tmp_path):
+    """A fixed joint between two actuated ones is part of the next joint's step."""
+    text = urdf_path("panda").read_text()
+    text = text.replace('<parent link="panda_link3"/><child link="panda_link4"/>\n'
+                        '    <origin xyz="0.0825 0 0" rpy="1.5707963267948966 0 0"/>',
+                        '<parent link="panda_link3b"/><child link="panda_link4"/>\n'
+                        '    <origin xyz="0 0 0" rpy="1.5707963267948966 0 0"/>')
+    text = text.replace('<link name="panda_link4"/>', '<link name="panda_link3b"/>\n'
+                        '  <link name="panda_link4"/>\n  <joint name="split" type="fixed">\n'
+                        '    <parent link="panda_link3"/><child link="panda_link3b"/>\n'
+                        '    <origin xyz="0.0825 0 0" rpy="0 0 0"/>\n  </joint>')
+    assert "panda_link3b" in text and text.count("<joint") == 9
+    (tmp_path / "split.urdf").write_text(text)
+    robot = load_robot(str(tmp_path / "split.urdf"))
+    Q = np.random.default_rng(5).uniform(robot.lower, robot.upper, size=(50, robot.n))
+    assert robot.n == 7 and _det_errors(robot, panda_dh, Q) < 1e-7
+    assert robot.screws.n_instructions() < robot.jacobian.n_instructions() / 2  # no fallback
 
 
 def test_ik_recovers_a_reachable_pose_inside_the_limits(arm):

@@ -133,7 +133,7 @@ def follow(robot: Robot, targets: list[np.ndarray], q0: np.ndarray, lost_tol: fl
 
 def manipulability(robot: Robot, q) -> float:
     """Yoshikawa's sqrt(det(J J^T)) of the geometric Jacobian (m-based units)."""
-    return float(np.sqrt(max(float(manipulability_squared(robot.jacobian(np.asarray(q, float)))),
+    return float(np.sqrt(max(float(manipulability_squared(robot.screws(np.asarray(q, float)))),
                              0.0)))
 
 
@@ -238,9 +238,9 @@ def plan_joint_path(scenario, problem, free=None, **options):
 
 def joint_problem(scenario, problem, free=None, samples: int = 41, ends: int | None = None):
     """The planning problem (planner.Problem in the frame of the estimated F°) with the arm's
-    joint polynomials (joint_path.ArmProblem); free: a free-camera Plan whose followed joints
-    start the solver. The camera moves by FK relative to the true F° = base·FK(q_initial)·
-    hand_eye, which the arm knows exactly."""
+    joint polynomials (joint_path.ArmProblem) and robot.transcription; free: a free-camera
+    Plan whose followed joints start the solver. The camera moves by FK relative to the true
+    F° = base·FK(q_initial)·hand_eye, which the arm knows exactly."""
     from dataclasses import replace
 
     from .joint_path import MAX_ENDS, arm_problem
@@ -255,7 +255,8 @@ def joint_problem(scenario, problem, free=None, samples: int = 41, ends: int | N
         guess = (w, Q)
     return replace(problem, robot=arm_problem(spec, robot, scenario.initial, problem.end,
                                               scenario.control.lambda2, guess,
-                                              MAX_ENDS if ends is None else ends))
+                                              MAX_ENDS if ends is None else ends),
+                   config=replace(problem.config, transcription=spec.transcription))
 
 
 def verdict_line(v: dict, which: str = "free-camera plan") -> str:

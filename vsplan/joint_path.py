@@ -195,7 +195,7 @@ def rows(shape: JointShape, w, q, dq_dw, P: dict) -> list:
         out.append((lo[k], lambda r, m=lo[k]: m - r))
         out.append((hi[k], lambda r, m=hi[k]: m - r))
         out.append((speed[k], lambda r, k=k, v=v: ca.vertcat(v - r - dq_dt[k], v - r + dq_dt[k])))
-    det = cons.manipulability_squared(robot.jacobian(q))
+    det = cons.manipulability_squared(robot.screws(q))
     floor = P["manipulability_floor"]
     out.append((ca.sqrt(ca.fmax(det, 0)) - floor, lambda r: det - (floor + r) ** 2))
     return out

@@ -5,8 +5,9 @@ kinematic-only package data, vsplan/robots/) with adam-robotics (extra ``robot``
 ``Robot``: the actuated joints from the root link to the flange (``tool``) in chain order, their
 position limits (rad) and velocity limits (rad/s), ``fk``: q -> (4, 4) flange pose in the robot's
 root frame (metres), and ``jacobian``: q -> (6, n) geometric Jacobian [v; omega] of the flange
-origin, both in the root frame, as casadi.Functions (callable on numbers and on symbols).
-``inverse_kinematics`` is damped least squares kept inside the limits (docs/design.md §17).
+origin, both in the root frame, as casadi.Functions (callable on numbers and on symbols);
+``screws``: the joints' unit twists in the middle joint's frame, a cheaper Jacobian with the
+same det(J J^T) (for the manipulability). ``inverse_kinematics`` is damped least squares kept inside the limits (docs/design.md §17).
 Poses follow docs/design.md §3; lengths here are the URDF's metres, scaling to a scenario's
 unit is the caller's (``scaled_pose``).
 """
@@ -48,6 +49,9 @@ class Robot:
     #: ``origins``: q -> (3, len(links)) their origins in the root frame (m), for drawing the arm
     links: tuple[str, ...] = ()
     origins: ca.Function | None = None
+    #: q -> (6, n) unit twists [v; omega] of the joints in the frame of the middle actuated
+    #: joint (``joint_screws``): det(S S^T) = det(J J^T) of ``jacobian`` at a fraction of the cost
+    screws: ca.Function | None = None
 
     @property
     def n(self) -> int:
@@ -140,13 +144,60 @@ def _robot(adam_casadi, model: str, path: Path, tree: ET.Element, tool: str | No
     J = kd.jacobian(tool, ca.SX.eye(4), q)[:, 6:]  # fixed base: drop the 6 floating-base columns
     links = (root, *(j.find("child").get("link") for j in chain))
     P = ca.horzcat(*(kd.forward_kinematics(link, ca.SX.eye(4), q)[:3, 3] for link in links))
+    try:
+        S = joint_screws(kd, root, tool, q)
+    except Exception:  # noqa: BLE001 - adam's joint models changed: the Jacobian, same det
+        S = J
     return Robot(
         name=model if model in BUILTIN else tree.get("name", path.stem), root=root, tool=tool,
         joints=names, lower=tuple(lower), upper=tuple(upper), velocity=tuple(velocity),
         fk=ca.Function("fk", [q], [H], ["q"], ["H"]),
         jacobian=ca.Function("jacobian", [q], [J], ["q"], ["J"]),
         links=links, origins=ca.Function("origins", [q], [P], ["q"], ["P"]),
+        screws=ca.Function("screws", [q], [S], ["q"], ["S"]),
     )
+
+
+def joint_screws(kd, root: str, tool: str, q: ca.SX) -> ca.SX:
+    """(6, n) unit twists [v; omega] of the actuated joints in the frame of the middle one,
+    composed from adam's joint models as its forward_kinematics composes them.
+
+    Column i is Ad(H_k^-1 H_i) s_i (H_i: joint i's frame in the root, s_i its motion subspace,
+    k the middle joint), i.e. the flange Jacobian moved to frame k and to a reference point at
+    its origin: S = Ad(H_k^-1) [I, [p_flange]x; 0, I] J, and both matrices have determinant 1,
+    so det(S S^T) = det(J J^T) (Yoshikawa's manipulability squared). Frame k removes the
+    motion of joints 1..k from the columns after k and of k..n from those before; measured on
+    the Panda: 497 instructions, AD Hessian 8.0k, against 1.6k / 48k through ``jacobian``.
+    """
+    alg = kd.rbdalgos
+    m = alg.math
+    qa = m.asarray(q)
+    steps, subspaces, index = [], [], []  # per actuated joint: transform from the previous one
+    H = m.factory.eye(4)
+    for joint in alg.model.get_joints_chain(root, tool):
+        if joint.idx is None:  # a fixed joint: part of the next actuated joint's step
+            H = H @ joint.homogeneous(q=m.zeros_like(qa[..., 0]))
+            continue
+        steps.append(H @ joint.homogeneous(q=qa[..., joint.idx]))
+        subspaces.append(joint.motion_subspace())
+        index.append(joint.idx)
+        H = m.factory.eye(4)
+    n = len(steps)
+    k = (n - 1) // 2
+    cols = [None] * n
+    cols[k] = subspaces[k]
+    H = m.factory.eye(4)
+    for i in range(k + 1, n):  # frame i in frame k: steps k+1 .. i
+        H = H @ steps[i]
+        cols[i] = m.adjoint(H) @ subspaces[i]
+    H = m.factory.eye(4)
+    for i in range(k - 1, -1, -1):  # frame i in frame k: (steps i+1 .. k)^-1
+        H = H @ m.homogeneous_inverse(steps[i + 1])
+        cols[i] = m.adjoint(H) @ subspaces[i]
+    out = [None] * n
+    for i, c in zip(index, cols):
+        out[i] = c.array if hasattr(c, "array") else c
+    return ca.horzcat(*out)
 
 
 def scaled_pose(H, scale: float):
