@@ -61,21 +61,28 @@ def follow_dh(scene, dh, cameras, q0) -> np.ndarray:
     return np.array(Q)
 
 
+def joint_polynomials(plan, scene) -> list:
+    """q(w) = (1 - w) q0 + w q1 + w (1 - w) sum_k a_k w^k as numpy polynomials, per joint."""
+    arm_problem = plan.problem.robot
+    n, d = arm_problem.shape.n, arm_problem.shape.degree
+    a = np.asarray(plan.x[: n * (d - 1)]).reshape(n, d - 1, order="F")
+    q0, q1 = np.array(scene.robot.q_initial), np.asarray(plan.q_end)
+    return [np.polynomial.Polynomial([q0[k], q1[k] - q0[k]])
+            + np.polynomial.Polynomial([0, 1, -1]) * np.polynomial.Polynomial(a[k])
+            for k in range(n)]
+
+
 def recheck(scene, dh, plan, samples: int = 2001) -> dict:
     """Dense independent check of a joint plan; returns its worst margins."""
     spec, arm_problem = scene.robot, plan.problem.robot
-    n, d = arm_problem.shape.n, arm_problem.shape.degree
-    a = np.asarray(plan.x[: n * (d - 1)]).reshape(n, d - 1, order="F")
-    q0, q1 = np.array(spec.q_initial), np.asarray(plan.q_end)
+    n = arm_problem.shape.n
     w = np.linspace(0, 1, samples)
-    # q(w) = (1 - w) q0 + w q1 + w (1 - w) sum_k a_k w^k as a numpy polynomial in w, per joint
-    polys = [np.polynomial.Polynomial([q0[k], q1[k] - q0[k]])
-             + np.polynomial.Polynomial([0, 1, -1]) * np.polynomial.Polynomial(a[k])
-             for k in range(n)]
+    polys = joint_polynomials(plan, scene)
     Q = np.array([p(w) for p in polys]).T
     dQ = np.array([p.deriv()(w) for p in polys]).T
     for x in (0.0, 0.37, 1.0):
         assert np.abs(plan.joints(x) - Q[int(round(x * (samples - 1)))]).max() < 1e-12
+    assert np.abs(plan.joints(w) - Q).max() < 1e-12  # the vectorised evaluation
     lower, upper, velocity = urdf_limits(dh.__name__.split("_")[0])
     assert len(lower) == n
     lo, hi = lower + spec.joint_margin, upper - spec.joint_margin
@@ -83,7 +90,7 @@ def recheck(scene, dh, plan, samples: int = 2001) -> dict:
     out = {"limit": float(min((Q - lo).min(), (hi - Q).min())),
            "speed": float((spec.speed_scale * velocity - speed).min())}
     # the camera: DH pose at q(w) against the planned pose, and the image margins there
-    F0R, F0t = camera_world(scene, dh, q0)
+    F0R, F0t = camera_world(scene, dh, Q[0])
     assert np.abs(F0R - scene.initial.R).max() < 1e-9
     prob = plan.problem
     m = scene.planner.margins
@@ -185,9 +192,14 @@ def test_solve_writes_the_joint_plan_and_both_verdicts(tmp_path):
     assert d["robot"]["joint_plan"]["satisfied"]
     jp = d["plan"]["joint_path"]
     assert jp["model"] == "ur5" and jp["degree"] == 4 and jp["q_start"] == list(scene.robot.q_initial)
+    assert d["plan"]["degree"] == {"joints": 4}  # not the unused camera polynomials' degrees
     header = (tmp_path / "out" / "plan.csv").read_text().splitlines()[0].split(",")
     assert header[-6:] == [f"q{k}" for k in range(1, 7)]
     rows = np.loadtxt(tmp_path / "out" / "plan.csv", delimiter=",", skiprows=1)
     lower, upper, _ = urdf_limits("ur5")
     assert np.all(rows[:, -6:] >= lower + 0.05 - 1e-9) and np.all(rows[:, -6:] <= upper - 0.05 + 1e-9)
     assert np.abs(rows[0, -6:] - scene.robot.q_initial).max() < 1e-12
+    # plan.csv's joints (vectorised plan.joints) are the polynomial evaluated independently
+    plan = res.plan
+    Q = np.array([p(rows[:, 0]) for p in joint_polynomials(plan, scene)]).T
+    assert np.abs(rows[:, -6:] - Q).max() < 1e-9

@@ -293,8 +293,8 @@ def test_scene_orthographic_views_draw_each_sphere_as_a_circle_of_its_radius(out
     img = np.asarray(fig.canvas.buffer_rgba())[:, :, :3].astype(float)
     H = img.shape[0]
     views = {ax.get_title(): ax for ax in fig.axes if ax.name != "3d"}
-    assert sorted(views) == sorted(t for t, *_ in plots.ORTHO_VIEWS)
-    for title, (i, j), _, _ in plots.ORTHO_VIEWS:
+    assert sorted(views) == sorted(t for t, *_ in plots.ortho_views(sc))
+    for title, (i, j), _, _ in plots.ortho_views(sc):
         ax = views[title]
         (x0, y0), (x1, y1) = ax.transData.transform([(0, 0), (1, 1)])
         assert np.isclose(abs(x1 - x0), abs(y1 - y0), rtol=1e-6)  # equal scales
@@ -306,3 +306,23 @@ def test_scene_orthographic_views_draw_each_sphere_as_a_circle_of_its_radius(out
             disc = 255 * (0.5 * np.array(to_rgb(plots.entity_color(k))) + 0.5)
             assert np.max(np.abs(inside - disc)) < 12, (title, k, inside, disc)
             assert np.max(np.abs(outside - disc)) > 40, (title, k, outside)
+
+
+def test_world_layout_puts_a_robot_base_z_up_and_never_mirrors():
+    """The 3-D scene's vertical is the robot base's z (a mounted arm's up), else -y (the paper's
+    frames); the drawn axes are a rotation of the world's (determinant +1), not a reflection."""
+    from types import SimpleNamespace
+
+    from scipy.spatial.transform import Rotation
+
+    assert plots.world_layout(SimpleNamespace(robot=None)) == ((0, 2, 1), True)
+    for rotvec in ([0, 0, 0], [np.pi / 2, 0, 0], [np.pi, 0, 0], [0, np.pi / 2, 0],
+                   [0, -np.pi / 2, 0], [0.2, 0.1, 0.7]):
+        R = Rotation.from_rotvec(rotvec).as_matrix()
+        sc = SimpleNamespace(robot=SimpleNamespace(base=SimpleNamespace(R=R)))
+        (a, b, u), down = plots.world_layout(sc)
+        up = R[:, 2]
+        assert u == int(np.argmax(np.abs(up))) and down == (up[u] < 0)
+        drawn = np.eye(3)[[a, b, u]] * np.array([1, 1, -1 if down else 1])[:, None]
+        assert np.isclose(np.linalg.det(drawn), 1.0)
+        assert drawn[2] @ up > 0.5  # the drawn vertical points up

@@ -297,7 +297,8 @@ def _cmd_plan(args) -> int:
         d = plan.dense_check
         print(f"plan: {plan.status} ({plan.solver}: {plan.solver_status}, {plan.iterations} "
               f"iterations, build {plan.build_time_s:.2f} s, solve {plan.solve_time_s:.2f} s, "
-              f"objective {plan.objective:.4g}, degree {plan.degree}, N = {plan.collocation})")
+              f"objective {plan.objective:.4g}, degree "
+              f"{plan.to_dict()['degree']}, N = {plan.collocation})")
         if d is not None:
             print(f"dense check: {d.samples} samples, worst {d.worst_constraint} "
                   f"{d.worst_margin:+.3g} at w = {d.worst_w:.3f}"

@@ -160,6 +160,13 @@ def joints_and_rates(shape: JointShape, w, x, q_start, q_end):
     return _rates_function(shape)(w, x, q_start, q_end)
 
 
+def joints_along(shape: JointShape, w: np.ndarray, x, q_start, q_end):
+    """(Q, dQ/dw), each (len(w), n) in rad, at path parameters w: one mapped call."""
+    w = np.asarray(w, float).reshape(1, -1)
+    q, dq = _rates_function(shape).map(w.shape[1])(w, x, q_start, q_end)
+    return np.array(q).T, np.array(dq).T
+
+
 def pose_at(shape: JointShape, w, x, P: dict):
     """(R, t, q, dq/dw) of the joint path at w with parameters P (``layout``)."""
     q, dq_dw = joints_and_rates(shape, w, x, P["q_start"], P["q_end"])

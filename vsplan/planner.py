@@ -935,7 +935,7 @@ class Plan:
     build_time_s: float
     solve_time_s: float
     objective: float
-    degree: tuple
+    degree: tuple  # (rotation, translation); a joint plan: (joint degree,)
     collocation: int
     min_margin: dict  # kind -> min report margin over the dense grid
     margins: dict  # constraint name -> min report margin over the dense grid
@@ -974,7 +974,9 @@ class Plan:
         if self.problem.robot is None:
             return None
         if np.ndim(w):
-            return np.array([self.joint_rates(x)[0] for x in np.asarray(w, float)])
+            shape, P = self.problem.robot.shape, self._joint_params()
+            return joint_path.joints_along(shape, w, self.x[: shape.size], P["q_start"],
+                                           P["q_end"])[0]
         return self.joint_rates(w)[0]
 
     def joint_rates(self, w: float) -> tuple[np.ndarray, np.ndarray]:
@@ -1032,7 +1034,8 @@ class Plan:
             "status": self.status, "message": self.message,
             "iterations": self.iterations, "build_time_s": self.build_time_s,
             "solve_time_s": self.solve_time_s, "objective": self.objective,
-            "degree": {"rotation": self.degree[0], "translation": self.degree[1]},
+            "degree": ({"rotation": self.degree[0], "translation": self.degree[1]}
+                       if self.problem.robot is None else {"joints": self.degree[0]}),
             "collocation": self.collocation, "min_margin": self.min_margin,
             "margins": self.margins,
             "dense_check": self.dense_check.to_dict() if self.dense_check else None,
@@ -1207,7 +1210,8 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     model, built = clock.model(st), None
     rows = model.rows
     required = required_margins(rows, cfg.margins)
-    degree = (cfg.degree_rotation, cfg.degree_translation)
+    degree = ((cfg.degree_rotation, cfg.degree_translation) if problem.robot is None
+              else (problem.robot.shape.degree,))  # a joint plan: its joint polynomials'
     zero = np.zeros(st.shape.size)
     # The ends are fixed (the same for every pivot): a violation there cannot be repaired by any
     # path (issue #5). Strict: every requirement; otherwise the hard limits (margin 0: in front,

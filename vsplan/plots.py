@@ -461,11 +461,44 @@ def _violation_steps(o: Outputs, run: Run) -> list[tuple[dict, int]]:
     return out
 
 
-def _d(P) -> np.ndarray:
-    """World (x, y, z) -> the 3-D axes' (x, z, y): z (the optical axis of F*) runs into the
-    picture and y, which points down in the paper's frames, is the vertical axis, inverted."""
+def world_layout(sc) -> tuple[tuple[int, int, int], bool]:
+    """(world axes drawn as the 3-D axes' x, y, vertical; vertical points down?). The vertical
+    is the robot base's z axis (an arm stands on its base: z up in a robot's world), else -y
+    (y points down in the paper's frames, z, the optical axis of F*, runs into the picture);
+    the horizontal pair is ordered so that the drawing is not mirrored."""
+    if sc.robot is not None:
+        up = np.asarray(sc.robot.base.R, float)[:, 2]
+        u = int(np.argmax(np.abs(up)))
+        sign = 1.0 if up[u] > 0 else -1.0
+    else:
+        u, sign = 1, -1.0
+    a, b = (k for k in range(3) if k != u)
+    if sign * np.linalg.det(np.eye(3)[[a, b, u]]) < 0:
+        a, b = b, a
+    return (a, b, u), sign < 0
+
+
+def _d(P, order=(0, 2, 1)) -> np.ndarray:
+    """World (x, y, z) -> the 3-D axes' coordinates, in world_layout's order."""
     P = np.asarray(P, dtype=float)
-    return P[..., [0, 2, 1]]
+    return P[..., list(order)]
+
+
+def ortho_views(sc) -> tuple:
+    """(title, (horizontal, vertical) world axes, vertical pointing down, rect) of the top,
+    front and side views of figure_scene, in world_layout's axes."""
+    (a, b, u), down = world_layout(sc)
+    out = []
+    for name, (i, j), flip, rect in (("top", (a, b), False, (0.53, 0.52, 0.21, 0.40)),
+                                     ("front", (a, u), down, (0.775, 0.52, 0.21, 0.40)),
+                                     ("side", (b, u), down, (0.53, 0.07, 0.21, 0.38))):
+        # looking along up x right (the screen's up and right in world axes)
+        look = np.cross(np.eye(3)[j] * (-1 if flip else 1), np.eye(3)[i])
+        k = int(np.argmax(np.abs(look)))
+        along = f"{'+' if look[k] > 0 else '-'}{'xyz'[k]}"
+        out.append((f"{name} (looking along {along}{', down' if name == 'top' else ''})",
+                    (i, j), flip, rect))
+    return tuple(out)
 
 
 def figure_scene(o: Outputs, runs=("plan", "tracking", "baseline"), *, title: str | None = None,
@@ -476,6 +509,11 @@ def figure_scene(o: Outputs, runs=("plan", "tracking", "baseline"), *, title: st
     from matplotlib.patches import Patch
 
     sc = o.scenario
+    order, down = world_layout(sc)
+
+    def d(P):
+        return _d(P, order)
+
     fig = _new_figure("scene", layout=None)  # constrained layout cuts 3-D axis labels
     ax = fig.add_axes((0.02, 0.0, 0.47, 0.95), projection="3d")
     pts = [sc.initial.t, sc.desired.t]
@@ -484,23 +522,23 @@ def figure_scene(o: Outputs, runs=("plan", "tracking", "baseline"), *, title: st
     for i, (lab, e) in enumerate(zip(tgt.labels, tgt.entities)):
         col = entity_color(i)
         if e.radius > 0:
-            X, Y, Z = _d(np.stack(_sphere_mesh(e.center, e.radius), axis=-1)).transpose(2, 0, 1)
+            X, Y, Z = d(np.stack(_sphere_mesh(e.center, e.radius), axis=-1)).transpose(2, 0, 1)
             ax.plot_surface(X, Y, Z, color=col, alpha=0.5, linewidth=0.2, edgecolor=col,
                             shade=True)
             pts += [e.center + e.radius, e.center - e.radius]
         else:
-            ax.scatter(*_d(e.center), color=col, s=36, depthshade=False)
+            ax.scatter(*d(e.center), color=col, s=36, depthshade=False)
             pts.append(e.center)
         handles.append(Line2D([], [], color=col, marker="o", linestyle="none", markersize=8,
                               label=lab))
     for k, ob in enumerate(sc.obstacles):
         if ob.kind == "box":
             faces = _box_faces(ob)
-            ax.add_collection3d(Poly3DCollection([_d(f) for f in faces], facecolor=OBSTACLE,
+            ax.add_collection3d(Poly3DCollection([d(f) for f in faces], facecolor=OBSTACLE,
                                                  alpha=0.18, edgecolor="0.3", linewidth=0.8))
             pts += list(np.vstack(faces))
         else:
-            X, Y, Z = _d(np.stack(_sphere_mesh(ob.center, ob.radius), axis=-1)).transpose(2, 0, 1)
+            X, Y, Z = d(np.stack(_sphere_mesh(ob.center, ob.radius), axis=-1)).transpose(2, 0, 1)
             ax.plot_surface(X, Y, Z, color=OBSTACLE, alpha=0.18, linewidth=0.3, edgecolor="0.4")
             pts += [ob.center + ob.radius, ob.center - ob.radius]
     if sc.obstacles:
@@ -515,12 +553,12 @@ def figure_scene(o: Outputs, runs=("plan", "tracking", "baseline"), *, title: st
             paths[name] = run.tvec
     for name, P in paths.items():
         label, kw = PATH_STYLES[name]
-        ax.plot(*_d(P).T, **kw)
+        ax.plot(*d(P).T, **kw)
         handles.append(Line2D([], [], label=label, **kw))
         pts += list(P)
     arms = arm_poses(o)
     for j, (_, A) in enumerate(arms):
-        ax.plot(*_d(A).T, **_arm_style(j, len(arms)))
+        ax.plot(*d(A).T, **_arm_style(j, len(arms)))
         pts += list(A)
     if arms:
         handles.append(Line2D([], [], label=arm_label(o, arms),
@@ -536,14 +574,14 @@ def figure_scene(o: Outputs, runs=("plan", "tracking", "baseline"), *, title: st
         arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
         for a in np.linspace(0.0, arc[-1], 8)[1:-1]:
             segs += _frustum_segments(o, poses[int(np.searchsorted(arc, a))], 0.7 * size)
-        ax.add_collection3d(Line3DCollection([_d(s_) for s_ in segs], colors="0.5",
+        ax.add_collection3d(Line3DCollection([d(s_) for s_ in segs], colors="0.5",
                                              linewidths=0.8))
     for pose, name in ((sc.initial, "F°"), (sc.desired, "F*")):
         fr = _frustum_segments(o, pose, size)
-        ax.add_collection3d(Line3DCollection([_d(s_) for s_ in fr], colors="black",
+        ax.add_collection3d(Line3DCollection([d(s_) for s_ in fr], colors="black",
                                              linewidths=1.4))
         tip = pose.t - 1.1 * size * pose.R[:, 1]  # above the camera (its y is down)
-        ax.text(*_d(tip), name, fontsize=12, fontweight="bold", ha="center", va="bottom")
+        ax.text(*d(tip), name, fontsize=12, fontweight="bold", ha="center", va="bottom")
         pts += list(np.vstack(fr))
         ends += fr
     handles.append(Line2D([], [], color="black", marker=">", markerfacecolor="none",
@@ -560,7 +598,7 @@ def figure_scene(o: Outputs, runs=("plan", "tracking", "baseline"), *, title: st
         run = getattr(o, name)
         if name in runs and run is not None and len(run.t):
             for j, (v, k) in enumerate(_violation_steps(o, run)):
-                ax.scatter(*_d(run.tvec[k]), marker="x", color=VIOLATION, s=70, linewidths=2,
+                ax.scatter(*d(run.tvec[k]), marker="x", color=VIOLATION, s=70, linewidths=2,
                            depthshade=False, zorder=10)
                 marks.append(run.tvec[k])
                 marked = True
@@ -568,18 +606,18 @@ def figure_scene(o: Outputs, runs=("plan", "tracking", "baseline"), *, title: st
         handles.append(Line2D([], [], color=VIOLATION, marker="x", linestyle="none",
                               markersize=8, markeredgewidth=2,
                               label="violation (camera where worst)"))
-    P = _d(np.array(pts, float).reshape(-1, 3))
+    P = d(np.array(pts, float).reshape(-1, 3))
     lo, hi = P.min(axis=0), P.max(axis=0)
     pad = 0.04 * (hi - lo).max()
     lo, hi = lo - pad, hi + pad
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
-    ax.set_zlim(hi[2], lo[2])  # world y points down
+    ax.set_zlim(*((hi[2], lo[2]) if down else (lo[2], hi[2])))
     ax.set_box_aspect(tuple(hi - lo), zoom=1.05)  # equal scales on the three axes
     u = o.units
-    ax.set_xlabel(f"x ({u})")
-    ax.set_ylabel(f"z ({u})")
-    ax.set_zlabel(f"y ({u}, down)")
+    ax.set_xlabel(f"{'xyz'[order[0]]} ({u})")
+    ax.set_ylabel(f"{'xyz'[order[1]]} ({u})")
+    ax.set_zlabel(f"{'xyz'[order[2]]} ({u}{', down' if down else ''})")
     elev, azim = view if view is not None else (25, -120)
     ax.view_init(elev=elev, azim=azim)
     fig.suptitle(title or f"{sc.name}: scene and camera paths (world frame, {u})", y=0.97)
@@ -588,13 +626,6 @@ def figure_scene(o: Outputs, runs=("plan", "tracking", "baseline"), *, title: st
     fig.legend(handles=handles, loc="lower left", bbox_to_anchor=(0.775, 0.04), fontsize=9,
                frameon=False)
     return fig
-
-
-ORTHO_VIEWS = (  # title, (horizontal, vertical) world axes, vertical pointing down, rect
-    ("top (looking along +y, down)", (0, 2), False, (0.53, 0.5, 0.21, 0.42)),
-    ("front (looking along +z)", (0, 1), True, (0.775, 0.5, 0.21, 0.42)),
-    ("side (looking along -x)", (2, 1), True, (0.53, 0.03, 0.21, 0.42)),
-)
 
 
 def _orthographic_views(fig, o: Outputs, paths: dict, along: list, ends: list, marks: list,
@@ -607,7 +638,7 @@ def _orthographic_views(fig, o: Outputs, paths: dict, along: list, ends: list, m
     sc = o.scenario
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     pad = 0.04 * float(np.max(hi - lo))
-    for title, (i, j), down, rect in ORTHO_VIEWS:
+    for title, (i, j), down, rect in ortho_views(sc):
         ax = fig.add_axes(rect)
         for k, e in enumerate(sc.target.entities):
             if e.radius > 0:

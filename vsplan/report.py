@@ -261,29 +261,40 @@ def scene_traces(o: Outputs, paths: dict, size: float, nd: int) -> list[dict]:
     return traces
 
 
-def _views() -> dict:
-    """Plotly scene cameras: the default 3-D view and the three orthographic ones."""
-    persp = {"projection": {"type": "perspective"}}
-    ortho = {"projection": {"type": "orthographic"}}
+def _views(sc) -> dict:
+    """Plotly scene cameras: the default 3-D view and the three orthographic ones, with the
+    world's vertical up (plots.world_layout: a robot's base z, else -y of the paper's frames)."""
+    from .plots import world_layout
+
+    (a, b, u), down = world_layout(sc)
+    e = np.eye(3)
+    up = -e[u] if down else e[u]
+
+    def cam(eye, upv, kind):
+        return {"eye": {k: float(v) + 0.0 for k, v in zip("xyz", eye)},
+                "up": {k: float(v) + 0.0 for k, v in zip("xyz", upv)},
+                "projection": {"type": kind}}
+
     return {
-        "3-D": {"eye": {"x": -1.5, "y": -1.1, "z": -1.3}, "up": {"x": 0, "y": -1, "z": 0},
-                **persp},
-        "top (along y)": {"eye": {"x": 0, "y": -2.5, "z": 0.001}, "up": {"x": 0, "y": 0, "z": 1},
-                          **ortho},
-        "front (along z)": {"eye": {"x": 0, "y": 0, "z": -2.5}, "up": {"x": 0, "y": -1, "z": 0},
-                            **ortho},
-        "side (along x)": {"eye": {"x": 2.5, "y": 0, "z": 0}, "up": {"x": 0, "y": -1, "z": 0},
-                           **ortho},
+        "3-D": cam(-1.5 * e[a] - 1.3 * e[b] + 1.1 * up, up, "perspective"),
+        f"top (along {'xyz'[u]})": cam(2.5 * up + 0.001 * e[b], e[b], "orthographic"),
+        f"front (along {'xyz'[b]})": cam(-2.5 * e[b], up, "orthographic"),
+        f"side (along {'xyz'[a]})": cam(2.5 * e[a], up, "orthographic"),
     }
 
 
 def scene_figure(o: Outputs, paths: dict | None = None) -> dict:
     """The 3-D figure (plotly data and layout; world coordinates, o.units) with view buttons."""
+    from .plots import world_layout
+
     paths = paths if paths is not None else _paths(o)
     span = _scene_span(o, paths)
     nd = _digits(span)
     u = o.units
-    views = _views()
+    views = _views(o.scenario)
+    down = dict.fromkeys("xyz", "")
+    (_, _, vertical), is_down = world_layout(o.scenario)
+    down["xyz"[vertical]] = ", down" if is_down else ""
     buttons = [{"label": name, "method": "relayout", "args": [{"scene.camera": cam}]}
                for name, cam in views.items()]
     layout = {
@@ -292,9 +303,7 @@ def scene_figure(o: Outputs, paths: dict | None = None) -> dict:
         "margin": {"l": 0, "r": 0, "t": 40, "b": 0},
         "legend": {"x": 0.0, "y": 0.5, "yanchor": "middle", "font": {"size": 11}},
         "scene": {"aspectmode": "data", "camera": views["3-D"], "domain": {"x": [0.2, 1.0]},
-                  "xaxis": {"title": {"text": f"x ({u})"}},
-                  "yaxis": {"title": {"text": f"y ({u}, down)"}},
-                  "zaxis": {"title": {"text": f"z ({u})"}}},
+                  **{f"{k}axis": {"title": {"text": f"{k} ({u}{down[k]})"}} for k in "xyz"}},
         "updatemenus": [{"type": "buttons", "direction": "right", "x": 1.0, "xanchor": "right",
                          "y": 1.0, "yanchor": "top", "buttons": buttons, "pad": {"r": 4},
                          "font": {"size": 11}}],

@@ -169,11 +169,12 @@ def _csv(header: list[str], rows) -> str:
 def plan_csv(plan, rows: int = PLAN_ROWS) -> str:
     """plan.csv text: the planned pose in F° at `rows` (>= 2) evenly spaced w in [0, 1]."""
     arm = plan.problem.robot  # a joint plan: its joints q1..qn (rad) too
+    ws = np.linspace(0.0, 1.0, int(rows))
+    Q = plan.joints(ws) if arm is not None else np.zeros((len(ws), 0))
     out = []
-    for w in np.linspace(0.0, 1.0, int(rows)):
+    for w, q in zip(ws, Q):
         pose = plan.pose(w)
-        out.append([w, *pose.t, *plan.cayley(w), *pose.R.reshape(-1),
-                    *(plan.joints(w) if arm is not None else ())])
+        out.append([w, *pose.t, *plan.cayley(w), *pose.R.reshape(-1), *q])
     return _csv(PLAN_HEADER + ([f"q{k + 1}" for k in range(arm.shape.n)] if arm else []), out)
 
 
