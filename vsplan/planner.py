@@ -32,6 +32,7 @@ from .target import Point, Sphere, Target, stacked_feature_expr
 from . import joint_path, transcription
 from .joint_path import JointShape
 from .transcription import Selection
+from .vectorized import Vectorized, vectorize
 
 # The NLP asks for this much more than each required margin so that the dense check can ask
 # for the margin itself: a plan feasible at collocation points dips between them (docs/design.md §7).
@@ -357,14 +358,15 @@ def ramped_requirement(full, start, end, w, width: float = END_RAMP):
 
     CasADi (symbolic scalar w) or numbers (w an array); one formula for the NLP and the
     dense check."""
-    numeric = not isinstance(w, (ca.SX, ca.MX))
-    w = ca.DM(np.asarray(w, float).reshape(1, -1)) if numeric else w
-    full, start, end = (ca.DM(np.asarray(v, float).reshape(-1, 1)) if numeric else v
-                        for v in (full, start, end))
-    h0 = ca.fmax(0, 1 - w / width)
-    h1 = ca.fmax(0, 1 - (1 - w) / width)
-    out = ca.repmat(full, 1, w.shape[1]) + ca.mtimes(start - full, h0) + ca.mtimes(end - full, h1)
-    return np.array(out) if numeric else out
+    if isinstance(w, (ca.SX, ca.MX)):
+        fmax, times = ca.fmax, ca.mtimes
+    else:  # numbers: numpy broadcasting, (n_rows, 1) times (1, n_w)
+        w = np.asarray(w, float).reshape(1, -1)
+        full, start, end = (np.asarray(v, float).reshape(-1, 1) for v in (full, start, end))
+        fmax, times = np.maximum, np.multiply
+    h0 = fmax(0, 1 - w / width)
+    h1 = fmax(0, 1 - (1 - w) / width)
+    return full + times(start - full, h0) + times(end - full, h1)
 
 
 def required_margins(rows, margins) -> np.ndarray:
@@ -396,6 +398,7 @@ class Built:
     selection: Selection | None = None  # adaptive: the (w, row) pairs held
     fixed: np.ndarray | None = None  # variables fixed at their start value (unused separators)
     rows_index: np.ndarray | None = None  # adaptive: NLP rows held, into the point-major vec(G)
+    margins_vec: Vectorized | None = None  # margins_fn evaluated by numpy (``evaluate_margins``)
 
     def solver(self, warm: bool = False, wall_s: float | None = None) -> ca.Function:
         """A fresh solver instance (~2 ms over the cached derivative functions); `warm`: IPOPT
@@ -418,6 +421,13 @@ class Built:
 # by 1 %: 37 iterations / 307 ms cold, 8 / 59 ms with these).
 _IPOPT_WARM = {"warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
                "warm_start_mult_bound_push": 1e-9, "mu_init": 1e-6}
+
+# The solver returns x, f, g and the multipliers itself; CasADi's post-processing (lam_p, a
+# recomputed lam_x, f, g) needs the Lagrangian's gradient, which every nlpsol derived anew by
+# reverse mode over the mapped per-point functions: 0.18-0.27 s per solver on 24 spheres
+# (perf: Nlpsol::init -> Map::get_reverse), 2 ms without; same x, f, g, lam_g, lam_x.
+_NO_NLP_GRAD = {"no_nlp_grad": True, "calc_lam_p": False, "calc_lam_x": False,
+                "calc_f": False, "calc_g": False}
 
 # nWSR bounds each QP's active-set work (qpOASES QPs are dense).
 _QPOASES_OPTIONS = {"printLevel": "none", "error_on_fail": False, "nWSR": 2000}
@@ -466,6 +476,7 @@ class MarginModel:
     rows: tuple
     layout: tuple  # (first, stop, separator column or -1) of each report row's NLP rows
     m: int  # NLP rows per point
+    margins_vec: Vectorized | None = None  # margins_fn evaluated by numpy (``evaluate_margins``)
 
 
 def margin_model(st: Structure) -> MarginModel:
@@ -508,10 +519,11 @@ def _margin_model(st: Structure) -> MarginModel:
     g_nlp, g_rep, rows = _margins(st, R, t, P, S=s, req=req, layout=layout, extra=extra)
     inner = ca.Function("nlp_margins_y", [y, s, w, p], [g_nlp])
     report = ca.Function("margins_y", [y, w, p], [g_rep])
-    return MarginModel(st, params, ca.Function("margins", [w, x, p], [report(y_of_x, w, p)]),
+    margins = ca.Function("margins", [w, x, p], [report(y_of_x, w, p)])
+    return MarginModel(st, params, margins,
                        ca.Function("nlp_margins", [w, x, s, p], [inner(y_of_x, s, w, p)]),
                        ca.Function("pose_y", [w, x, p], [y_of_x]), inner,
-                       tuple(rows), tuple(layout), int(g_nlp.numel()))
+                       tuple(rows), tuple(layout), int(g_nlp.numel()), vectorize(margins))
 
 
 @lru_cache(maxsize=16)
@@ -606,7 +618,7 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
     nlp = {"x": X, "p": Pm, "f": f, "g": g_all}
     if st.solver == "ipopt":
         opts = {
-            "expand": False, "print_time": False, **derivatives,
+            "expand": False, "print_time": False, **_NO_NLP_GRAD, **derivatives,
             "ipopt": {"print_level": 0, "sb": "yes", "max_iter": st.max_iter,
                       "max_cpu_time": st.max_cpu_time, "tol": 1e-8,
                       "mu_strategy": "adaptive",
@@ -618,7 +630,7 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
         jac_fg = ca.Function("nlp_jac_fg", [X, Pm], [f, grad_f, g_all, jac_g],
                              ["x", "p"], ["f", "grad_f_x", "g", "jac_g_x"])
         opts = {
-            "expand": False, "print_time": False, "print_header": False,
+            "expand": False, "print_time": False, "print_header": False, **_NO_NLP_GRAD,
             "hess_lag": derivatives["hess_lag"], "jac_fg": jac_fg,
             "print_iteration": False, "print_status": False, "max_iter": min(st.max_iter, 50),
             "qpsol": "qpoases", "qpsol_options": _QPOASES_OPTIONS,
@@ -627,7 +639,7 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
     else:
         raise ValueError(f"planner.solver: unknown solver {st.solver!r} (ipopt | sqpmethod)")
     built = Built(st, params, st.solver, nlp, opts, margins_fn, nlp_fn, X.numel(), n_g, grid,
-                  0.0, rows, sel, fixed, idx)
+                  0.0, rows, sel, fixed, idx, margin_model(st).margins_vec)
     built.solver()  # fail here, not in the first solve, if CasADi rejects the problem
     return replace(built, build_time_s=time.perf_counter() - t0)
 
@@ -883,6 +895,8 @@ def evaluate_margins(built: Built | MarginModel, pvec: np.ndarray, xpath: np.nda
                      w: np.ndarray) -> np.ndarray:
     """Report margins (n_rows, len(w)) of a path at path parameters w."""
     w = np.asarray(w, float).reshape(1, -1)
+    if built.margins_vec is not None:  # 20-30x faster than the map on 2001 samples
+        return built.margins_vec(w, xpath, pvec)[0]
     return np.array(built.margins_fn.map(w.shape[1])(w, xpath, pvec))
 
 
@@ -1512,22 +1526,28 @@ def _margin_structure(st: Structure) -> Structure:
 
 
 @lru_cache(maxsize=32)
-def _pose_margins_function(st: Structure) -> tuple[ca.Function, tuple, _Params]:
-    """(R, t, p) -> report margins, without building a solver (checks of executed paths)."""
+def _pose_margins_function(st: Structure) -> tuple[ca.Function, tuple, _Params, Vectorized | None]:
+    """(R, t, p) -> report margins, without building a solver (checks of executed paths),
+    and its numpy evaluator."""
     params = _Params(st)
     R, t, p = ca.SX.sym("R", 3, 3), ca.SX.sym("t", 3), ca.SX.sym("p", params.size)
     _, rep, rows = _margins(st, R, t, params.unpack(p))
-    return ca.Function("pose_margins", [R, t, p], [rep]), tuple(rows), params
+    fn = ca.Function("pose_margins", [R, t, p], [rep])
+    return fn, tuple(rows), params, vectorize(fn)
 
 
 def pose_margins(problem: Problem, poses) -> tuple[tuple, np.ndarray, np.ndarray]:
     """(rows, required (n_rows,), margins (n_rows, len(poses))) of camera poses in the
     problem's frame, e.g. an executed trajectory checked against the true scene."""
     st = _margin_structure(_structure(problem))
-    fn, rows, params = _pose_margins_function(st)
+    fn, rows, params, vec = _pose_margins_function(st)
     pvec = params.pack(_param_values(problem, st))
     n = len(poses)
-    R = np.hstack([p.R for p in poses]) if n else np.zeros((3, 0))
     t = np.array([p.t for p in poses]).T.reshape(3, n)
-    M = np.array(fn.map(n)(R, t, pvec)).reshape(len(rows), n)
+    if vec is not None and n:
+        R = np.array([np.asarray(p.R, float).ravel(order="F") for p in poses]).T  # (9, n)
+        M = vec(R, t, pvec)[0]
+    else:
+        R = np.hstack([p.R for p in poses]) if n else np.zeros((3, 0))
+        M = np.array(fn.map(n)(R, t, pvec)).reshape(len(rows), n)
     return rows, required_margins(rows, problem.config.margins), M
