@@ -83,7 +83,8 @@ def test_planner_margins_match_casadi(name):
     w = np.linspace(0, 1, 301).reshape(1, -1)
     want = np.array(mm.margins_fn.map(w.shape[1])(w, x, pvec))
     np.testing.assert_allclose(pl.evaluate_margins(mm, pvec, x, w), want, rtol=1e-12, atol=1e-10)
-    poses = [Pose(matrix_from_rotvec(rng.normal(size=3) * 0.5), rng.normal(size=3)) for _ in range(40)]
+    poses = [Pose(matrix_from_rotvec(rng.normal(size=3) * 0.5), rng.normal(size=3))
+             for _ in range(pl.VECTORIZE_FROM)]
     rows, _, M = pl.pose_margins(problem, poses)
     fn, _, params, _ = pl._pose_margins_function(pl._margin_structure(st))
     pv = params.pack(pl._param_values(problem, pl._margin_structure(st)))

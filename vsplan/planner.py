@@ -891,11 +891,17 @@ class DenseCheck:
                 "satisfied": self.satisfied}
 
 
+# From this many samples on, margins are evaluated by numpy (vsplan.vectorized): its cost is
+# ~0.5 us per instruction whatever the samples, CasADi's map ~2-15 ns per instruction and sample
+# (§4.1 and 24 spheres, 11-15k instructions: even at 100-250 samples, 3-10x faster at 2001).
+VECTORIZE_FROM = 200
+
+
 def evaluate_margins(built: Built | MarginModel, pvec: np.ndarray, xpath: np.ndarray,
                      w: np.ndarray) -> np.ndarray:
     """Report margins (n_rows, len(w)) of a path at path parameters w."""
     w = np.asarray(w, float).reshape(1, -1)
-    if built.margins_vec is not None:  # 20-30x faster than the map on 2001 samples
+    if built.margins_vec is not None and w.shape[1] >= VECTORIZE_FROM:
         return built.margins_vec(w, xpath, pvec)[0]
     return np.array(built.margins_fn.map(w.shape[1])(w, xpath, pvec))
 
@@ -1544,7 +1550,7 @@ def pose_margins(problem: Problem, poses) -> tuple[tuple, np.ndarray, np.ndarray
     pvec = params.pack(_param_values(problem, st))
     n = len(poses)
     t = np.array([p.t for p in poses]).T.reshape(3, n)
-    if vec is not None and n:
+    if vec is not None and n >= VECTORIZE_FROM:
         R = np.array([np.asarray(p.R, float).ravel(order="F") for p in poses]).T  # (9, n)
         M = vec(R, t, pvec)[0]
     else:
