@@ -809,6 +809,29 @@ DIAGNOSIS_SHARE = 0.15  # of the time limit that the polish leaves to phase 1
 POLISHED_ROUTES = 2  # best screened routes re-solved on the full grid
 
 
+def _screen_points(st: Structure) -> int:
+    """Collocation points of the route screening (a uniform grid: transcription.cover)."""
+    return min(SCREEN_COLLOCATION, st.collocation)
+
+
+def _distinct_optima(screen: list, n_path: int) -> list[int]:
+    """Indices of the screened attempts, converged ones first by objective, one per local
+    optimum: an attempt of the same route whose objective (rel 1e-6) and path coefficients
+    (1e-4 of their scale) match a better one's is the same optimum, reached from another guess."""
+    order = sorted(range(len(screen)), key=lambda i: (not _converged(screen[i]), screen[i].objective))
+    kept: list[int] = []
+    for i in order:
+        a = screen[i]
+        same = [b for b in (screen[j] for j in kept) if _converged(a) and _converged(b)
+                and a.route == b.route
+                and abs(a.objective - b.objective) <= 1e-6 * max(abs(b.objective), 1.0)
+                and np.max(np.abs(a.x[:n_path] - b.x[:n_path]))
+                <= 1e-4 * max(1.0, float(np.max(np.abs(b.x[:n_path]))))]
+        if not same:
+            kept.append(i)
+    return kept
+
+
 def relax_scales(rows, required, length: float) -> np.ndarray:
     """Phase 1: the unit of each row's violation (its requirement, at least a small floor in
     its unit); 0 keeps a row hard: depth, since behind the camera there is no image to check."""
@@ -823,7 +846,7 @@ def _phase_one(st: Structure, values: dict, scales: np.ndarray, xpath: np.ndarra
     """Phase 1 from a path guess: maximise the worst margin, each row's shortfall counted in
     units of its scale (the elastic NLP of ``Structure.elastic``, on the screening grid).
     Its x is the path then e, the worst scaled shortfall at the collocation points."""
-    est = replace(st, elastic=True, collocation=min(SCREEN_COLLOCATION, st.collocation))
+    est = replace(st, elastic=True, collocation=_screen_points(st))
     built = clock.built(est)
     vals = {**values, "relax": scales}
     return clock.solved(_solve_once(built, built.params.pack(vals), vals, np.append(xpath, e0),
@@ -1314,7 +1337,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         worst = min(by.values())
         viol = [v for v in viol if by[v["constraint"]] <= 0.5 * worst][:5] or viol[:5]
         info = {**info, "phase_one": {"worst_scaled_shortfall": e, "solver_status": ph.solver_status,
-                                      "iterations": ph.iterations, "points": SCREEN_COLLOCATION}}
+                                      "iterations": ph.iterations, "points": _screen_points(st)}}
         msg = (f"no feasible path found from {info['tried']} start(s){why}, and the path that "
                f"maximises the worst margin (phase 1) still violates "
                + "; ".join(describe_violation(v) for v in viol[:3]))
@@ -1388,7 +1411,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         if len(routes) > 1:
             # Route search, coarse to fine: every start is solved on a coarse grid (cheap), and
             # only the best coarse routes are polished on the full grid (docs/design.md §7, issue #10).
-            coarse = clock.built(replace(st, collocation=min(SCREEN_COLLOCATION, st.collocation),
+            coarse = clock.built(replace(st, collocation=_screen_points(st),
                                          max_iter=min(SCREEN_MAX_ITER, st.max_iter)))
             # The screening may spend half of the time limit, so that the polish has its turn.
             until = time.perf_counter() + SCREEN_SHARE * max(deadline - time.perf_counter(), 0.0)
@@ -1396,13 +1419,11 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                 if screen and time.perf_counter() > until:
                     break
                 screen.append(solve(coarse, k, x0, until=until))
-            # Polish from the original guesses of the best routes with obstacles: re-solving
-            # from the coarse optimum was measured to land in worse local optima there (1.85
-            # vs 1.55 on §4.1). Without obstacles (a large turn), from the coarse optimum: the
-            # fly-around took 284-295 iterations from the guesses on the full grid.
-            ranked = sorted(range(len(screen)), key=lambda i: (not _converged(screen[i]),
-                                                               screen[i].objective))[:POLISHED_ROUTES]
-            coarse_x = [screen[i].x[: st.shape.size] if _converged(screen[i]) else None for i in ranked]
+            # Polish the distinct coarse optima, best first, from the coarse optimum (fewer
+            # iterations than from the guesses and as good or better on §4.1, the obstacle
+            # course, the fly-around and generated scenes: docs/performance.md).
+            ranked = _distinct_optima(screen, st.shape.size)[:POLISHED_ROUTES]
+            screened = [screen[i] if _converged(screen[i]) else None for i in ranked]
             routes = [routes[i] for i in ranked]
             if not any(map(_converged, screen)):
                 # No start converged on the coarse grid: phase 1 from the least violated one
@@ -1414,16 +1435,21 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                 if verdict is not None:
                     return verdict
                 if start is not None:
-                    routes, coarse_x = [start], [None]
+                    routes, screened = [start], [None]
         else:
-            coarse_x = [None] * len(routes)
-        for (k, x0), xc in zip(routes, coarse_x):
+            screened = [None] * len(routes)
+        for (k, x0), sa in zip(routes, screened):
             if attempts and time.perf_counter() > deadline:
                 break
-            first, second = (x0, xc) if problem.obstacles or xc is None else (xc, x0)
-            attempts.append(polish(k, first))
-            if not _converged(attempts[-1]) and second is not None:
-                attempts[-1] = polish(k, second)
+            done = [a for a in attempts if _converged(a)]
+            # The coarse grid holds the margins at fewer points, so a coarse optimum is about
+            # a lower bound of its route's polished objective: a route whose coarse optimum is
+            # already worse than a polished plan is not polished, nor one that did not converge.
+            if done and (sa is None or sa.objective >= min(a.objective for a in done)):
+                break
+            attempts.append(polish(k, x0 if sa is None else sa.x[: st.shape.size]))
+            if not _converged(attempts[-1]) and sa is not None:
+                attempts[-1] = polish(k, x0)  # from the route's original guess
     feasible = [a for a in attempts if _converged(a)]
     objectives = [a.objective for a in screen if _converged(a)] or [a.objective for a in feasible]
     starts = {"tried": max(len(screen), len(attempts)),
