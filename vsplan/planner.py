@@ -1419,9 +1419,11 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                 if screen and time.perf_counter() > until:
                     break
                 screen.append(solve(coarse, k, x0, until=until))
-            # Polish the distinct coarse optima, best first, from the coarse optimum (fewer
-            # iterations than from the guesses and as good or better on §4.1, the obstacle
-            # course, the fly-around and generated scenes: docs/performance.md).
+            # Polish the distinct coarse optima, best first: with obstacles from the route's
+            # original guess (from the coarse optimum, §4.1 without the visibility constraint
+            # polished to 1.817 instead of 1.503: the coarse path cuts a corner of the box
+            # between its points), without obstacles from the coarse optimum (the fly-around
+            # took 284-295 iterations from the guesses on the full grid).
             ranked = _distinct_optima(screen, st.shape.size)[:POLISHED_ROUTES]
             screened = [screen[i] if _converged(screen[i]) else None for i in ranked]
             routes = [routes[i] for i in ranked]
@@ -1447,9 +1449,11 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             # already worse than a polished plan is not polished, nor one that did not converge.
             if done and (sa is None or sa.objective >= min(a.objective for a in done)):
                 break
-            attempts.append(polish(k, x0 if sa is None else sa.x[: st.shape.size]))
-            if not _converged(attempts[-1]) and sa is not None:
-                attempts[-1] = polish(k, x0)  # from the route's original guess
+            xc = None if sa is None else sa.x[: st.shape.size]
+            first, second = (x0, xc) if problem.obstacles or xc is None else (xc, x0)
+            attempts.append(polish(k, first))
+            if not _converged(attempts[-1]) and second is not None:
+                attempts[-1] = polish(k, second)
     feasible = [a for a in attempts if _converged(a)]
     objectives = [a.objective for a in screen if _converged(a)] or [a.objective for a in feasible]
     starts = {"tried": max(len(screen), len(attempts)),
