@@ -362,6 +362,94 @@ def straight_line_is_clear(scenario, samples: int = 21) -> bool:
                for Cw in C for i in range(len(r)) for j in range(i + 1, len(r)))
 
 
+def cone_gaps_deg(C, r) -> np.ndarray:
+    """``cone_gap_deg`` of every entity pair, vectorised: camera-frame centres C (m, n, 3), radii
+    r (n,) -> (m, n (n - 1) / 2) in the order (0, 1), (0, 2), ..., (1, 2), ..."""
+    C, r = np.asarray(C, float), np.asarray(r, float)
+    i, j = np.triu_indices(len(r), 1)
+    a, b = C[:, i], C[:, j]
+    na, nb = np.linalg.norm(a, axis=2), np.linalg.norm(b, axis=2)
+    ang = np.arctan2(np.linalg.norm(np.cross(a, b), axis=2), np.einsum("mkd,mkd->mk", a, b))
+    return np.degrees(ang - np.arcsin(np.minimum(r[i] / na, 1.0))
+                      - np.arcsin(np.minimum(r[j] / nb, 1.0)))
+
+
+def tangent_pixel_extremes(K, C, r) -> np.ndarray:
+    """(..., 4) [u_min, u_max, v_min, v_max] of camera-frame balls C (..., 3), radii r, for a
+    zero-skew K (points: r = 0), vectorised.
+
+    u = fx X/Z + cx depends on X and Z only, so its extremes over the ball are those over the
+    ball's projection on the XZ plane, a disk of the same centre and radius: the two tangent
+    rays through the camera centre, at atan2(X, Z) +- asin(r / |(X, Z)|) (likewise v with Y).
+    ``sphere_pixel_extremes`` (a limb-circle search) is the slower reference it is checked
+    against."""
+    K, C = np.asarray(K, float), np.asarray(C, float)
+    assert K[0, 1] == 0 and K[1, 0] == 0 and K[2, 0] == 0 and K[2, 1] == 0 and K[2, 2] == 1
+    out = []
+    for axis, f, c in ((0, K[0, 0], K[0, 2]), (1, K[1, 1], K[1, 2])):
+        a = np.arctan2(C[..., axis], C[..., 2])
+        with np.errstate(invalid="ignore"):  # NaN where the camera is inside: a violation
+            b = np.arcsin(r / np.hypot(C[..., axis], C[..., 2]))
+        out += [c + f * np.tan(a - b), c + f * np.tan(a + b)]
+    return np.stack(out, axis=-1)
+
+
+def cayley_matrix(q) -> np.ndarray:
+    """(m, 3, 3) rotations of Cayley (Gibbs) vectors q (m, 3): by 2 atan|q| about q (SciPy)."""
+    q = np.atleast_2d(np.asarray(q, float))
+    n = np.linalg.norm(q, axis=1, keepdims=True)
+    rotvec = np.where(n > 0, 2 * np.arctan(n) * q / np.where(n > 0, n, 1), 0.0)
+    return Rotation.from_rotvec(rotvec).as_matrix()
+
+
+def polynomial_path(R_p, q_0, q_f, t_f, length, degree, x, w) -> tuple[np.ndarray, np.ndarray]:
+    """(R (m, 3, 3), t (m, 3)) of the planner's path at w (m,) in F°, written out (docs/design.md
+    §7): R = R_p Cay(q), q = (1 - w) q_0 + w q_f + w (1 - w) sum_k a_k w^k, t = w t_f +
+    w (1 - w) L sum_k b_k w^k, with x = (a_0 .. a_{d_r - 2}, b_0 .. b_{d_t - 2}, ...) (3 each)
+    and degree = (d_r, d_t); Cay by SciPy (``cayley_matrix``)."""
+    n_rot, n_trans = degree[0] - 1, degree[1] - 1
+    x = np.asarray(x, float)
+    a = x[:3 * n_rot].reshape(n_rot, 3)
+    b = x[3 * n_rot:3 * (n_rot + n_trans)].reshape(n_trans, 3)
+    W = np.asarray(w, float)[:, None]
+
+    def poly(c):
+        return sum(ck * W**k for k, ck in enumerate(c)) if len(c) else 0 * W
+
+    q = (1 - W) * np.asarray(q_0, float) + W * np.asarray(q_f, float) + W * (1 - W) * poly(a)
+    t = W * np.asarray(t_f, float) + W * (1 - W) * length * poly(b)
+    return np.asarray(R_p, float) @ cayley_matrix(q), t
+
+
+def dense_shortfall(scenario, R, t, samples_w, ramp_w: float, spheres: int) -> dict:
+    """Worst (margin - requirement) per kind (depth, fov, occlusion, collision; units of
+    docs/design.md §5) of camera poses (R (m, 3, 3), t (m, 3)) in F° at samples_w (m,),
+    against the scenario's margins with K_estimated: exact pixel extremes by tangent rays,
+    cone angles, depths, camera-sphere distances (spheres: how many entities are spheres, they
+    come first). Near an end whose own margin is below the requirement, the requirement ramps
+    linearly from that margin to the full one over ramp_w of w (planner.end_margins: ramp)."""
+    sc, w = scenario, np.asarray(samples_w, float)
+    m, K = sc.planner.margins, sc.camera.K_estimated
+    R_w = np.einsum("ij,mjk->mik", sc.initial.R, R)  # F° -> world (``compose``, vectorised)
+    t_w = t @ sc.initial.R.T + sc.initial.t
+    C_w, r = np.asarray(sc.target.centers, float), np.asarray(sc.target.radii, float)
+    C = np.einsum("mji,mnj->mni", R_w, C_w[None] - t_w[:, None, :])  # R^T (P - t) per pose
+    h0 = np.clip(1 - w / ramp_w, 0, None)[:, None]
+    h1 = np.clip(1 - (1 - w) / ramp_w, 0, None)[:, None]
+
+    def worst(values, need):
+        req = need + (np.minimum(need, values[0]) - need) * h0 \
+            + (np.minimum(need, values[-1]) - need) * h1
+        return float(np.min(values - req))
+
+    e = tangent_pixel_extremes(K, C, r)
+    px = np.concatenate([e[..., 0], sc.camera.width - e[..., 1], e[..., 2],
+                         sc.camera.height - e[..., 3]], axis=1)
+    return {"depth": worst(C[:, :, 2] - r, m.depth), "fov": worst(px, m.image_px),
+            "occlusion": worst(cone_gaps_deg(C, r), m.occlusion_deg),
+            "collision": worst(np.linalg.norm(C[:, :spheres], axis=2) - r[:spheres], m.clearance)}
+
+
 def rotation_from_rotvec(rv) -> np.ndarray:
     """R = exp([rv]x) by SciPy (independent of vsplan.geometry)."""
     return Rotation.from_rotvec(np.asarray(rv, float)).as_matrix()

@@ -1,108 +1,72 @@
 """Adaptive (exchange) transcription against the uniform one and an independent dense oracle.
 
-On generated scenes with rotations up to 180 deg (vsplan.generate, four spheres, no obstacle):
-where both transcriptions succeed they reach the same local optimum (objective rel 1e-4), and
-an adaptive success passes an oracle on >= 10,000 samples of w: exact sphere pixel extremes
-(tests/oracles.sphere_pixel_extremes), plain cone angles, depths and camera-sphere distances,
-the path moved into the world by our own transforms. CI runs CI_SCENES scenes; the issue's
->= 30 run with `python tests/test_transcription.py --scenes 30` (prints a table).
+On 30 generated scenes with rotations up to 180 deg (tests/transcription_cases.py: 3 entities,
+no obstacle, 20 of them from 120 to 180 deg), planned once per transcription in this process
+with iteration caps deciding every verdict (so the same on any machine): where both succeed
+they reach the same local optimum (objective rel 1e-4), on at least MIN_BOTH scenes, MIN_DETOURS
+of them scenes whose straight line the oracle rejects; every success passes an oracle on
+10,001 samples of w built on tests/plan_oracle only. `python scripts/adaptive_vs_uniform.py`
+prints the same comparison as a table with timings.
 """
 
 from __future__ import annotations
 
-import sys
-import time
-from dataclasses import replace
-
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
-from oracles import sphere_pixel_extremes
-from plan_oracle import compose, cone_gap_deg, in_frame
-from vsplan import planner, transcription
-from vsplan.generate import generate_scenario
+import transcription_cases as cases
+from plan_oracle import cone_gap_deg, cone_gaps_deg
+from vsplan import transcription
 
-CI_SCENES = 5
-SAMPLES = 10_001
-OBJECTIVE_REL = 1e-4
-TOL = {"fov": 1e-6, "occlusion": 1e-6, "depth": 1e-9, "collision": 1e-9}  # oracle vs planner floats
+# Measured (main at this test's landing; iteration caps, so on any machine): 28 of 30 both succeed,
+# 18 of them detours (scenes 14 and 22: uniform plan_failed, adaptive succeeded).
+MIN_BOTH = 24
+MIN_DETOURS = 14
 
 
-def scene(k: int):
-    """Generated scene k: 4 spheres, no obstacle, rotation 0-180 deg (seeded)."""
-    return generate_scenario(4, 0, 0, 1600 + k, rotation_deg=(0.0, 180.0))
+@pytest.fixture(scope="module")
+def runs():
+    """Every scene's pair of plans (one process, so the per-structure caches are shared)."""
+    return [cases.compare(k) for k in range(cases.N_SCENES)]
 
 
-def oracle_worst(sc, plan, samples: int = SAMPLES) -> dict:
-    """Worst margin minus requirement per kind over `samples` w, by the oracles (true poses,
-    K_estimated, the planner's ramped requirement near ends whose margin is below it)."""
-    m = sc.planner.margins
-    w = np.linspace(0.0, 1.0, samples)
-    poses = [plan.pose(x) for x in w]
-    C_w, r = sc.target.centers, sc.target.radii
-    n = len(r)
-    C = np.array([in_frame(*compose(sc.initial.R, sc.initial.t, p.R, p.t), C_w) for p in poses])
-    def worst(kind, values, need):
-        """values (n_w, n_rows): min over w of value - requirement, relieved near an end whose
-        own value is below it (planner.end_margins: ramp), from the oracle's end values."""
-        v0, v1 = values[0], values[-1]
-        h0 = np.clip(1 - w / planner.END_RAMP, 0, None)[:, None]
-        h1 = np.clip(1 - (1 - w) / planner.END_RAMP, 0, None)[:, None]
-        req = need + (np.minimum(need, v0) - need) * h0 + (np.minimum(need, v1) - need) * h1
-        return float(np.min(values - req))
-
-    out = {"depth": worst("depth", C[:, :, 2] - r, m.depth)}
-    e = sphere_pixel_extremes(sc.camera.K_estimated, C.reshape(-1, 3), np.tile(r, samples))
-    e = e.reshape(samples, n, 4)
-    W, H = sc.camera.width, sc.camera.height
-    px = np.concatenate([e[:, :, 0], W - e[:, :, 1], e[:, :, 2], H - e[:, :, 3]], axis=1)
-    out["fov"] = worst("fov", px, m.image_px)
-    gaps = np.array([[cone_gap_deg(c[i], r[i], c[j], r[j]) for i in range(n) for j in range(i + 1, n)]
-                     for c in C])
-    out["occlusion"] = worst("occlusion", gaps, m.occlusion_deg)
-    out["collision"] = worst("collision", np.linalg.norm(C, axis=2) - r, m.clearance)
-    return out
+def _table(runs, which) -> str:
+    return "\n".join([cases.HEADER] + [cases.describe(r) for r in runs]) + "\n" + "\n".join(
+        f"scene {r['scene']} (seed {r['seed']}): {p}" for r in runs for p in cases.problems(r)[which])
 
 
-def compare(k: int) -> dict:
-    """Adaptive and uniform plans of scene k, their objectives and the adaptive oracle check."""
-    sc = scene(k)
-    problem = planner.problem_from_scenario(sc, sc.initial, sc.desired)
-    out = {"scene": k, "turn_deg": float(np.degrees(np.linalg.norm(
-        Rotation.from_matrix(problem.end.R).as_rotvec())))}
-    for mode in ("adaptive", "uniform"):
-        t0 = time.perf_counter()
-        plan = planner.plan_path(replace(problem, config=replace(problem.config, transcription=mode)))
-        out[mode] = plan
-        out[f"{mode}_wall_s"] = time.perf_counter() - t0
-    a, u = out["adaptive"], out["uniform"]
-    out["rel"] = abs(a.objective - u.objective) / abs(u.objective) if a.success and u.success else None
-    out["oracle"] = oracle_worst(sc, a) if a.success else None
-    return out
+def test_adaptive_and_uniform_reach_the_same_optimum_where_both_succeed(runs, record_error):
+    assert len(runs) >= 30 and max(r["turn_deg"] for r in runs) > 179.9
+    both = [r for r in runs if r["rel"] is not None]
+    detours = [r for r in both if r["detour"]]
+    for which in ("optimum", "limit"):
+        assert not any(cases.problems(r)[which] for r in runs), _table(runs, which)
+    assert len(both) >= MIN_BOTH and len(detours) >= MIN_DETOURS, (len(both), len(detours), _table(runs, "optimum"))
+    record_error(f"adaptive vs uniform objective (rel), {len(both)} scenes both succeed, "
+                 f"{len(detours)} detours", max(r["rel"] for r in both))
 
 
-def check(res: dict) -> None:
-    a = res["adaptive"]
-    if res["rel"] is not None:
-        assert res["rel"] <= OBJECTIVE_REL, (res["scene"], a.objective, res["uniform"].objective)
-    if a.success:
-        for kind, v in res["oracle"].items():
-            assert v >= -TOL[kind], (res["scene"], kind, v)
-        tr = a.transcription
-        assert tr["mode"] == "adaptive"
-        assert (tr["rounds"] >= 1 and tr["pairs"] > 0) or a.starts.get("straight_line")
+def test_every_success_passes_the_dense_oracle(runs, record_error):
+    assert not any(cases.problems(r)["oracle"] for r in runs), _table(runs, "oracle")
+    checked = [r[f"{m}_oracle"] for r in runs for m in cases.MODES if r[m].success]
+    assert sum(r["adaptive"].success for r in runs) >= MIN_BOTH
+    for r in runs:
+        a = r["adaptive"]
+        if a.success:
+            tr = a.transcription
+            assert tr["mode"] == "adaptive" and tr["rounds"] >= 1 and tr["pairs"] > 0
+    record_error(f"{len(checked)} plans vs {cases.SAMPLES}-sample oracle (worst requirement - margin)",
+                 max(-min(c.values()) for c in checked))
 
 
-@pytest.mark.parametrize("k", range(CI_SCENES))
-def test_adaptive_matches_uniform_and_passes_the_dense_oracle(k, record_error):
-    res = compare(k)
-    check(res)
-    if res["rel"] is not None:
-        record_error("adaptive vs uniform objective (rel)", res["rel"])
-    if res["oracle"] is not None:
-        record_error("adaptive plan vs 10,001-sample oracle (worst margin - required)",
-                     -min(0.0, min(res["oracle"].values())))
+def test_vectorised_cone_gaps_are_the_plain_formula():
+    """plan_oracle.cone_gaps_deg (used by the oracle above) is plan_oracle.cone_gap_deg."""
+    rng = np.random.default_rng(0)
+    C = rng.normal(size=(3, 4, 3)) + [0, 0, 10]
+    r = np.array([1.0, 0.5, 0.0, 2.0])
+    i, j = np.triu_indices(4, 1)
+    want = [[cone_gap_deg(c[a], r[a], c[b], r[b]) for a, b in zip(i, j)] for c in C]
+    assert np.allclose(cone_gaps_deg(C, r), want, rtol=0, atol=1e-12)
 
 
 def test_local_minima_are_found_row_by_row():
@@ -114,32 +78,3 @@ def test_local_minima_are_found_row_by_row():
     sel = transcription.add_pairs(transcription.cover(3, 2), [(2, 0.3), (0, 0.5)])
     assert sel.w == (1 / 3, 0.3, 0.5, 2 / 3) or np.allclose(sel.w, (0.3, 1 / 3, 0.5, 2 / 3))
     assert sel.pairs == 3 + 3 + 2
-
-
-def main(argv) -> int:
-    n = int(argv[argv.index("--scenes") + 1]) if "--scenes" in argv else 30
-    first = int(argv[argv.index("--first") + 1]) if "--first" in argv else 0
-    print(f"{'scene':>5} {'turn':>6} {'adaptive':>22} {'uniform':>22} {'rel':>9} {'oracle':>9} "
-          f"{'rounds':>6} {'pairs':>6} {'t_ad':>6} {'t_un':>6}")
-    bad = 0
-    for k in range(first, n):
-        res = compare(k)
-        a, u = res["adaptive"], res["uniform"]
-        try:
-            check(res)
-            verdict = ""
-        except AssertionError as exc:
-            bad += 1
-            verdict = f"  FAIL {exc}"
-        tr = a.transcription
-        orc = min(res["oracle"].values()) if res["oracle"] else float("nan")
-        rel = res["rel"] if res["rel"] is not None else float("nan")
-        print(f"{k:>5} {res['turn_deg']:6.1f} {a.status[:9]:>9} {a.objective:12.6g} "
-              f"{u.status[:9]:>9} {u.objective:12.6g} {rel:9.2e} {orc:9.3g} "
-              f"{tr.get('rounds', 0):>6} {tr.get('pairs', 0):>6} {res['adaptive_wall_s']:6.2f} "
-              f"{res['uniform_wall_s']:6.2f}{verdict}", flush=True)
-    return 1 if bad else 0
-
-
-if __name__ == "__main__":
-    sys.exit(main(sys.argv))
