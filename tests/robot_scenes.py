@@ -20,3 +20,25 @@ def ur5_q1_data() -> dict:
     d["robot"]["q_initial"] = [6.1, -1.7, 1.7, -1.57, -1.57, 0.0]
     d["robot"]["planning"] = "camera"
     return d
+
+
+def ur5_short_way_only_data() -> dict:
+    """The UR5 scene with two points beside the spheres, 330 px left and right of the image
+    centre at F° (depth 300 mm), and a ceiling box 40 mm above the camera (clearance 20 mm).
+    The free-camera plan turns the image 29 deg the short way, past q6's upper limit (as in
+    the shipped scene); the arm's other way round turns it -331 deg, through 90 deg where the
+    points would span 660 px of the 600 px image height unless the camera rose ~40 mm, which
+    the ceiling forbids. planner.max_cpu_time 4 s keeps the (failing) joint plan short."""
+    import numpy as np
+
+    from vsplan.geometry import Pose
+
+    d = load_yaml(UR5_FILE.read_text())
+    p = d["poses"]["initial"]
+    F0 = Pose.from_rotvec(p["rotvec"], p["t"])
+    d["target"]["points"] = [(F0.R @ (300.0 * np.array([u / 400.0, 0, 1])) + F0.t).round(3).tolist()
+                             for u in (-330.0, 330.0)]
+    d["obstacles"] = [{"box": {"center": [380, 260, round(F0.t[2] + 45, 3)],
+                               "size": [700, 700, 10]}}]
+    d["planner"]["max_cpu_time"] = 4.0
+    return d

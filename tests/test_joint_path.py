@@ -17,10 +17,11 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from plan_oracle import compose, in_frame, pose_is_clear
+from robot_scenes import ur5_short_way_only_data
 from robot_oracle import dh_jacobian, panda_dh, ur5_dh
 from vsplan import arm
 from vsplan.planner import plan_scenario, problem_from_scenario
-from vsplan.scenario import load_scenario
+from vsplan.scenario import load_scenario, scenario_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = {"ur5": ("ur5_three_spheres.yaml", ur5_dh), "panda": ("panda_sphere_points.yaml", panda_dh)}
@@ -203,3 +204,22 @@ def test_solve_writes_the_joint_plan_and_both_verdicts(tmp_path):
     plan = res.plan
     Q = np.array([p(rows[:, 0]) for p in joint_polynomials(plan, scene)]).T
     assert np.abs(rows[:, -6:] - Q).max() < 1e-9
+
+
+def test_a_failed_joint_plan_names_the_joint_the_only_camera_path_crosses():
+    """Points near both image borders and a ceiling: only the short turn keeps them in view,
+    and the arm cannot make it (q6 past its limit). The job's reason says so by the joint."""
+    from vsplan.pipeline import solve
+
+    scene = scenario_from_dict(ur5_short_way_only_data())
+    d = solve(scene, None, progress=None, stop_after="plan").to_dict()
+    assert d["status"] in ("infeasible", "plan_failed") and d["robot"]["plan_used"] == "joints"
+    assert d["robot"]["free_plan"]["status"] == "success"
+    assert "the free-camera plan found cannot be followed by the arm: joint q6 (wrist_3_joint) " \
+           "upper: -" in d["reason"], d["reason"]
+    # independent: Newton on the DH model along the (true-pose) free plan crosses q6's URDF limit
+    free = plan_scenario(scene)
+    w = np.linspace(0, 1, 101)
+    cams = [compose(scene.initial.R, scene.initial.t, free.pose(x).R, free.pose(x).t) for x in w]
+    Q = follow_dh(scene, ur5_dh, cams, scene.robot.q_initial)
+    assert Q[:, 5].max() > urdf_limits("ur5")[1][5] - scene.robot.joint_margin + 0.1

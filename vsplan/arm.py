@@ -21,7 +21,6 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from .constraints import manipulability_squared
 from .geometry import Pose, compose, invert, rotation_angle
 from .robot import Robot, RobotError, ik_seeds, inverse_kinematics, load_robot
 from .spec import FieldError
@@ -133,8 +132,21 @@ def follow(robot: Robot, targets: list[np.ndarray], q0: np.ndarray, lost_tol: fl
 
 def manipulability(robot: Robot, q) -> float:
     """Yoshikawa's sqrt(det(J J^T)) of the geometric Jacobian (m-based units)."""
-    return float(np.sqrt(max(float(manipulability_squared(robot.screws(np.asarray(q, float)))),
-                             0.0)))
+    return float(robot.manipulability(np.asarray(q, float)))
+
+
+def plan_targets(scenario, plan, w: np.ndarray) -> list[np.ndarray]:
+    """Flange poses (4, 4; root frame, metres) that put the camera on a camera Plan (in F°)
+    executed from the true F°, at path parameters w: flange_target of F°·plan(w)."""
+    spec = scenario.robot
+    F0, B, He = (np.asarray(p.matrix()) for p in (scenario.initial, spec.base, spec.hand_eye))
+    left, right = np.linalg.inv(B) @ F0, np.linalg.inv(He)
+    out = []
+    for p in plan.poses(w):
+        H = left @ p.matrix() @ right
+        H[:3, 3] /= spec.scale
+        out.append(H)
+    return out
 
 
 def path_verdict(spec, poses: list[Pose], w: np.ndarray, lambda2: float,
@@ -143,9 +155,14 @@ def path_verdict(spec, poses: list[Pose], w: np.ndarray, lambda2: float,
 
     Joint speeds assume the servo's timing w(t) = 1 - exp(-lambda2 t), dw/dt = lambda2 (1 - w).
     """
+    return _follow_verdict(spec, [flange_target(spec, p) for p in poses], w, lambda2, reach_tol)
+
+
+def _follow_verdict(spec, targets: list, w: np.ndarray, lambda2: float,
+                    reach_tol: float = 1e-6) -> dict:
+    """path_verdict of flange poses (4, 4; root frame, metres) at w."""
     robot = kinematics(spec)
-    Q, ep, er = follow(robot, [flange_target(spec, p) for p in poses], np.array(spec.q_initial),
-                       reach_tol)
+    Q, ep, er = follow(robot, targets, np.array(spec.q_initial), reach_tol)
     return _verdict(spec, robot, Q, w, lambda2, reach_tol - np.maximum(ep, er), ep, er)
 
 
@@ -181,8 +198,9 @@ def _verdict(spec, robot: Robot, Q: np.ndarray, w: np.ndarray, lambda2: float,
                      "w_first": float(w[bad[0]]),
                      "message": f"{label}: {value} at w≈{w[k]:.2f} (violated from "
                                 f"w≈{w[bad[0]]:.2f})"}
-    mu = np.array([manipulability(robot, q) if np.all(np.isfinite(q)) else np.nan
-                   for q in Q[:: max(1, len(Q) // 200)]])
+    sub = Q[:: max(1, len(Q) // 200)]
+    sub = sub[np.all(np.isfinite(sub), axis=1)]
+    mu = np.array(robot.manipulability.map(len(sub))(sub.T)).ravel() if len(sub) else np.nan
     return {
         "model": robot.name, "joints": list(robot.joints), "samples": int(len(w)),
         "satisfied": first is None, "first_violation": first,
@@ -203,8 +221,8 @@ def check_plan(scenario, plan, samples: int = 501) -> dict:
         zero = np.zeros(samples)
         return _verdict(spec, kinematics(spec), Q, w, scenario.control.lambda2, zero + 1e-6,
                         zero, zero)
-    poses = [compose(scenario.initial, plan.pose(x)) for x in w]
-    return path_verdict(scenario.robot, poses, w, scenario.control.lambda2)
+    return _follow_verdict(scenario.robot, plan_targets(scenario, plan, w), w,
+                           scenario.control.lambda2)
 
 
 def plan_joint_path(scenario, problem, free=None, **options):
@@ -250,8 +268,7 @@ def joint_problem(scenario, problem, free=None, samples: int = 41, ends: int | N
     guess = None
     if free is not None and free.success:
         w = np.linspace(0.0, 1.0, samples)
-        Q = follow(robot, [flange_target(spec, compose(scenario.initial, free.pose(x)))
-                           for x in w], np.asarray(spec.q_initial, float))[0]
+        Q = follow(robot, plan_targets(scenario, free, w), np.asarray(spec.q_initial, float))[0]
         guess = (w, Q)
     return replace(problem, robot=arm_problem(spec, robot, scenario.initial, problem.end,
                                               scenario.control.lambda2, guess,

@@ -216,12 +216,10 @@ class PlanJoints:
 def plan_joints(scenario, plan, rows: int = 201, reach_tol: float = 1e-6) -> PlanJoints:
     """PlanJoints of a free-camera Plan (in F°) executed from the true F°, at `rows` evenly
     spaced w."""
-    from .geometry import compose
-
     spec = scenario.robot
     robot = arm.kinematics(spec)
     w = np.linspace(0.0, 1.0, int(rows))
-    targets = [arm.flange_target(spec, compose(scenario.initial, plan.pose(x))) for x in w]
-    Q, ep, er = arm.follow(robot, targets, np.array(spec.q_initial, float), reach_tol)
+    Q, ep, er = arm.follow(robot, arm.plan_targets(scenario, plan, w),
+                           np.array(spec.q_initial, float), reach_tol)
     Q[~(np.maximum(ep, er) <= reach_tol)] = np.nan  # the missed pose and all after it
     return PlanJoints(robot.joints, w, Q)

@@ -80,9 +80,10 @@ def matrix_from_rotvec(r) -> np.ndarray:
     )
 
 
-def rotvec_from_matrix(R) -> np.ndarray:
-    """The rotation vector r with exp([r]x) = R and |r| <= pi; robust near 0 and near pi."""
-    R = check_rotation(R)
+def rotvec_from_matrix(R, check: bool = True) -> np.ndarray:
+    """The rotation vector r with exp([r]x) = R and |r| <= pi; robust near 0 and near pi.
+    check=False skips the SO(3) validation (for a product of computed rotations)."""
+    R = check_rotation(R) if check else np.asarray(R, dtype=float)
     axis_sin = vee(R)  # = sin(theta) * u
     sin_theta = float(np.linalg.norm(axis_sin))
     cos_theta = float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))

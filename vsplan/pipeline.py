@@ -357,7 +357,13 @@ def _joint_stage(sc: Scenario, down: Scenario, est, free, stage, parts: dict, er
     parts["robot"], parts["plan"] = verdict, plan
     if plan is None:
         return None, "plan_failed", f"joint planning raised {errors['joints']}"
-    return plan, ("success" if plan.success else plan.status), plan.message
+    if plan.success:
+        return plan, "success", plan.message
+    # What the arm could not do along the camera path that exists: the joint, where, by how much.
+    first = verdict.get("first_violation")
+    why = f"; the free-camera plan found cannot be followed by the arm: {first['message']}" \
+        if first else ""
+    return plan, plan.status, plan.message + why
 
 
 def default_out_dir(name: str) -> Path:

@@ -1042,6 +1042,15 @@ class Plan:
         R, t = self._pose_expr(float(w))
         return Pose(np.array(R), np.array(t).reshape(3))
 
+    def poses(self, w) -> list[Pose]:
+        """Planned camera poses (in F°) at path parameters w (k,): one mapped call."""
+        w = np.asarray(w, float).reshape(1, -1)
+        ws = ca.SX.sym("w")
+        R, t = self._pose_expr(ws)
+        R, t = ca.Function("poses", [ws], [R, t]).map(w.shape[1])(w)
+        R, t = np.array(R).reshape(3, -1, 3), np.array(t)
+        return [Pose(R[:, k, :], t[:, k]) for k in range(w.shape[1])]
+
     def cayley(self, w: float) -> np.ndarray:
         """The path's own Cayley vector q(w), relative to its pivot rotation (R = R_p Cay(q))."""
         if self.problem.robot is not None:  # of the FK rotation (NaN at a half turn)

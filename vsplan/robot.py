@@ -22,6 +22,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from .constraints import manipulability_squared
 from .geometry import rotvec_from_matrix
 
 #: name -> (URDF file in vsplan/robots, flange link)
@@ -52,6 +53,10 @@ class Robot:
     #: q -> (6, n) unit twists [v; omega] of the joints in the frame of the middle actuated
     #: joint (``joint_screws``): det(S S^T) = det(J J^T) of ``jacobian`` at a fraction of the cost
     screws: ca.Function | None = None
+    #: q -> (H, J): fk and jacobian in one call (inverse kinematics)
+    fk_jacobian: ca.Function | None = None
+    #: q -> Yoshikawa's sqrt(det(J J^T)) (m-based), from ``screws``
+    manipulability: ca.Function | None = None
 
     @property
     def n(self) -> int:
@@ -155,6 +160,9 @@ def _robot(adam_casadi, model: str, path: Path, tree: ET.Element, tool: str | No
         jacobian=ca.Function("jacobian", [q], [J], ["q"], ["J"]),
         links=links, origins=ca.Function("origins", [q], [P], ["q"], ["P"]),
         screws=ca.Function("screws", [q], [S], ["q"], ["S"]),
+        fk_jacobian=ca.Function("fk_jacobian", [q], [H, J], ["q"], ["H", "J"]),
+        manipulability=ca.Function("manipulability", [q],
+                                   [ca.sqrt(ca.fmax(manipulability_squared(S), 0))], ["q"], ["m"]),
     )
 
 
@@ -218,7 +226,7 @@ class IKResult:
 
 def _pose_error(H: np.ndarray, target: np.ndarray) -> np.ndarray:
     """6-vector [target - p; rotvec(R_target R^T)], root frame (m, rad)."""
-    rot = rotvec_from_matrix(target[:3, :3] @ H[:3, :3].T)
+    rot = rotvec_from_matrix(target[:3, :3] @ H[:3, :3].T, check=False)  # FK: a rotation
     return np.concatenate([target[:3, 3] - H[:3, 3], rot])
 
 
@@ -233,10 +241,10 @@ def inverse_kinematics(robot: Robot, target: np.ndarray, seeds: list[np.ndarray]
     for seed in seeds:
         q = np.clip(np.asarray(seed, float), lower, upper)
         for _ in range(iterations):
-            e = _pose_error(np.array(robot.fk(q)), target)
+            H, J = (np.array(v) for v in robot.fk_jacobian(q))
+            e = _pose_error(H, target)
             if np.linalg.norm(e) < tol:
                 break
-            J = np.array(robot.jacobian(q))
             lam2 = damping**2 * min(1.0, np.linalg.norm(e))  # less damping close to the goal
             dq = J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(6), e)
             q = np.clip(q + dq, lower, upper)
