@@ -442,23 +442,30 @@ def _point_derivatives(mm: "MarginModel", n_path: int, full: bool) -> tuple[ca.F
     ``MarginModel.pose_fn``), which are affine in x: so g is differentiated in y (6 numbers
     instead of 18 coefficients) and dg/dx = dg/dy A, H_xx = A^T H_yy A with A = dy/dx, exactly.
     Derived on the small per-point SX graph, so building costs do not grow with N
-    (docs/design.md §7)."""
+    (docs/design.md §7). The chaining is an MX composition of the derivatives in y with A:
+    substituting y(x) into them symbolically cost 0.29 of 0.52 s on 24 spheres, for the same
+    numbers and the same evaluation time."""
     st = mm.structure
+    n_sep = n_separators(st)
     w, x = ca.SX.sym("w"), ca.SX.sym("x", n_path)
-    s, p = ca.SX.sym("s", 4, n_separators(st)), ca.SX.sym("p", mm.params.size)
-    y = mm.pose_fn(w, x, p)
-    A = ca.jacobian(y, x)  # free of x: y is affine in x
-    ys, sv = ca.SX.sym("y", y.numel()), ca.vec(s)
+    s, p = ca.SX.sym("s", 4, n_sep), ca.SX.sym("p", mm.params.size)
+    A = ca.Function("pose_jac", [w, p], [ca.jacobian(mm.pose_fn(w, x, p), x)])  # y affine in x
+    ny = A.size1_out(0)
+    ys, sv = ca.SX.sym("y", ny), ca.vec(s)
     g = mm.inner_fn(ys, s, w, p)
     lam = ca.SX.sym("lam", g.numel())
-    ny = ys.numel()
     H = ca.hessian(ca.dot(lam, g), ca.vertcat(ys, sv))[0]
-    g, Jy, Js, Hyy, Hys, Hss = ca.substitute(
-        [g, ca.jacobian(g, ys), ca.jacobian(g, sv), H[:ny, :ny], H[:ny, ny:], H[ny:, ny:]], [ys], [y])
+    jac_y = ca.Function("point_jac_y", [ys, s, w, p], [g, ca.jacobian(g, ys), ca.jacobian(g, sv)])
+    hess_y = ca.Function("point_hess_y", [ys, s, w, p, lam], [H[:ny, :ny], H[:ny, ny:], H[ny:, ny:]])
+    W, X, S = ca.MX.sym("w"), ca.MX.sym("x", n_path), ca.MX.sym("s", 4, n_sep)
+    Pm, Lam = ca.MX.sym("p", mm.params.size), ca.MX.sym("lam", g.numel())
+    Y, Am = mm.pose_fn(W, X, Pm), A(W, Pm)
+    G, Jy, Js = jac_y(Y, S, W, Pm)
+    Hyy, Hys, Hss = hess_y(Y, S, W, Pm, Lam)
     tri = (lambda M: M) if full else ca.triu
-    jac = ca.Function("point_jac", [w, x, s, p], [g, ca.mtimes(Jy, A), Js])
-    hess = ca.Function("point_hess", [w, x, s, p, lam],
-                       [tri(ca.mtimes([A.T, Hyy, A])), ca.mtimes(A.T, Hys), tri(Hss)])
+    jac = ca.Function("point_jac", [W, X, S, Pm], [G, ca.mtimes(Jy, Am), Js])
+    hess = ca.Function("point_hess", [W, X, S, Pm, Lam],
+                       [tri(ca.mtimes([Am.T, Hyy, Am])), ca.mtimes(Am.T, Hys), tri(Hss)])
     return jac, hess
 
 
