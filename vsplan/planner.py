@@ -258,6 +258,8 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None
     C = [ca.mtimes(R.T, P["centers"][:, i] - t) for i in range(n)]
     r = [P["radii"][i] for i in range(n)]
     g, rep, rows = [], [], []
+    cone_deg = _as_function(cons.cone_separation_deg, (3, 1, 3, 1))
+    cone_nlp = _as_function(cons.cone_margin_nlp, (3, 1, 3, 1, 1))
 
     size = [0]  # NLP rows so far
 
@@ -293,8 +295,8 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None
                 form = cons.paper_point_occlusion(C[i], C[j]) / ca.dot(C[i], C[i])
                 add(Row("occlusion_eq19", name + " (eq 19)", "1"), form, lambda q, f=form: f - q)
                 continue
-            add(Row("occlusion", name, "deg"), cons.cone_separation_deg(C[i], r[i], C[j], r[j]),
-                lambda q, i=i, j=j: cons.cone_margin_nlp(C[i], r[i], C[j], r[j], q * ca.pi / 180))
+            add(Row("occlusion", name, "deg"), cone_deg(C[i], r[i], C[j], r[j]),
+                lambda q, i=i, j=j: cone_nlp(C[i], r[i], C[j], r[j], q * ca.pi / 180))
     for i in range(st.n_spheres):
         d = ca.norm_2(C[i]) - r[i]  # the camera centre is the origin
         add(Row("collision", f"collision camera/{labels[i]}", "length"), d, lambda q, d=d: d - q)
@@ -337,6 +339,15 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None
         add(row, report, nlp)
     assert len(rows) == st.n_rows
     return ca.vertcat(*g), ca.vertcat(*rep), rows
+
+
+@lru_cache(maxsize=None)
+def _as_function(formula, sizes: tuple) -> ca.Function:
+    """formula (of column vectors of these sizes) as one SX function: a call inlines the same
+    expression, built once (the occlusion pairs, n(n-1)/2 of them, cost 0.47 s of Python graph
+    building on 24 spheres when each pair ran the formula)."""
+    args = [ca.SX.sym(f"a{k}", n) for k, n in enumerate(sizes)]
+    return ca.Function(formula.__name__, args, [formula(*args)])
 
 
 @lru_cache(maxsize=64)
