@@ -7,7 +7,8 @@ position limits (rad) and velocity limits (rad/s), ``fk``: q -> (4, 4) flange po
 root frame (metres), and ``jacobian``: q -> (6, n) geometric Jacobian [v; omega] of the flange
 origin, both in the root frame, as casadi.Functions (callable on numbers and on symbols);
 ``screws``: the joints' unit twists in the middle joint's frame, a cheaper Jacobian with the
-same det(J J^T) (for the manipulability). ``inverse_kinematics`` is damped least squares kept inside the limits (docs/design.md §17).
+same det(J J^T) (``manipulability``). ``inverse_kinematics`` is damped least squares kept
+inside the limits (docs/design.md §17).
 Poses follow docs/design.md §3; lengths here are the URDF's metres, scaling to a scenario's
 unit is the caller's (``scaled_pose``).
 """
