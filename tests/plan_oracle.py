@@ -450,6 +450,37 @@ def dense_shortfall(scenario, R, t, samples_w, ramp_w: float, spheres: int) -> d
             "collision": worst(np.linalg.norm(C[:, :spheres], axis=2) - r[:spheres], m.clearance)}
 
 
+def plan_shortfall(scenario, plan, ramp_w: float, samples: int = 10_001, x=None) -> dict:
+    """``dense_shortfall`` of a planned path (``polynomial_path`` with the plan's pivot, length,
+    degrees and coefficients, or coefficients x on that pivot: zeros give its straight line)
+    at `samples` evenly spaced w, for the scenario as the planner believed it (its initial and
+    desired poses, K_estimated). Asserts that the path's ends are the scenario's poses (so the
+    plan's pivot cannot bend them), that the formula is the plan's own pose (x None) on 11 w,
+    and that the tangent-ray extremes match ``sphere_pixel_extremes`` on every 100th w."""
+    sc = scenario
+    w = np.linspace(0.0, 1.0, samples)
+    pv = plan.pivot
+    R_end = sc.initial.R.T @ sc.desired.R
+    t_end = sc.initial.R.T @ (sc.desired.t - sc.initial.t)
+    R, t = polynomial_path(pv.R, pv.q_0, pv.q_f, t_end, plan.length, plan.degree,
+                           plan.x if x is None else x, w)
+    assert np.allclose(R[0], np.eye(3), atol=1e-9) and np.allclose(t[0], 0, atol=1e-9)
+    assert np.allclose(R[-1], R_end, atol=1e-9) and np.allclose(t[-1], t_end, atol=1e-9)
+    if x is None:
+        for k in range(0, samples, max(samples // 10, 1)):
+            p = plan.pose(w[k])
+            assert np.allclose(R[k], p.R, atol=1e-9) and np.allclose(t[k], p.t, atol=1e-9), w[k]
+    sub = range(0, samples, 100)
+    C = np.array([in_frame(*compose(sc.initial.R, sc.initial.t, R[k], t[k]), sc.target.centers)
+                  for k in sub]).reshape(-1, 3)
+    r = np.tile(np.asarray(sc.target.radii, float), len(sub))
+    front = C[:, 2] > r  # else the depth row fails anyway, and the extremes mean nothing
+    ref = sphere_pixel_extremes(sc.camera.K_estimated, C[front], np.maximum(r[front], 1e-12))
+    got = tangent_pixel_extremes(sc.camera.K_estimated, C[front], r[front])
+    assert np.allclose(got, ref, atol=1e-6, rtol=1e-9)
+    return dense_shortfall(sc, R, t, w, ramp_w, len(sc.target.spheres))
+
+
 def rotation_from_rotvec(rv) -> np.ndarray:
     """R = exp([rv]x) by SciPy (independent of vsplan.geometry)."""
     return Rotation.from_rotvec(np.asarray(rv, float)).as_matrix()

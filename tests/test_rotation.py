@@ -2,8 +2,10 @@
 
 Plans, executed and baseline trajectories are judged by the oracles of tests/ (ray-cast
 silhouettes and exact pixel extremes through tests/plan_oracle.check_image, plain cone angles,
-rigid transforms written out, SciPy's rotations), never by vsplan.constraints. The 180 deg turn
-about the optical axis goes through `vsplan solve` (pipeline API) once per module.
+rigid transforms written out, SciPy's rotations), never by vsplan.constraints; the plans of
+the 180 deg turn, the fly-around and the start inside a margin also by the exact formulas on
+10,001 samples of w (tests/plan_oracle.plan_shortfall, the end-margin ramp included). The 180
+deg turn about the optical axis goes through `vsplan solve` (pipeline API) once per module.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from plan_oracle import check_image, compose, cone_gap_deg, in_frame, paper_scene
+from plan_oracle import check_image, compose, cone_gap_deg, in_frame, paper_scene, plan_shortfall
 from vsplan import pipeline, planner
 from vsplan.geometry import Pose
 from vsplan.path import geodesic_pivot
@@ -25,6 +27,20 @@ from vsplan.scenario import load_scenario
 ROOT = Path(__file__).resolve().parent.parent
 TURN = ROOT / "scenarios" / "turn_180_optical_axis.yaml"
 W_ORACLE = np.linspace(0.0, 1.0, 64)
+DENSE = 10_001  # samples of w of the exact-formula oracle (plan_oracle.plan_shortfall)
+# Oracle against the planner's floats (px, deg, length); the planner checks 2001 samples.
+DENSE_TOL = {"fov": 1e-6, "occlusion": 1e-6, "depth": 1e-9, "collision": 1e-9}
+
+
+def _dense_clean(believed, plan, record_error, what: str) -> dict:
+    """Assert the plan keeps every margin (its ramp near an end below a requirement included)
+    on DENSE samples of w by the exact formulas, for the scene as the planner believed it."""
+    got = plan_shortfall(believed, plan, planner.END_RAMP, DENSE)
+    for kind, v in got.items():
+        assert v >= -DENSE_TOL[kind], (what, kind, v)
+    record_error(f"{what}: {DENSE}-sample oracle, requirement - margin (worst kind)",
+                 max(-v for v in got.values()))
+    return got
 
 
 def _image_margins(sc, K, poses) -> dict:
@@ -92,13 +108,18 @@ def turn(tmp_path_factory):
     return {"result": result, "out": out, "scene": load_scenario(TURN)}
 
 
-def test_turn_about_the_optical_axis_plans_tracks_and_rechecks_clean(turn):
+def test_turn_about_the_optical_axis_plans_tracks_and_rechecks_clean(turn, record_error):
     """Plan, execution and their margins re-checked by ray casting with K_estimated (plan, in
-    the estimated frame) and the true K (execution, in the world)."""
+    the estimated frame), the plan also by exact formulas on 10,001 samples of w with the
+    estimate's poses and K (what it was planned for), and the execution with the true K in
+    the world."""
     res, sc = turn["result"], turn["scene"]
     assert res.status == "success", res.reason
     plan = res.plan
     assert plan.success and plan.dense_check.satisfied
+    believed = replace(sc, initial=res.estimate.initial, desired=res.estimate.desired,
+                       camera=replace(sc.camera, K_estimated=plan.problem.K))
+    _dense_clean(believed, plan, record_error, "180 deg turn plan")
     turn_deg = np.degrees(np.linalg.norm(Rotation.from_matrix(plan.problem.end.R).as_rotvec()))
     assert turn_deg > 170.0  # the estimate of a 180 deg turn
     assert plan.pivot.turn_deg == pytest.approx(turn_deg, abs=1e-6) or plan.pivot.long_way
@@ -177,7 +198,7 @@ def _start_inside_occlusion_margin(gap_deg: float = 0.5, **planner_cfg):
     return sc, planner.problem_from_scenario(sc, sc.initial, sc.desired)
 
 
-def test_start_inside_the_occlusion_margin_plans_and_strict_refuses():
+def test_start_inside_the_occlusion_margin_plans_and_strict_refuses(record_error):
     sc, problem = _start_inside_occlusion_margin()
     m = sc.planner.margins
     C0 = in_frame(sc.initial.R, sc.initial.t, sc.target.centers)
@@ -201,6 +222,10 @@ def test_start_inside_the_occlusion_margin_plans_and_strict_refuses():
         assert gap >= -1e-9
         if w >= planner.END_RAMP:
             assert gap >= m.occlusion_deg - 1e-3, (w, gap)
+
+    # Every kind on 10,001 samples, the ramp itself included: within END_RAMP of the start the
+    # requirement is the start's own margin ramping linearly to the full one.
+    _dense_clean(sc, plan, record_error, "start inside the occlusion margin")
 
     strict = planner.plan_path(replace(problem, config=replace(problem.config, end_margins="strict")))
     assert strict.status == "infeasible" and "boundary" in strict.message
@@ -232,7 +257,7 @@ def test_plan_solve_time_counts_every_solve():
 
 # --- the 180 deg fly-around ------------------------------------------------------------------------
 
-def test_fly_around_plans_tracks_and_rechecks_clean():
+def test_fly_around_plans_tracks_and_rechecks_clean(record_error):
     """The camera starts behind the target looking back and ends in front of it: planned
     from the true poses (the estimate's own error is estimation's business), tracked in the
     true scene, both re-checked by ray casting; the straight line is blocked, so a detour."""
@@ -243,6 +268,7 @@ def test_fly_around_plans_tracks_and_rechecks_clean():
     plan = planner.plan_path(problem)
     assert plan.success and plan.dense_check.satisfied, plan.message
     assert plan.starts.get("straight_line") is None and len(plan.starts["turns_deg"]) == 2
+    _dense_clean(sc, plan, record_error, "180 deg fly-around plan")
     m = sc.planner.margins
     planned = [compose(sc.initial.R, sc.initial.t, plan.pose(w).R, plan.pose(w).t) for w in W_ORACLE]
     got = _image_margins(sc, sc.camera.K_estimated, planned)

@@ -26,8 +26,7 @@ from dataclasses import replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from oracles import sphere_pixel_extremes
-from plan_oracle import compose, dense_shortfall, in_frame, polynomial_path, tangent_pixel_extremes
+from plan_oracle import plan_shortfall
 from vsplan import planner
 from vsplan.generate import generate_scenario
 
@@ -51,33 +50,9 @@ def scene(k: int):
     return generate_scenario(ns, npt, 0, SEED + k, rotation_deg=BINS[k % len(BINS)])
 
 
-def oracle(sc, plan, x=None, samples: int = SAMPLES) -> dict:
-    """Worst margin minus requirement per kind over `samples` w of the plan's path (or of the
-    path with coefficients x on the plan's pivot: zeros give its straight line), true poses,
-    K_estimated, the ramp near ends below a requirement (planner.END_RAMP)."""
-    w = np.linspace(0.0, 1.0, samples)
-    pv = plan.pivot
-    R_end = sc.initial.R.T @ sc.desired.R
-    t_end = sc.initial.R.T @ (sc.desired.t - sc.initial.t)
-    R, t = polynomial_path(pv.R, pv.q_0, pv.q_f, t_end, plan.length, plan.degree,
-                           plan.x if x is None else x, w)
-    # The ends are the scenario's poses whatever the pivot (so vsplan's pivot cannot bend them).
-    assert np.allclose(R[0], np.eye(3), atol=1e-9) and np.allclose(t[0], 0, atol=1e-9)
-    assert np.allclose(R[-1], R_end, atol=1e-9) and np.allclose(t[-1], t_end, atol=1e-9)
-    if x is None:  # the formula is the planner's path
-        for k in range(0, samples, samples // 10):
-            p = plan.pose(w[k])
-            assert np.allclose(R[k], p.R, atol=1e-9) and np.allclose(t[k], p.t, atol=1e-9), w[k]
-    sub = range(0, samples, 100)
-    C = np.array([in_frame(*compose(sc.initial.R, sc.initial.t, R[k], t[k]), sc.target.centers)
-                  for k in sub])
-    r = np.tile(np.asarray(sc.target.radii, float), len(C))
-    C = C.reshape(-1, 3)
-    front = C[:, 2] > r  # else the depth row fails anyway, and the extremes mean nothing
-    ref = sphere_pixel_extremes(sc.camera.K_estimated, C[front], np.maximum(r[front], 1e-12))
-    got = tangent_pixel_extremes(sc.camera.K_estimated, C[front], r[front])
-    assert np.allclose(got, ref, atol=1e-6, rtol=1e-9)
-    return dense_shortfall(sc, R, t, w, planner.END_RAMP, len(sc.target.spheres))
+def oracle(sc, plan, x=None) -> dict:
+    """plan_oracle.plan_shortfall of the plan (x: other coefficients on its pivot) on SAMPLES w."""
+    return plan_shortfall(sc, plan, planner.END_RAMP, SAMPLES, x)
 
 
 def violated(shortfall: dict) -> bool:
