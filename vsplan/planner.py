@@ -258,6 +258,8 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None
     C = [ca.mtimes(R.T, P["centers"][:, i] - t) for i in range(n)]
     r = [P["radii"][i] for i in range(n)]
     g, rep, rows = [], [], []
+    cone_deg = _as_function(cons.cone_separation_deg, (3, 1, 3, 1))
+    cone_nlp = _as_function(cons.cone_margin_nlp, (3, 1, 3, 1, 1))
 
     size = [0]  # NLP rows so far
 
@@ -293,8 +295,8 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None
                 form = cons.paper_point_occlusion(C[i], C[j]) / ca.dot(C[i], C[i])
                 add(Row("occlusion_eq19", name + " (eq 19)", "1"), form, lambda q, f=form: f - q)
                 continue
-            add(Row("occlusion", name, "deg"), cons.cone_separation_deg(C[i], r[i], C[j], r[j]),
-                lambda q, i=i, j=j: cons.cone_margin_nlp(C[i], r[i], C[j], r[j], q * ca.pi / 180))
+            add(Row("occlusion", name, "deg"), cone_deg(C[i], r[i], C[j], r[j]),
+                lambda q, i=i, j=j: cone_nlp(C[i], r[i], C[j], r[j], q * ca.pi / 180))
     for i in range(st.n_spheres):
         d = ca.norm_2(C[i]) - r[i]  # the camera centre is the origin
         add(Row("collision", f"collision camera/{labels[i]}", "length"), d, lambda q, d=d: d - q)
@@ -337,6 +339,15 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None
         add(row, report, nlp)
     assert len(rows) == st.n_rows
     return ca.vertcat(*g), ca.vertcat(*rep), rows
+
+
+@lru_cache(maxsize=None)
+def _as_function(formula, sizes: tuple) -> ca.Function:
+    """formula (of column vectors of these sizes) as one SX function: a call inlines the same
+    expression, built once (the occlusion pairs, n(n-1)/2 of them, cost 0.47 s of Python graph
+    building on 24 spheres when each pair ran the formula)."""
+    args = [ca.SX.sym(f"a{k}", n) for k, n in enumerate(sizes)]
+    return ca.Function(formula.__name__, args, [formula(*args)])
 
 
 @lru_cache(maxsize=64)
@@ -442,23 +453,30 @@ def _point_derivatives(mm: "MarginModel", n_path: int, full: bool) -> tuple[ca.F
     ``MarginModel.pose_fn``), which are affine in x: so g is differentiated in y (6 numbers
     instead of 18 coefficients) and dg/dx = dg/dy A, H_xx = A^T H_yy A with A = dy/dx, exactly.
     Derived on the small per-point SX graph, so building costs do not grow with N
-    (docs/design.md §7)."""
+    (docs/design.md §7). The chaining is an MX composition of the derivatives in y with A:
+    substituting y(x) into them symbolically cost 0.29 of 0.52 s on 24 spheres, for the same
+    numbers and the same evaluation time."""
     st = mm.structure
+    n_sep = n_separators(st)
     w, x = ca.SX.sym("w"), ca.SX.sym("x", n_path)
-    s, p = ca.SX.sym("s", 4, n_separators(st)), ca.SX.sym("p", mm.params.size)
-    y = mm.pose_fn(w, x, p)
-    A = ca.jacobian(y, x)  # free of x: y is affine in x
-    ys, sv = ca.SX.sym("y", y.numel()), ca.vec(s)
+    s, p = ca.SX.sym("s", 4, n_sep), ca.SX.sym("p", mm.params.size)
+    A = ca.Function("pose_jac", [w, p], [ca.jacobian(mm.pose_fn(w, x, p), x)])  # y affine in x
+    ny = A.size1_out(0)
+    ys, sv = ca.SX.sym("y", ny), ca.vec(s)
     g = mm.inner_fn(ys, s, w, p)
     lam = ca.SX.sym("lam", g.numel())
-    ny = ys.numel()
     H = ca.hessian(ca.dot(lam, g), ca.vertcat(ys, sv))[0]
-    g, Jy, Js, Hyy, Hys, Hss = ca.substitute(
-        [g, ca.jacobian(g, ys), ca.jacobian(g, sv), H[:ny, :ny], H[:ny, ny:], H[ny:, ny:]], [ys], [y])
+    jac_y = ca.Function("point_jac_y", [ys, s, w, p], [g, ca.jacobian(g, ys), ca.jacobian(g, sv)])
+    hess_y = ca.Function("point_hess_y", [ys, s, w, p, lam], [H[:ny, :ny], H[:ny, ny:], H[ny:, ny:]])
+    W, X, S = ca.MX.sym("w"), ca.MX.sym("x", n_path), ca.MX.sym("s", 4, n_sep)
+    Pm, Lam = ca.MX.sym("p", mm.params.size), ca.MX.sym("lam", g.numel())
+    Y, Am = mm.pose_fn(W, X, Pm), A(W, Pm)
+    G, Jy, Js = jac_y(Y, S, W, Pm)
+    Hyy, Hys, Hss = hess_y(Y, S, W, Pm, Lam)
     tri = (lambda M: M) if full else ca.triu
-    jac = ca.Function("point_jac", [w, x, s, p], [g, ca.mtimes(Jy, A), Js])
-    hess = ca.Function("point_hess", [w, x, s, p, lam],
-                       [tri(ca.mtimes([A.T, Hyy, A])), ca.mtimes(A.T, Hys), tri(Hss)])
+    jac = ca.Function("point_jac", [W, X, S, Pm], [G, ca.mtimes(Jy, Am), Js])
+    hess = ca.Function("point_hess", [W, X, S, Pm, Lam],
+                       [tri(ca.mtimes([Am.T, Hyy, Am])), ca.mtimes(Am.T, Hys), tri(Hss)])
     return jac, hess
 
 
@@ -978,7 +996,7 @@ class Plan:
     build_time_s: float
     solve_time_s: float
     objective: float
-    degree: tuple
+    degree: tuple  # (rotation, translation); a joint plan: (joint degree,)
     collocation: int
     min_margin: dict  # kind -> min report margin over the dense grid
     margins: dict  # constraint name -> min report margin over the dense grid
@@ -1017,7 +1035,9 @@ class Plan:
         if self.problem.robot is None:
             return None
         if np.ndim(w):
-            return np.array([self.joint_rates(x)[0] for x in np.asarray(w, float)])
+            shape, P = self.problem.robot.shape, self._joint_params()
+            return joint_path.joints_along(shape, w, self.x[: shape.size], P["q_start"],
+                                           P["q_end"])[0]
         return self.joint_rates(w)[0]
 
     def joint_rates(self, w: float) -> tuple[np.ndarray, np.ndarray]:
@@ -1075,7 +1095,8 @@ class Plan:
             "status": self.status, "message": self.message,
             "iterations": self.iterations, "build_time_s": self.build_time_s,
             "solve_time_s": self.solve_time_s, "objective": self.objective,
-            "degree": {"rotation": self.degree[0], "translation": self.degree[1]},
+            "degree": ({"rotation": self.degree[0], "translation": self.degree[1]}
+                       if self.problem.robot is None else {"joints": self.degree[0]}),
             "collocation": self.collocation, "min_margin": self.min_margin,
             "margins": self.margins,
             "dense_check": self.dense_check.to_dict() if self.dense_check else None,
@@ -1250,7 +1271,8 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     model, built = clock.model(st), None
     rows = model.rows
     required = required_margins(rows, cfg.margins)
-    degree = (cfg.degree_rotation, cfg.degree_translation)
+    degree = ((cfg.degree_rotation, cfg.degree_translation) if problem.robot is None
+              else (problem.robot.shape.degree,))  # a joint plan: its joint polynomials'
     zero = np.zeros(st.shape.size)
     # The ends are fixed (the same for every pivot): a violation there cannot be repaired by any
     # path (issue #5). Strict: every requirement; otherwise the hard limits (margin 0: in front,
