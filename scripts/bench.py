@@ -24,6 +24,8 @@ a wall-clock limit, so one slow or stuck case costs at most its limit and the pe
   checks) with ``planner.transcription: adaptive`` and ``uniform`` side by side on the issue
   #16 goal scenes (paper scenes, 24 spheres with the same dense guarantee, 176-180 deg turns
   with and without offset, the infeasible ring); rows and pairs held, rounds, times.
+* assembly: CPU time of the NLP's parts on §4.2, §4.1 and 24 spheres (margin model,
+  per-point derivation, uniform build, one solver creation, one 2001-sample dense check).
 
 Timings are wall time (``perf_counter``) and CPU time of the process (``process_time``);
 on a shared machine the CPU time is the steadier of the two.
@@ -48,7 +50,7 @@ SCENES = ROOT / "scenarios"
 PAPER = {"three_spheres": "paper_three_spheres.yaml",
          "sphere_points_obstacle": "paper_sphere_points_obstacle.yaml"}
 MARK = "BENCH_JSON "
-SECTIONS = ("goals", "planner", "scaling", "sim", "cli", "options", "transcription")
+SECTIONS = ("goals", "planner", "scaling", "sim", "cli", "options", "transcription", "assembly")
 
 
 # --- scenes ------------------------------------------------------------------------------------
@@ -516,18 +518,20 @@ def case_transcription(spec: dict) -> dict:
         scene = replace(scene, initial=Pose(R0, scene.desired.t + np.asarray(spec.get("offset", [0, 0, 0]), float)))
     scene = replace(scene, planner=replace(scene.planner, transcription=spec["mode"]))
     problem = pl.problem_from_scenario(scene, scene.initial, scene.desired)
-    walls, plans = [], []
+    walls, cpus, plans = [], [], []
     for _ in range(spec["repeats"]):
         pl.build.cache_clear()
         pl._point_functions.cache_clear()
+        pl._margin_model.cache_clear()
         with Timer() as t:
             plan = pl.plan_path(problem)
         walls.append(t.wall)
+        cpus.append(t.cpu)
         plans.append(plan)
     p = plans[-1]
     tr = p.transcription
     return {"mode": spec["mode"], "status": p.status, "message": p.message[:160],
-            "objective": p.objective, "wall_s": stats(walls),
+            "objective": p.objective, "wall_s": stats(walls), "cpu_s": stats(cpus),
             "solve_s": stats([q.solve_time_s for q in plans]),
             "build_s": stats([q.build_time_s for q in plans]),
             "check_s": stats([q.dense_check_time_s for q in plans]),
@@ -587,45 +591,47 @@ def print_goals(out: dict) -> None:
 
     s = out["solve_42"]
     print("\n### §4.2: solves of one plan (n_starts=1, cached structures, cold IPOPT), medians\n")
-    print("| mode | status | solves | iterations | pairs held | rounds | SciPy SLSQP-FD / this |")
-    print("|---|---|---|---|---|---|---|")
+    print("| mode | status | solves | plan_path CPU | iterations | pairs held | rounds | SciPy SLSQP-FD / this |")
+    print("|---|---|---|---|---|---|---|---|")
     if "error" in s:
-        print(f"| error: {s['error'][:100]} | | | | | | |")
+        print(f"| error: {s['error'][:100]} | | | | | | | |")
     else:
         sp = s["scipy"]
         for mode in ("uniform", "adaptive"):
             r = s[mode]
             ratio = (sp["time_s"]["median"] / r["solve_s"]["median"]) if not sp.get("timed_out") and r["solve_s"]["median"] else None
-            print(f"| {mode} | {r['status']} | {ms(r['solve_s']['median'])} | {r['iterations']} | {r['pairs']} | "
+            print(f"| {mode} | {r['status']} | {ms(r['solve_s']['median'])} | {ms(med(r, 'plan_cpu_s'))} | "
+                  f"{r['iterations']} | {r['pairs']} | "
                   f"{r['rounds'] or '-'} | {'-' if ratio is None else f'{ratio:.2f}x'} |")
         print(f"\nSciPy SLSQP-FD on the uniform NLP: {ms(sp['time_s']['median'])} "
               f"({'timed out' if sp.get('timed_out') else sp.get('message')}).")
     print("\n### Plan stage (plan_path, caches cleared: derivation included), one process per case\n")
-    print("| scene | mode | status | plan stage | solves | build | dense checks | rounds | pairs held |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| scene | mode | status | plan stage | CPU | solves | build | dense checks | rounds | pairs held |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for row in out["plan"]:
         for mode in ("uniform", "adaptive"):
             r = row[mode]
             if "error" in r:
-                print(f"| {row['label']} | {mode} | error: {r['error'][:80]} | | | | | | |")
+                print(f"| {row['label']} | {mode} | error: {r['error'][:80]} | | | | | | | |")
                 continue
             status = r["status"] if r["status"] == "success" else f"{r['status']}: {r['message'][:90]}"
-            print(f"| {row['label']} | {mode} | {status} | {sec(med(r, 'wall_s'))} | {sec(med(r, 'solve_s'))} | "
+            print(f"| {row['label']} | {mode} | {status} | {sec(med(r, 'wall_s'))} | {sec(med(r, 'cpu_s'))} | "
+                  f"{sec(med(r, 'solve_s'))} | "
                   f"{sec(med(r, 'build_s'))} | {sec(med(r, 'check_s'))} | {r['rounds'] or '-'} | {r['pairs']} |")
     print("\n### `vsplan solve --no-figures` (fresh interpreter, uniform: the default)\n")
     for r in out["cli"]:
         print(f"- {r['file']}: {sec(r['wall_s']['median'])} ({r['status']}; stages {r['timings']})")
     print("\n### Scaling from the first detour guess (no straight-line shortcut; caches cleared)\n")
-    print("| sweep | spheres | N / dense samples | mode | status | dense check | plan stage | solves | build | checks | pairs held | rounds |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| sweep | spheres | N / dense samples | mode | status | dense check | plan stage | CPU | solves | build | checks | pairs held | rounds |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in out["scale"]:
         if "error" in r:
-            print(f"| {r.get('sweep')} | | | {r.get('spec', {}).get('mode')} | error: {r['error'][:80]} | | | | | | | |")
+            print(f"| {r.get('sweep')} | | | {r.get('spec', {}).get('mode')} | error: {r['error'][:80]} | | | | | | | | |")
             continue
         pairs = r["pairs"] if r["mode"] == "adaptive" else r["collocation_final"] * r["rows_per_point"]
         r["pairs_used"] = pairs
         print(f"| {r['sweep']} | {r['spheres']} | {r['collocation']} / {r['dense_samples']} | {r['mode']} | "
-              f"{r['status']} | {'holds' if r['dense_ok'] else 'fails'} | {sec(r['wall_s'])} | {sec(r['solve_s'])} | "
+              f"{r['status']} | {'holds' if r['dense_ok'] else 'fails'} | {sec(r['wall_s'])} | {sec(r['cpu_s'])} | {sec(r['solve_s'])} | "
               f"{sec(r['build_s'])} | {sec(r['check_s'])} | {pairs} | {r['rounds'] or '-'} |")
     print("\nFitted exponents k (quantity ~ x^k, least squares in log-log):\n")
     for sweep, key in (("spheres", "spheres"), ("N", "collocation")):
@@ -673,12 +679,14 @@ def case_goal_solve(spec: dict) -> dict:
         problem = pl.problem_from_scenario(_with_mode(scene, mode), scene.initial, scene.desired)
         with _Silenced():
             pl.plan_path(problem, n_starts=1)  # caches: structures and derivatives
-        plans = []
+        plans, cpus = [], []
         for _ in range(spec["repeats"]):
-            with _Silenced():
+            with _Silenced(), Timer() as t:
                 plans.append(pl.plan_path(problem, n_starts=1))
+            cpus.append(t.cpu)
         p = plans[-1]
         out[mode] = {"solve_s": stats([q.solve_time_s for q in plans]), "status": p.status,
+                     "plan_cpu_s": stats(cpus),
                      "objective": p.objective, "iterations": p.iterations,
                      "pairs": p.transcription.get("pairs"), "rounds": p.transcription.get("rounds")}
     problem = pl.problem_from_scenario(_with_mode(scene, "uniform"), scene.initial, scene.desired)
@@ -715,7 +723,56 @@ def case_goal_scale(spec: dict) -> dict:
             "objective": plan.objective, "iterations": int(np.sum(plan.iterations))}
 
 
-CASES = {"goal_solve": case_goal_solve, "goal_scale": case_goal_scale, "planner": case_planner, "scipy": case_scipy, "scaling": case_scaling, "sim": case_sim,
+def case_assembly(spec: dict) -> dict:
+    """CPU seconds of the NLP's parts, cold caches: margin model, per-point derivation, the
+    uniform build, one solver creation (median of 3), one 2001-sample dense check (median of 3)."""
+    import gc
+    from dataclasses import replace
+
+    import numpy as np
+
+    from vsplan import planner as pl
+
+    scene = load_scene(spec["scene"])
+    problem = pl.problem_from_scenario(scene, scene.initial, scene.desired)
+    st = pl._structure(problem)
+
+    def cpu(f):
+        t = time.process_time()
+        out = f()
+        return out, time.process_time() - t
+
+    mm, t_model = cpu(lambda: pl.margin_model(st))
+    _, t_derive = cpu(lambda: pl._point_functions(replace(st, collocation=1)))
+    built, t_build = cpu(lambda: pl.build(st))
+    t_solver = []
+    for _ in range(3):
+        s, t = cpu(built.solver)
+        t_solver.append(t)
+        del s
+        gc.collect()
+    pvec = mm.params.pack(pl._param_values(problem, st))
+    w = np.linspace(0, 1, 2001)
+    t_check = [cpu(lambda: pl.evaluate_margins(mm, pvec, np.zeros(st.shape.size), w))[1] for _ in range(3)]
+    return {"scene": scene.name, "rows": len(mm.rows), "model_s": t_model, "derive_s": t_derive,
+            "build_s": t_build, "solver_s": float(np.median(t_solver)),
+            "check_s": float(np.median(t_check))}
+
+
+def print_assembly(rows: list) -> None:
+    print("\n## NLP assembly, CPU time of each part (cold caches)\n")
+    print("| scene | rows | margin model | derivation | uniform build | solver creation | dense check (2001) |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        if "error" in r:
+            print(f"| error: {r['error'][:80]} | | | | | | |")
+            continue
+        print(f"| {r['scene']} | {r['rows']} | {ms(r['model_s'])} | {ms(r['derive_s'])} | {ms(r['build_s'])} | "
+              f"{1e3 * r['solver_s']:.1f} | {1e3 * r['check_s']:.1f} |")
+    print("\n(milliseconds)")
+
+
+CASES = {"assembly": case_assembly, "goal_solve": case_goal_solve, "goal_scale": case_goal_scale, "planner": case_planner, "scipy": case_scipy, "scaling": case_scaling, "sim": case_sim,
          "options": case_options, "transcription": case_transcription}
 
 
@@ -985,6 +1042,14 @@ def main(argv=None) -> int:
 
     if "goals" in sections:
         results["goals"] = goals_section(quick, reps, limit)
+
+    if "assembly" in sections:
+        print(f"load average at start {os.getloadavg()[0]:.2f}", flush=True)
+        rows = [run_case("assembly", {"scene": sc}, limit) for sc in
+                ({"file": PAPER["three_spheres"]}, {"file": PAPER["sphere_points_obstacle"]}, {"spheres": 24})]
+        results["assembly"] = rows
+        print_assembly(rows)
+        print(f"load average at the end {os.getloadavg()[0]:.2f}")
 
     if "planner" in sections:
         scenes = [("paper three spheres", {"file": PAPER["three_spheres"]}),
