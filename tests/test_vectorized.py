@@ -45,6 +45,10 @@ def test_every_operation_matches_casadi():
     # Comparisons added to each other: 0/1 numbers, not booleans (True + True is 2).
     e = ca.vertcat(*ops.values(), (a < b) + (a <= b) + (b > -1), 7.0)
     f = ca.Function("f", [x, c], [e, ca.reshape(e[:6], 2, 3)])
+    used = {f.instruction_id(k) for k in range(f.n_instructions())}
+    # Each operation really occurs in the instruction list (but OP_ASSIGN, a plain copy, which
+    # CasADi emits for none of these expressions).
+    assert set(ops) - {ca.OP_ASSIGN} <= used
     vec = vectorize(f)
     assert vec is not None
     rng = np.random.default_rng(3)
