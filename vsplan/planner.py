@@ -1107,6 +1107,8 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
     n_path, n_sep = st.shape.size, n_separators(st)
     m = None
     current = {}
+    solved: list[tuple[Attempt, Selection, int]] = []  # the converged rounds, and their index
+    calls = []
 
     def solve_sel(sel: Selection, previous):
         nonlocal m
@@ -1139,6 +1141,9 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
             if not _converged(a):
                 a = solve(b, route, xp, s0)
         current["built"] = b
+        calls.append(sel)
+        if _converged(a):
+            solved.append((a, sel, len(calls) - 1))
         return a, _converged(a), build_s
 
     # Against the NLP's own requirement (inflated, capped near the ends), see transcription.
@@ -1151,8 +1156,22 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
     start = warm.selection if warm is not None else transcription.cover(len(built.rows))
     a, sel, rounds = transcription.exchange(start, solve_sel, check, gap, dense_w,
                                             out_of_time=lambda: time.perf_counter() > deadline)
+
+    def holds(r: Attempt) -> bool:
+        """The plan's own dense check (the required margins, not the NLP's inflated ones)."""
+        return _converged(r) and _dense_check(built.rows, req_dense, clock.margins(
+            built, pvec, r.x[:n_path], dense_w), dense_w).satisfied
+
+    kept = len(rounds) - 1
+    if not holds(a):
+        # The loop ended on time, rounds or a failed solve before its own stop test: the
+        # shortest earlier round that passes the plan's dense check is a plan (else the
+        # planner falls back to the uniform grid).
+        held = [r for r in solved if r[0] is not a and holds(r[0])]
+        if held:
+            a, sel, kept = min(held, key=lambda r: r[0].objective)
     info = {"mode": "adaptive", "rounds": len(rounds), "points": len(sel.w), "pairs": sel.pairs,
-            "uniform_pairs": st.collocation * len(built.rows),
+            "uniform_pairs": st.collocation * len(built.rows), "kept_round": kept,
             "round_log": [r.to_dict() for r in rounds]}
     return replace(a, transcription=info, selection=sel)
 
@@ -1511,6 +1530,12 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     best = min(feasible, key=lambda a: a.objective)
     origin = routes[attempts.index(best)][1]  # the guess `best` was solved from
     N = N_best = st.collocation  # N_best: the grid `best` was solved on
+
+    def passes(a: Attempt) -> bool:
+        """Converged, and the plan's dense check holds (on the current grid's margin functions)."""
+        return _converged(a) and _dense_check(rows, req_dense, clock.margins(
+            built, pvecs[a.route], a.x[: st.shape.size], dense_w), dense_w).satisfied
+
     for refinement in range(cfg.max_refinements + 1):
         M = clock.margins(built, pvecs[best.route], best.x[: st.shape.size], dense_w)
         dense = _dense_check(rows, req_dense, M, dense_w)
@@ -1521,14 +1546,17 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         N *= 2
         st = _structure(problem, collocation=N, solver=solver)
         built = clock.built(st)
-        # Re-solve from the plan found and from its original guess: a local optimum that
-        # dips between points may be kept by the warm start (seen on a random scene).
-        tries = [solve(built, best.route, x0) for x0 in (best.x[: st.shape.size], origin)]
+        # Re-solve from the plan found, and when that does not pass the dense check also from
+        # its original guess: a local optimum that dips between points may be kept by the warm
+        # start (seen on a random scene). A try that passes comes first, then the objective.
+        tries = [solve(built, best.route, best.x[: st.shape.size])]
+        if not passes(tries[0]):
+            tries.append(solve(built, best.route, origin))
         attempts += tries
         tries = [a for a in tries if _converged(a)]
         if not tries:
             break
-        best, N_best = min(tries, key=lambda a: a.objective), N
+        best, N_best = min(tries, key=lambda a: (not passes(a), a.objective)), N
     viol = _violations(rows, req_dense, M, dense_w)
     starts["refinement_solves"] = len(attempts) - starts["polished"]
     if dense.satisfied:
