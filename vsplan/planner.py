@@ -1485,9 +1485,11 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             done = [a for a in attempts if _converged(a)]
             # The coarse grid holds the margins at fewer points, so a coarse optimum is about
             # a lower bound of its route's polished objective: a route whose coarse optimum is
-            # already worse than a polished plan is not polished, nor one that did not converge.
-            if done and (sa is None or sa.objective >= min(a.objective for a in done)):
-                break
+            # already worse than a polished plan is not polished. A route whose screening did
+            # not converge is (from its guess): on a generated 143 deg scene that found 3.638
+            # where the one converged route polished to 4.407.
+            if done and sa is not None and sa.objective >= min(a.objective for a in done):
+                continue
             xc = None if sa is None else sa.x[: st.shape.size]
             first, second = (x0, xc) if problem.obstacles or xc is None else (xc, x0)
             attempts.append(polish(k, first))
