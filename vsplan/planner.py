@@ -1119,11 +1119,14 @@ def _feature_functions(plan: Plan) -> ca.Function:
 
 
 def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required, req_dense,
-              dense_w, warm: Plan | None = None, deadline: float = np.inf) -> Attempt:
+              dense_w, warm: Plan | None = None, deadline: float = np.inf,
+              screened: Attempt | None = None) -> Attempt:
     """The adaptive transcription (vsplan.transcription.exchange) from path guess x0: each
     round's NLP holds the selected (w, row) pairs and is re-solved from the previous solution
     (primal, separators and multipliers; cold from the same point if that fails). warm: an
-    adaptive plan of a nearby problem, whose pairs, separators and multipliers start round 0."""
+    adaptive plan of a nearby problem, whose pairs, separators and multipliers start round 0.
+    screened: a converged solve on the screening grid (every row at its points), which is
+    round 0 instead of a solve on the coarse cover."""
     st = built.structure
     n_path, n_sep = st.shape.size, n_separators(st)
     m = None
@@ -1137,6 +1140,11 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
         b = clock.built(replace(st, collocation=len(sel.w)), sel)
         build_s = time.perf_counter() - t0
         m = m or _point_functions(replace(st, collocation=1))[-1]
+        if previous is None and screened is not None:
+            current["built"] = b
+            calls.append(sel)
+            solved.append((screened, sel, 0))
+            return screened, True, build_s
         if previous is None and warm is not None:
             a = solve(b, route, x0, warm.x[n_path:], warm.duals)
         elif previous is None:
@@ -1174,7 +1182,8 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
         return _slack(clock.margins(built, pvec, a.x[:n_path], dense_w[idx]), req_nlp[:, idx])
 
     gap = np.asarray(values["req"], float).reshape(-1) - required
-    start = warm.selection if warm is not None else transcription.cover(len(built.rows))
+    start = (warm.selection if warm is not None else transcription.cover(len(built.rows))
+             if screened is None else transcription.cover(len(built.rows), _screen_points(st)))
     a, sel, rounds = transcription.exchange(start, solve_sel, check, gap, dense_w,
                                             out_of_time=lambda: time.perf_counter() > deadline)
 
@@ -1329,13 +1338,14 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     # The polish leaves a share of the time limit to phase 1, which names what blocks.
     polish_until = deadline - DIAGNOSIS_SHARE * cfg.max_cpu_time
 
-    def polish(route: int, x0, warm: Plan | None = None) -> Attempt:
-        """A solve on the full transcription: N uniform points, or the exchange loop."""
+    def polish(route: int, x0, warm: Plan | None = None, screened: Attempt | None = None) -> Attempt:
+        """A solve on the full transcription: N uniform points from path guess x0, or the
+        exchange loop from x0 or from a converged screening solve (its round 0)."""
         if cfg.transcription == "uniform":
             return solve(built, route, x0, until=polish_until)
         return _exchange(built, route, x0, lambda *a: solve(*a, until=polish_until), clock,
                          pvecs[route], values[route], required, req_dense, dense_w, warm,
-                         polish_until)
+                         polish_until, screened)
 
     def make(success, status, message, best: Attempt | None, M, dense, viol, starts, N):
         x = best.x if best is not None else zero
@@ -1514,7 +1524,12 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                 continue
             xc = None if sa is None else sa.x[: st.shape.size]
             first, second = (x0, xc) if problem.obstacles or xc is None else (xc, x0)
-            attempts.append(polish(k, first))
+            if cfg.transcription == "adaptive" and problem.obstacles and sa is not None:
+                # The exchange goes on from the screening's own solve, so it keeps the screened
+                # route (from the guess on its 6-point cover, a generated scene's path went round
+                # the box the other way: 0.718 instead of 0.672).
+                first = None
+            attempts.append(polish(k, first) if first is not None else polish(k, x0, screened=sa))
             if not _converged(attempts[-1]) and second is not None:
                 attempts[-1] = polish(k, second)
     feasible = [a for a in attempts if _converged(a)]

@@ -141,10 +141,10 @@ class PlannerConfig:
                                  "g_p), paper (eq 19, not a visibility test), off",
                                  choices=("cone", "paper", "off"))
     visibility: bool = param(True, "obstacles must not hide the target (issue #10)")
-    transcription: str = param("uniform", "uniform: every margin at every collocation point; "
-                               "adaptive: margins held where they bind, added round by round "
-                               "from the dense check (exchange method; faster on the 180 deg "
-                               "fly-around, slower on the paper scenes: docs/performance.md)",
+    transcription: str = param("adaptive", "adaptive: margins held where they bind, added "
+                               "round by round from the dense check (exchange method; uniform "
+                               "is its fallback); uniform: every margin at every collocation "
+                               "point (docs/performance.md: which is faster where)",
                                choices=("adaptive", "uniform"))
     end_margins: str = param("ramp", "ramp: near an end pose whose margin is below the required "
                              "one, require only the end's own margin, ramping to the full "
