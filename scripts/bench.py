@@ -612,7 +612,7 @@ def print_goals(out: dict) -> None:
             status = r["status"] if r["status"] == "success" else f"{r['status']}: {r['message'][:90]}"
             print(f"| {row['label']} | {mode} | {status} | {sec(med(r, 'wall_s'))} | {sec(med(r, 'solve_s'))} | "
                   f"{sec(med(r, 'build_s'))} | {sec(med(r, 'check_s'))} | {r['rounds'] or '-'} | {r['pairs']} |")
-    print("\n### `vsplan solve --no-figures` (fresh interpreter, uniform: the default)\n")
+    print("\n### `vsplan solve --no-figures` (fresh interpreter, each scene's own planner settings)\n")
     for r in out["cli"]:
         print(f"- {r['file']}: {sec(r['wall_s']['median'])} ({r['status']}; stages {r['timings']})")
     print("\n### Scaling from the first detour guess (no straight-line shortcut; caches cleared)\n")
