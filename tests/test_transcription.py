@@ -41,7 +41,8 @@ def test_adaptive_and_uniform_reach_the_same_optimum_where_both_succeed(runs, re
     detours = [r for r in both if r["detour"]]
     for which in ("optimum", "limit"):
         assert not any(cases.problems(r)[which] for r in runs), _table(runs, which)
-    assert len(both) >= MIN_BOTH and len(detours) >= MIN_DETOURS, (len(both), len(detours), _table(runs, "optimum"))
+    assert len(both) >= MIN_BOTH and len(detours) >= MIN_DETOURS, \
+        (len(both), len(detours), _table(runs, "optimum"))
     record_error(f"adaptive vs uniform objective (rel), {len(both)} scenes both succeed, "
                  f"{len(detours)} detours", max(r["rel"] for r in both))
 
@@ -55,8 +56,8 @@ def test_every_success_passes_the_dense_oracle(runs, record_error):
         if a.success:
             tr = a.transcription
             assert tr["mode"] == "adaptive" and tr["rounds"] >= 1 and tr["pairs"] > 0
-    record_error(f"{len(checked)} plans vs {cases.SAMPLES}-sample oracle (worst requirement - margin)",
-                 max(-min(c.values()) for c in checked))
+    record_error(f"{len(checked)} plans vs {cases.SAMPLES}-sample oracle (worst requirement - "
+                 "margin)", max(-min(c.values()) for c in checked))
 
 
 def test_vectorised_cone_gaps_are_the_plain_formula():
