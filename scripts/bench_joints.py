@@ -11,7 +11,8 @@ hand_eye)⁻¹), which makes the free plans there real solves. Each run is a fre
 (imports excluded, NLP builds included): `free` is ``plan_scenario`` with the true poses,
 `joints` is ``arm.plan_joint_path`` (inverse kinematics of the end candidates, the free plan
 followed by the arm) plus ``plan_path`` of the joint problem, started from that free plan,
-with ``robot.transcription`` (default adaptive; the free plan keeps the scene's uniform).
+with ``--transcription`` (planner.transcription of the joint plan only; default adaptive, the
+free plan keeps the scene's).
 The table gives the median over repeats, the status, solver iterations, the ratio joint/free
 and the load average (1 min) before each case; the goal is joints <= 3x free.
 """
@@ -76,13 +77,13 @@ def run_one(case: str, mode: str, transcription: str = "adaptive") -> dict:
     from vsplan.planner import plan_path, plan_scenario, problem_from_scenario
 
     sc = scene(case)
-    sc = replace(sc, robot=replace(sc.robot, transcription=transcription))
     t0 = time.perf_counter()
     free = plan_scenario(sc)
     t1 = time.perf_counter()
     out = {"free_s": t1 - t0, "free_status": free.status, "free_iter": free.iterations}
     if mode == "joints":
         problem = problem_from_scenario(sc, sc.initial, sc.desired)
+        problem = replace(problem, config=replace(problem.config, transcription=transcription))
         t2 = time.perf_counter()
         jp = arm.plan_joint_path(sc, problem, free)
         t3 = time.perf_counter()
@@ -99,14 +100,14 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--timeout", type=float, default=600.0, help="seconds per run")
     ap.add_argument("--transcription", choices=("adaptive", "uniform"), default="adaptive",
-                    help="robot.transcription of the joint plans")
+                    help="planner.transcription of the joint plans")
     ap.add_argument("--one", nargs=2, metavar=("CASE", "MODE"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.one:
         print(json.dumps(run_one(*args.one, args.transcription)))
         return 0
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(ROOT))
-    print(f"joint plans: robot.transcription = {args.transcription}")
+    print(f"joint plans: planner.transcription = {args.transcription}")
     print(f"{'case':<24}{'load':>6}{'free s':>9}{'it':>5}  {'free status':<12}"
           f"{'joints s':>9}{'it':>5}  {'joints status':<14}{'ratio':>7}{'rounds':>7}")
     for case in args.cases:

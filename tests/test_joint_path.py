@@ -135,7 +135,7 @@ def case(request):
 def test_free_plan_breaks_the_arm_and_the_joint_plan_does_not(case):
     scene, dh, free, joint = case
     assert free.success and joint.success, joint.message
-    assert joint.transcription["mode"] == "adaptive"  # robot.transcription's default
+    assert joint.transcription["mode"] == "adaptive"  # planner.transcription's default
     v = arm.check_plan(scene, free, samples=251)
     assert not v["satisfied"]
     r = recheck(scene, dh, joint)
@@ -146,11 +146,11 @@ def test_free_plan_breaks_the_arm_and_the_joint_plan_does_not(case):
 
 
 def test_uniform_joint_plan_agrees_with_the_adaptive_one():
-    """robot.transcription uniform on the Panda scene (the UR5's joint plan is the joint
+    """planner.transcription uniform on the Panda scene (the UR5's joint plan is the joint
     straight line, no solve): the same optimum, both re-checked independently."""
     scene, dh, free, joint = planned("panda")
     assert joint.transcription["rounds"] >= 1
-    uniform = replace(scene, robot=replace(scene.robot, transcription="uniform"))
+    uniform = replace(scene, planner=replace(scene.planner, transcription="uniform"))
     problem = problem_from_scenario(uniform, uniform.initial, uniform.desired)
     other = arm.plan_joint_path(uniform, problem, free)
     assert other.success and other.transcription["mode"] == "uniform"

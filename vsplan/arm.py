@@ -256,8 +256,8 @@ def plan_joint_path(scenario, problem, free=None, **options):
 
 def joint_problem(scenario, problem, free=None, samples: int = 41, ends: int | None = None):
     """The planning problem (planner.Problem in the frame of the estimated F°) with the arm's
-    joint polynomials (joint_path.ArmProblem) and robot.transcription; free: a free-camera
-    Plan whose followed joints start the solver. The camera moves by FK relative to the true
+    joint polynomials (joint_path.ArmProblem); free: a free-camera Plan whose followed joints
+    start the solver. The camera moves by FK relative to the true
     F° = base·FK(q_initial)·hand_eye, which the arm knows exactly."""
     from dataclasses import replace
 
@@ -272,8 +272,7 @@ def joint_problem(scenario, problem, free=None, samples: int = 41, ends: int | N
         guess = (w, Q)
     return replace(problem, robot=arm_problem(spec, robot, scenario.initial, problem.end,
                                               scenario.control.lambda2, guess,
-                                              MAX_ENDS if ends is None else ends),
-                   config=replace(problem.config, transcription=spec.transcription))
+                                              MAX_ENDS if ends is None else ends))
 
 
 def verdict_line(v: dict, which: str = "free-camera plan") -> str:

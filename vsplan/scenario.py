@@ -243,7 +243,6 @@ class RobotSpec:
     planning: str = "joints"  # joints: joint polynomials in the NLP; camera: free camera only
     joint_degree: int = 4  # degree of the joint polynomials q(w)
     min_manipulability: float = 0.01  # floor on sqrt(det(J J^T)) along a joint plan (m-based)
-    transcription: str = "adaptive"  # of the joint plan (planner.transcription: the free plan's)
 
 
 @dataclass(frozen=True)
@@ -358,10 +357,6 @@ _ROBOT = Object(
         "min_manipulability": Field(Number(minimum=0), "floor on the manipulability "
                                     "sqrt(det(J J^T)) along a joint plan (metre-based)",
                                     default=0.01),
-        "transcription": Field(String(choices=("adaptive", "uniform")), "transcription of the "
-                               "joint plan (planner.transcription is the free-camera plan's); "
-                               "adaptive was measured faster on every joint plan "
-                               "(docs/performance.md, issue #15)", default="adaptive"),
     },
     "the arm carrying the camera; the URDF is in metres and `units` must be m, cm or mm "
     "(lengths are converted)",
@@ -553,7 +548,6 @@ def _robot(data: dict, source: str) -> RobotSpec | None:
         scale=ROBOT_UNITS[units], planning=r.get("planning", "joints"),
         joint_degree=int(r.get("joint_degree", 4)),
         min_manipulability=float(r.get("min_manipulability", 0.01)),
-        transcription=r.get("transcription", "adaptive"),
     )
 
 
@@ -981,8 +975,7 @@ def _robot_dict(r: RobotSpec, rotations: str) -> dict:
             "hand_eye": frame(r.hand_eye), "q_initial": _plain(r.q_initial),
             "joint_margin": float(r.joint_margin), "speed_scale": float(r.speed_scale),
             "planning": r.planning, "joint_degree": int(r.joint_degree),
-            "min_manipulability": float(r.min_manipulability),
-            "transcription": r.transcription}
+            "min_manipulability": float(r.min_manipulability)}
 
 
 def scenario_yaml(data: dict, comments: bool = True, header: str = "") -> str:
