@@ -423,6 +423,8 @@ class Built:
             with _c_stdout_silenced():  # qpOASES prints its licence banner from C
                 return ca.nlpsol("planner", self.plugin, self.nlp, self.options)
         ipopt = {**self.options["ipopt"], **(_IPOPT_WARM if warm else {})}
+        if warm:  # a warm start that needs more than a cold solve would is abandoned early
+            ipopt["max_iter"] = min(int(ipopt["max_iter"]), WARM_MAX_ITER)
         if wall_s is not None:
             ipopt["max_wall_time"] = max(float(wall_s), 0.01)
         return ca.nlpsol("planner", self.plugin, self.nlp, {**self.options, "ipopt": ipopt})
@@ -432,6 +434,13 @@ class Built:
 # by 1 %: 37 iterations / 307 ms cold, 8 / 59 ms with these).
 _IPOPT_WARM = {"warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
                "warm_start_mult_bound_push": 1e-9, "mu_init": 1e-6}
+# Iteration cap of a warm-started solve, after which the callers fall back (the exchange
+# re-solves cold from the same point, a warm-started plan runs the route search). Warm exchange
+# rounds that converged took 5-32 iterations on §4.2, §4.1, the fly-around and
+# obstacle_course; on a 143 deg generated scene (tests/transcription_cases.py scene 14) they
+# ran 65-100 where the cold re-solve needed 24-39 (1053 -> 822 iterations for the plan, same
+# objective). Same statuses and objectives on all 30 scenes of scripts/adaptive_vs_uniform.py.
+WARM_MAX_ITER = 40
 
 # The solver returns x, f, g and the multipliers itself; CasADi's post-processing (lam_p, a
 # recomputed lam_x, f, g) needs the Lagrangian's gradient, which every nlpsol derived anew by
