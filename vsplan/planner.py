@@ -1137,15 +1137,20 @@ def _feature_functions(plan: Plan) -> ca.Function:
 
 
 def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required, req_dense,
-              dense_w, warm: Plan | None = None, deadline: float = np.inf) -> Attempt:
+              dense_w, warm: Plan | None = None, deadline: float = np.inf,
+              screened: Attempt | None = None) -> Attempt:
     """The adaptive transcription (vsplan.transcription.exchange) from path guess x0: each
     round's NLP holds the selected (w, row) pairs and is re-solved from the previous solution
     (primal, separators and multipliers; cold from the same point if that fails). warm: an
-    adaptive plan of a nearby problem, whose pairs, separators and multipliers start round 0."""
+    adaptive plan of a nearby problem, whose pairs, separators and multipliers start round 0.
+    screened: a converged solve on the screening grid (every row at its points), which is
+    round 0 instead of a solve on the coarse cover."""
     st = built.structure
     n_path, n_sep = st.shape.size, n_separators(st)
     m = None
     current = {}
+    solved: list[tuple[Attempt, Selection, int]] = []  # the converged rounds, and their index
+    calls = []
 
     def solve_sel(sel: Selection, previous):
         nonlocal m
@@ -1153,6 +1158,11 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
         b = clock.built(replace(st, collocation=len(sel.w)), sel)
         build_s = time.perf_counter() - t0
         m = m or _point_functions(replace(st, collocation=1))[-1]
+        if previous is None and screened is not None:
+            current["built"] = b
+            calls.append(sel)
+            solved.append((screened, sel, 0))
+            return screened, True, build_s
         if previous is None and warm is not None:
             a = solve(b, route, x0, warm.x[n_path:], warm.duals)
         elif previous is None:
@@ -1178,6 +1188,9 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
             if not _converged(a):
                 a = solve(b, route, xp, s0)
         current["built"] = b
+        calls.append(sel)
+        if _converged(a):
+            solved.append((a, sel, len(calls) - 1))
         return a, _converged(a), build_s
 
     # Against the NLP's own requirement (inflated, capped near the ends), see transcription.
@@ -1187,11 +1200,26 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
         return _slack(clock.margins(built, pvec, a.x[:n_path], dense_w[idx]), req_nlp[:, idx])
 
     gap = np.asarray(values["req"], float).reshape(-1) - required
-    start = warm.selection if warm is not None else transcription.cover(len(built.rows))
+    start = (warm.selection if warm is not None else transcription.cover(len(built.rows))
+             if screened is None else transcription.cover(len(built.rows), _screen_points(st)))
     a, sel, rounds = transcription.exchange(start, solve_sel, check, gap, dense_w,
                                             out_of_time=lambda: time.perf_counter() > deadline)
+
+    def holds(r: Attempt) -> bool:
+        """The plan's own dense check (the required margins, not the NLP's inflated ones)."""
+        return _converged(r) and _dense_check(built.rows, req_dense, clock.margins(
+            built, pvec, r.x[:n_path], dense_w), dense_w).satisfied
+
+    kept = len(rounds) - 1
+    if not holds(a):
+        # The loop ended on time, rounds or a failed solve before its own stop test: the
+        # shortest earlier round that passes the plan's dense check is a plan (else the
+        # planner falls back to the uniform grid).
+        held = [r for r in solved if r[0] is not a and holds(r[0])]
+        if held:
+            a, sel, kept = min(held, key=lambda r: r[0].objective)
     info = {"mode": "adaptive", "rounds": len(rounds), "points": len(sel.w), "pairs": sel.pairs,
-            "uniform_pairs": st.collocation * len(built.rows),
+            "uniform_pairs": st.collocation * len(built.rows), "kept_round": kept,
             "round_log": [r.to_dict() for r in rounds]}
     return replace(a, transcription=info, selection=sel)
 
@@ -1328,13 +1356,14 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     # The polish leaves a share of the time limit to phase 1, which names what blocks.
     polish_until = deadline - DIAGNOSIS_SHARE * cfg.max_cpu_time
 
-    def polish(route: int, x0, warm: Plan | None = None) -> Attempt:
-        """A solve on the full transcription: N uniform points, or the exchange loop."""
+    def polish(route: int, x0, warm: Plan | None = None, screened: Attempt | None = None) -> Attempt:
+        """A solve on the full transcription: N uniform points from path guess x0, or the
+        exchange loop from x0 or from a converged screening solve (its round 0)."""
         if cfg.transcription == "uniform":
             return solve(built, route, x0, until=polish_until)
         return _exchange(built, route, x0, lambda *a: solve(*a, until=polish_until), clock,
                          pvecs[route], values[route], required, req_dense, dense_w, warm,
-                         polish_until)
+                         polish_until, screened)
 
     def make(success, status, message, best: Attempt | None, M, dense, viol, starts, N):
         x = best.x if best is not None else zero
@@ -1506,12 +1535,19 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             done = [a for a in attempts if _converged(a)]
             # The coarse grid holds the margins at fewer points, so a coarse optimum is about
             # a lower bound of its route's polished objective: a route whose coarse optimum is
-            # already worse than a polished plan is not polished, nor one that did not converge.
-            if done and (sa is None or sa.objective >= min(a.objective for a in done)):
-                break
+            # already worse than a polished plan is not polished. A route whose screening did
+            # not converge is (from its guess): on a generated 143 deg scene that found 3.638
+            # where the one converged route polished to 4.407.
+            if done and sa is not None and sa.objective >= min(a.objective for a in done):
+                continue
             xc = None if sa is None else sa.x[: st.shape.size]
             first, second = (x0, xc) if problem.obstacles or xc is None else (xc, x0)
-            attempts.append(polish(k, first))
+            if cfg.transcription == "adaptive" and problem.obstacles and sa is not None:
+                # The exchange goes on from the screening's own solve, so it keeps the screened
+                # route (from the guess on its 6-point cover, a generated scene's path went round
+                # the box the other way: 0.718 instead of 0.672).
+                first = None
+            attempts.append(polish(k, first) if first is not None else polish(k, x0, screened=sa))
             if not _converged(attempts[-1]) and second is not None:
                 attempts[-1] = polish(k, second)
     feasible = [a for a in attempts if _converged(a)]
@@ -1551,6 +1587,12 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     best = min(feasible, key=lambda a: a.objective)
     origin = routes[attempts.index(best)][1]  # the guess `best` was solved from
     N = N_best = st.collocation  # N_best: the grid `best` was solved on
+
+    def passes(a: Attempt) -> bool:
+        """Converged, and the plan's dense check holds (on the current grid's margin functions)."""
+        return _converged(a) and _dense_check(rows, req_dense, clock.margins(
+            built, pvecs[a.route], a.x[: st.shape.size], dense_w), dense_w).satisfied
+
     for refinement in range(cfg.max_refinements + 1):
         M = clock.margins(built, pvecs[best.route], best.x[: st.shape.size], dense_w)
         dense = _dense_check(rows, req_dense, M, dense_w)
@@ -1561,14 +1603,17 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         N *= 2
         st = _structure(problem, collocation=N, solver=solver)
         built = clock.built(st)
-        # Re-solve from the plan found and from its original guess: a local optimum that
-        # dips between points may be kept by the warm start (seen on a random scene).
-        tries = [solve(built, best.route, x0) for x0 in (best.x[: st.shape.size], origin)]
+        # Re-solve from the plan found, and when that does not pass the dense check also from
+        # its original guess: a local optimum that dips between points may be kept by the warm
+        # start (seen on a random scene). A try that passes comes first, then the objective.
+        tries = [solve(built, best.route, best.x[: st.shape.size])]
+        if not passes(tries[0]):
+            tries.append(solve(built, best.route, origin))
         attempts += tries
         tries = [a for a in tries if _converged(a)]
         if not tries:
             break
-        best, N_best = min(tries, key=lambda a: a.objective), N
+        best, N_best = min(tries, key=lambda a: (not passes(a), a.objective)), N
     viol = _violations(rows, req_dense, M, dense_w)
     starts["refinement_solves"] = len(attempts) - starts["polished"]
     if dense.satisfied:
