@@ -423,6 +423,8 @@ class Built:
             with _c_stdout_silenced():  # qpOASES prints its licence banner from C
                 return ca.nlpsol("planner", self.plugin, self.nlp, self.options)
         ipopt = {**self.options["ipopt"], **(_IPOPT_WARM if warm else {})}
+        if warm:  # a warm start that needs more is not working: the caller re-solves cold
+            ipopt["max_iter"] = min(ipopt["max_iter"], WARM_MAX_ITER)
         if wall_s is not None:
             ipopt["max_wall_time"] = max(float(wall_s), 0.01)
         return ca.nlpsol("planner", self.plugin, self.nlp, {**self.options, "ipopt": ipopt})
@@ -430,6 +432,10 @@ class Built:
 
 # Re-solving from a previous primal-dual solution (scripts/bench.py, §4.2 with the goal moved
 # by 1 %: 37 iterations / 307 ms cold, 8 / 59 ms with these).
+# Iteration limit of a warm-started solve (exchange rounds, warm plans): converging rounds took
+# 7-60 iterations; rounds of 100-400 iterations ended where the cold re-solve from the same
+# point takes 20-50 (obstacle course, generated 143 deg scene).
+WARM_MAX_ITER = 60
 _IPOPT_WARM = {"warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
                "warm_start_mult_bound_push": 1e-9, "mu_init": 1e-6}
 
