@@ -1593,16 +1593,22 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         return _converged(a) and _dense_check(rows, req_dense, clock.margins(
             built, pvecs[a.route], a.x[: st.shape.size], dense_w), dense_w).satisfied
 
-    for refinement in range(cfg.max_refinements + 1):
+    # Adaptive: an exchange that ended unsettled falls back to the uniform grid at the
+    # configured N first (one more step), then doubles like the uniform transcription (seen on
+    # §4.1 + Panda: the exchange's rounds never settle, uniform N = 50 from the same guess
+    # succeeds in 2.4 s, docs/performance.md #15).
+    fallback = int(cfg.transcription == "adaptive")
+    for refinement in range(cfg.max_refinements + 1 + fallback):
         M = clock.margins(built, pvecs[best.route], best.x[: st.shape.size], dense_w)
         dense = _dense_check(rows, req_dense, M, dense_w)
-        if dense.satisfied or refinement == cfg.max_refinements or time.perf_counter() > deadline:
+        if dense.satisfied or refinement == cfg.max_refinements + fallback \
+                or time.perf_counter() > deadline:
             break
-        # Dips between collocation points: double the grid and re-solve from the plan found
-        # (for the adaptive transcription, the uniform fallback).
-        N *= 2
-        st = _structure(problem, collocation=N, solver=solver)
-        built = clock.built(st)
+        # Dips between collocation points: double the grid and re-solve from the plan found.
+        if refinement >= fallback:
+            N *= 2
+            st = _structure(problem, collocation=N, solver=solver)
+            built = clock.built(st)
         # Re-solve from the plan found, and when that does not pass the dense check also from
         # its original guess: a local optimum that dips between points may be kept by the warm
         # start (seen on a random scene). A try that passes comes first, then the objective.
