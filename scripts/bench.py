@@ -49,6 +49,19 @@ ROOT = Path(__file__).resolve().parent.parent
 SCENES = ROOT / "scenarios"
 PAPER = {"three_spheres": "paper_three_spheres.yaml",
          "sphere_points_obstacle": "paper_sphere_points_obstacle.yaml"}
+
+_TURN = {"file": "turn_180_optical_axis.yaml"}
+# The plan-stage scenes of issue #16's goals (sections goals and transcription).
+PLAN_SCENES = [
+    ("§4.2 three spheres", {"scene": {"file": PAPER["three_spheres"]}}),
+    ("§4.1 sphere+points+box", {"scene": {"file": PAPER["sphere_points_obstacle"]}}),
+    ("24 spheres (straight line holds)", {"scene": {"spheres": 24}}),
+    ("180 deg optical axis", {"scene": _TURN}),
+    ("176 deg optical axis + offset", {"scene": _TURN, "turn_deg": 176.0, "offset": [3.0, -2.0, -4.0]}),
+    ("178 deg optical axis + offset", {"scene": _TURN, "turn_deg": 178.0, "offset": [-2.0, 3.0, -5.0]}),
+    ("180 deg fly-around", {"scene": {"file": "fly_around_180.yaml"}}),
+    ("infeasible ring", {"scene": {"file": "infeasible_ring.yaml"}}),
+]
 MARK = "BENCH_JSON "
 SECTIONS = ("goals", "planner", "scaling", "sim", "cli", "options", "transcription", "assembly")
 
@@ -547,17 +560,8 @@ def goals_section(quick: bool, reps: int, limit: float) -> dict:
     print(f"\n## Issue #16 speed goals (load average at start {out['load_start'][0]:.2f})", flush=True)
     print("... goals: §4.2 solves and SciPy", file=sys.stderr, flush=True)
     out["solve_42"] = run_case("goal_solve", {"scene": {"file": PAPER["three_spheres"]}, "repeats": reps}, limit)
-    turn = {"file": "turn_180_optical_axis.yaml"}
-    plan_scenes = [("§4.2 three spheres", {"scene": {"file": PAPER["three_spheres"]}}),
-                   ("§4.1 sphere+points+box", {"scene": {"file": PAPER["sphere_points_obstacle"]}}),
-                   ("24 spheres (straight line holds)", {"scene": {"spheres": 24}}),
-                   ("180 deg optical axis", {"scene": turn}),
-                   ("176 deg optical axis + offset", {"scene": turn, "turn_deg": 176.0, "offset": [3.0, -2.0, -4.0]}),
-                   ("178 deg optical axis + offset", {"scene": turn, "turn_deg": 178.0, "offset": [-2.0, 3.0, -5.0]}),
-                   ("180 deg fly-around", {"scene": {"file": "fly_around_180.yaml"}}),
-                   ("infeasible ring", {"scene": {"file": "infeasible_ring.yaml"}})]
     out["plan"] = []
-    for label, spec in plan_scenes:
+    for label, spec in PLAN_SCENES:
         row = {"label": label}
         for mode in ("uniform", "adaptive"):
             print(f"... goals: plan stage {label} {mode}", file=sys.stderr, flush=True)
@@ -1020,17 +1024,8 @@ def main(argv=None) -> int:
           f"python {m['python']}, casadi {m['casadi']}, numpy {m['numpy']}, scipy {m['scipy']}")
 
     if "transcription" in sections:
-        turn = {"file": "turn_180_optical_axis.yaml"}
-        scenes = [("§4.2 three spheres", {"scene": {"file": PAPER["three_spheres"]}}),
-                  ("§4.1 sphere+points+box", {"scene": {"file": PAPER["sphere_points_obstacle"]}}),
-                  ("24 spheres", {"scene": {"spheres": 24}}),
-                  ("180 deg optical axis", {"scene": turn}),
-                  ("176 deg optical axis + offset", {"scene": turn, "turn_deg": 176.0, "offset": [3.0, -2.0, -4.0]}),
-                  ("178 deg optical axis + offset", {"scene": turn, "turn_deg": 178.0, "offset": [-2.0, 3.0, -5.0]}),
-                  ("180 deg fly-around", {"scene": {"file": "fly_around_180.yaml"}}),
-                  ("infeasible ring", {"scene": {"file": "infeasible_ring.yaml"}})]
         rows = []
-        for label, spec in scenes:
+        for label, spec in PLAN_SCENES:
             row = {"label": label}
             for mode in ("adaptive", "uniform"):
                 print(f"... transcription {label} {mode}", file=sys.stderr, flush=True)

@@ -138,15 +138,7 @@ def manipulability(robot: Robot, q) -> float:
 def plan_targets(scenario, plan, w: np.ndarray) -> list[np.ndarray]:
     """Flange poses (4, 4; root frame, metres) that put the camera on a camera Plan (in F°)
     executed from the true F°, at path parameters w: flange_target of F°·plan(w)."""
-    spec = scenario.robot
-    F0, B, He = (np.asarray(p.matrix()) for p in (scenario.initial, spec.base, spec.hand_eye))
-    left, right = np.linalg.inv(B) @ F0, np.linalg.inv(He)
-    out = []
-    for p in plan.poses(w):
-        H = left @ p.matrix() @ right
-        H[:3, 3] /= spec.scale
-        out.append(H)
-    return out
+    return [flange_target(scenario.robot, compose(scenario.initial, p)) for p in plan.poses(w)]
 
 
 def path_verdict(spec, poses: list[Pose], w: np.ndarray, lambda2: float,
