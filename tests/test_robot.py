@@ -122,6 +122,23 @@ def test_ik_recovers_a_reachable_pose_inside_the_limits(arm):
         assert np.linalg.norm(dh(res.q)[:3, 3] - T[:3, 3]) < 1e-8
 
 
+def test_ik_reaches_a_pose_whose_joints_sit_on_a_limit(arm):
+    """The step holds a joint at the limit it pushes against (DH FK of the answer is the pose)."""
+    _, robot, dh = arm
+    rng = np.random.default_rng(11)
+    lo, hi = np.array(robot.lower), np.array(robot.upper)
+    for k in (1, 3):
+        q = rng.uniform(lo + 0.3, hi - 0.3)
+        q[k] = hi[k]  # the pose needs joint k exactly at its upper limit
+        T = dh(q)
+        seed = np.clip(q + 0.2 * rng.standard_normal(robot.n), lo, hi)
+        seed[k] = hi[k] - 0.3
+        res = inverse_kinematics(robot, T, [seed, *ik_seeds(robot, lo, hi, None)], lo, hi)
+        assert res.converged and np.all(res.q >= lo) and np.all(res.q <= hi)
+        assert np.linalg.norm(dh(res.q)[:3, 3] - T[:3, 3]) < 1e-8
+        assert _rot_angle(dh(res.q)[:3, :3].T @ T[:3, :3]) < 1e-8
+
+
 def test_ik_reports_how_far_an_unreachable_pose_is():
     robot = load_robot("ur5")
     T = np.eye(4)

@@ -234,21 +234,26 @@ def _pose_error(H: np.ndarray, target: np.ndarray) -> np.ndarray:
 def inverse_kinematics(robot: Robot, target: np.ndarray, seeds: list[np.ndarray],
                        lower: np.ndarray, upper: np.ndarray, iterations: int = 200,
                        damping: float = 0.05, tol: float = 1e-9) -> IKResult:
-    """Damped least squares from each seed, projected onto [lower, upper]; best result kept.
+    """Damped least squares from each seed, kept inside [lower, upper]; best result kept.
 
-    target is the flange pose in the root frame (m); stops at ``tol`` (m and rad) per seed.
+    target is the flange pose in the root frame (m); stops at ``tol`` (m and rad) per seed, and
+    abandons a seed whose error stalls (``STALL_WINDOW``). A joint at a limit that the step
+    would push further out is held there and the step re-solved without it (``_step``).
     """
     best = None
     for seed in seeds:
         q = np.clip(np.asarray(seed, float), lower, upper)
+        errors = []
         for _ in range(iterations):
             H, J = (np.array(v) for v in robot.fk_jacobian(q))
             e = _pose_error(H, target)
-            if np.linalg.norm(e) < tol:
+            err = float(np.linalg.norm(e))
+            if err < tol or (len(errors) >= STALL_WINDOW
+                             and err > STALL_RATIO * errors[-STALL_WINDOW]):
                 break
-            lam2 = damping**2 * min(1.0, np.linalg.norm(e))  # less damping close to the goal
-            dq = J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(6), e)
-            q = np.clip(q + dq, lower, upper)
+            errors.append(err)
+            lam2 = damping**2 * min(1.0, err)  # less damping close to the goal
+            q = np.clip(q + _step(J, e, lam2, q, lower, upper), lower, upper)
         e = _pose_error(np.array(robot.fk(q)), target)
         cand = IKResult(q, float(np.linalg.norm(e[:3])), float(np.linalg.norm(e[3:])),
                         bool(np.linalg.norm(e) < 1e-6))
@@ -258,6 +263,27 @@ def inverse_kinematics(robot: Robot, target: np.ndarray, seeds: list[np.ndarray]
         if best.converged:
             break
     return best
+
+
+#: a seed whose pose error is above STALL_RATIO times its error STALL_WINDOW iterations
+#: earlier is abandoned (measured on the Panda: seeds that fail sit at 0.6-1.0 from iteration
+#: ~30 on, those that converge drop by 10x every ~10-20 iterations)
+STALL_WINDOW, STALL_RATIO = 25, 0.9
+
+
+def _step(J: np.ndarray, e: np.ndarray, lam2: float, q: np.ndarray, lower: np.ndarray,
+          upper: np.ndarray) -> np.ndarray:
+    """Damped least-squares joint step (rad) towards pose error e; joints at a limit that the
+    step pushes outwards are held and the step re-solved in the others (clipping them instead
+    slows the convergence to linear: 170 iterations on a Panda pose, 20 held)."""
+    free = np.ones(len(q), bool)
+    while True:
+        Jf = J * free
+        dq = Jf.T @ np.linalg.solve(Jf @ Jf.T + lam2 * np.eye(len(e)), e)
+        out = free & (((q <= lower) & (dq < 0)) | ((q >= upper) & (dq > 0)))
+        if not out.any():
+            return dq
+        free &= ~out
 
 
 def ik_seeds(robot: Robot, lower: np.ndarray, upper: np.ndarray, first: np.ndarray | None,
