@@ -14,7 +14,13 @@ followed by the arm) plus ``plan_path`` of the joint problem, started from that 
 with ``--transcription`` (planner.transcription of the joint plan only; default adaptive, the
 free plan keeps the scene's).
 The table gives the median over repeats, the status, solver iterations, the ratio joint/free
-and the load average (1 min) before each case; the goal is joints <= 3x free.
+of wall times and of process CPU times (steadier on shared cores), and the load average
+(1 min) before each case; the goal is joints <= 3x free.
+
+Where either plan is a straight line verified by the dense check alone (no NLP built), the
+ratio compares a solve with none; the columns `NLP` then time both plans again with
+``plan_path(straight_line=False)`` (each solves its NLP from its own straight line, as it must
+when the line fails), and `nlp ratio` is joints/free of those: the cost of the same work.
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import time
@@ -68,30 +75,47 @@ def scene(case: str):
 
 
 def run_one(case: str, mode: str, transcription: str = "adaptive") -> dict:
-    """Time one plan of a case in this process (joint plans with that transcription)."""
+    """Time one plan of a case in this process (joint plans with that transcription); mode
+    free | joints, with suffix -nlp both plans skip the straight-line shortcut."""
     from dataclasses import replace
 
     import numpy as np
 
     from vsplan import arm
-    from vsplan.planner import plan_path, plan_scenario, problem_from_scenario
+    from vsplan.planner import plan_scenario, problem_from_scenario
 
     sc = scene(case)
-    t0 = time.perf_counter()
-    free = plan_scenario(sc)
-    t1 = time.perf_counter()
-    out = {"free_s": t1 - t0, "free_status": free.status, "free_iter": free.iterations}
+    mode, _, nlp = mode.partition("-")
+    opts = {"straight_line": False} if nlp else {}
+    t0, c0 = time.perf_counter(), time.process_time()
+    free = plan_scenario(sc, **opts)
+    t1, c1 = time.perf_counter(), time.process_time()
+    out = {"free_s": t1 - t0, "free_cpu": c1 - c0, "free_status": free.status,
+           "free_iter": free.iterations}
     if mode == "joints":
         problem = problem_from_scenario(sc, sc.initial, sc.desired)
         problem = replace(problem, config=replace(problem.config, transcription=transcription))
-        t2 = time.perf_counter()
-        jp = arm.plan_joint_path(sc, problem, free)
-        t3 = time.perf_counter()
-        out.update(joints_s=t3 - t2, joints_status=jp.status, joints_iter=jp.iterations,
+        t2, c2 = time.perf_counter(), time.process_time()
+        jp = arm.plan_joint_path(sc, problem, free, **opts)
+        t3, c3 = time.perf_counter(), time.process_time()
+        out.update(joints_s=t3 - t2, joints_cpu=c3 - c2, joints_status=jp.status,
+                   joints_iter=jp.iterations,
                    joints_build_s=jp.build_time_s, joints_solve_s=jp.solve_time_s,
                    rounds=jp.transcription.get("rounds"),
                    q_end=np.asarray(jp.q_end).round(3).tolist(), message=jp.message[:90])
     return out
+
+
+def _run(case: str, mode: str, args) -> dict:
+    """run_one in a fresh interpreter (its NLP builds and imports its own; imports untimed)."""
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(ROOT))
+    try:
+        p = subprocess.run([sys.executable, __file__, "--one", case, mode, "--transcription",
+                            args.transcription], env=env, capture_output=True, text=True,
+                           timeout=args.timeout)
+        return json.loads(p.stdout.strip().splitlines()[-1])
+    except (subprocess.TimeoutExpired, IndexError, json.JSONDecodeError) as exc:
+        return {"error": type(exc).__name__}
 
 
 def main(argv=None) -> int:
@@ -106,38 +130,36 @@ def main(argv=None) -> int:
     if args.one:
         print(json.dumps(run_one(*args.one, args.transcription)))
         return 0
-    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(ROOT))
     print(f"joint plans: planner.transcription = {args.transcription}")
     print(f"{'case':<24}{'load':>6}{'free s':>9}{'it':>5}  {'free status':<12}"
-          f"{'joints s':>9}{'it':>5}  {'joints status':<14}{'ratio':>7}{'rounds':>7}")
+          f"{'joints s':>9}{'it':>5}  {'joints status':<14}{'ratio':>7}{'cpu':>7}{'rounds':>7}"
+          f"{'NLP free':>9}{'joints':>9}{'ratio':>7}{'cpu':>7}")
     for case in args.cases:
         runs, load = [], os.getloadavg()[0]
         for _ in range(args.repeats):
             # free and joint plans in separate interpreters: each pays its own NLP builds
-            res = {}
-            for mode in ("free", "joints"):
-                try:
-                    p = subprocess.run([sys.executable, __file__, "--one", case, mode,
-                                        "--transcription", args.transcription], env=env,
-                                       capture_output=True, text=True, timeout=args.timeout)
-                    r = json.loads(p.stdout.strip().splitlines()[-1])
-                except (subprocess.TimeoutExpired, IndexError, json.JSONDecodeError) as exc:
-                    r = {"error": type(exc).__name__}
-                res[mode] = r
+            res = {mode: _run(case, mode, args) for mode in ("free", "joints")}
+            if res["free"].get("free_iter") == 0 or res["joints"].get("joints_iter") == 0:
+                res.update({f"{m}-nlp": _run(case, f"{m}-nlp", args) for m in ("free", "joints")})
             runs.append(res)
-        import statistics
 
         def med(mode, key):
-            vals = [r[mode][key] for r in runs if key in r[mode]]
+            vals = [r[mode][key] for r in runs if mode in r and key in r[mode]]
             return statistics.median(vals) if vals else float("nan")
 
         free_s, joints_s = med("free", "free_s"), med("joints", "joints_s")
+        cpu = med("joints", "joints_cpu") / med("free", "free_cpu")
+        free_nlp, joints_nlp = med("free-nlp", "free_s"), med("joints-nlp", "joints_s")
         last = runs[-1]
+        nlp_cpu = med("joints-nlp", "joints_cpu") / med("free-nlp", "free_cpu")
+        nlp = (f"{free_nlp:9.2f}{joints_nlp:9.2f}{joints_nlp / free_nlp:7.2f}{nlp_cpu:7.2f}"
+               if "free-nlp" in last else f"{'-':>9}{'-':>9}{'-':>7}{'-':>7}")
         print(f"{case:<24}{load:6.2f}{free_s:9.2f}{last['free'].get('free_iter', -1):5d}  "
               f"{last['free'].get('free_status', last['free'].get('error')):<12}"
               f"{joints_s:9.2f}{last['joints'].get('joints_iter', -1):5d}  "
               f"{last['joints'].get('joints_status', last['joints'].get('error')):<14}"
-              f"{joints_s / free_s:7.2f}{last['joints'].get('rounds') or '-':>7}", flush=True)
+              f"{joints_s / free_s:7.2f}{cpu:7.2f}{last['joints'].get('rounds') or '-':>7}{nlp}",
+              flush=True)
     print(f"load average after: {os.getloadavg()}")
     return 0
 

@@ -631,8 +631,11 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
     else:
         H = H_top
     g_all = ca.vec(Gj)
+    # IPOPT evaluates g alone at every trial point: from the margins, not from the Jacobian
+    # function, whose SX evaluation computes the derivatives too (§4.2 + Panda: 4x the work).
+    g_nlp = ca.vec(nlp_fn.map(N, "serial")(W, Xpath, Svars, Pm))
     if idx is not None:
-        g_all, jac_g = ca.mtimes(pick, g_all), ca.mtimes(pick, jac_g)
+        g_all, g_nlp, jac_g = ca.mtimes(pick, g_all), ca.mtimes(pick, g_nlp), ca.mtimes(pick, jac_g)
     # Dense, for any structure: IPOPT's interface reads the gradient as a dense vector
     # (structural zeros for the separators made it diverge on §4.1: 374 iterations, infeasible).
     grad_f = ca.densify(grad_f)
@@ -642,7 +645,7 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
         "hess_lag": ca.Function("nlp_hess_l", [X, Pm, lam_f, lam_g], [H],
                                 ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"]),
     }
-    nlp = {"x": X, "p": Pm, "f": f, "g": g_all}
+    nlp = {"x": X, "p": Pm, "f": f, "g": g_nlp}
     if st.solver == "ipopt":
         opts = {
             "expand": False, "print_time": False, **_NO_NLP_GRAD, **derivatives,
