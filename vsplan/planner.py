@@ -411,10 +411,12 @@ class Built:
     rows_index: np.ndarray | None = None  # adaptive: NLP rows held, into the point-major vec(G)
     margins_vec: Vectorized | None = None  # margins_fn evaluated by numpy (``evaluate_margins``)
 
-    def solver(self, warm: bool = False, wall_s: float | None = None) -> ca.Function:
+    def solver(self, warm: bool = False, wall_s: float | None = None,
+               push: float | None = None) -> ca.Function:
         """A fresh solver instance (~2 ms over the cached derivative functions); `warm`: IPOPT
-        starts from the given primal-dual point instead of pushing it into the interior;
-        wall_s: IPOPT stops after this many seconds of wall time (the plan's time left).
+        starts from the given primal-dual point instead of pushing it into the interior (by
+        `push`, default 1e-9, of its bounds and multipliers); wall_s: IPOPT stops after this
+        many seconds of wall time (the plan's time left).
 
         Fresh for every solve because solvers keep state between calls (qpOASES hot-starts
         each QP from the previous call's active set), which made results depend on what was
@@ -425,6 +427,8 @@ class Built:
         ipopt = {**self.options["ipopt"], **(_IPOPT_WARM if warm else {})}
         if warm:  # a warm start that needs more than a cold solve would is abandoned early
             ipopt["max_iter"] = min(int(ipopt["max_iter"]), WARM_MAX_ITER)
+            if push is not None:
+                ipopt.update(warm_start_bound_push=push, warm_start_mult_bound_push=push)
         if wall_s is not None:
             ipopt["max_wall_time"] = max(float(wall_s), 0.01)
         return ca.nlpsol("planner", self.plugin, self.nlp, {**self.options, "ipopt": ipopt})
@@ -434,6 +438,13 @@ class Built:
 # by 1 %: 37 iterations / 307 ms cold, 8 / 59 ms with these).
 _IPOPT_WARM = {"warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
                "warm_start_mult_bound_push": 1e-9, "mu_init": 1e-6}
+# An exchange round starts from the previous round's solution with new rows that it violates
+# (their multipliers 0): pushed only 1e-9 into the interior, the slacks and multipliers of the
+# old active rows pin IPOPT to the old boundary and such rounds ran into WARM_MAX_ITER and a
+# cold re-solve (§4.1 + Panda joint plan: rounds 1-3, 40 + 45-50 iterations each). Pushed 1e-6
+# (docs/performance.md, session 6): 11-16 iterations, 9 -> 6 rounds, 3.4 -> 0.8 s; §4.1 free plan
+# 10 -> 8 rounds; §4.2 the same 39 iterations; 1e-5 and 1e-4 measured alike.
+EXCHANGE_PUSH = 1e-6
 # Iteration cap of a warm-started solve, after which the callers fall back (the exchange
 # re-solves cold from the same point, a warm-started plan runs the route search). Warm exchange
 # rounds that converged took 5-32 iterations on §4.2, §4.1, the fly-around and
@@ -805,13 +816,14 @@ def initial_guesses(st: Structure, values: dict, n_starts: int, orbit: bool = Fa
 
 def _solve_once(built: Built, pvec: np.ndarray, values: dict, xpath0: np.ndarray,
                 s0: np.ndarray | None = None, duals: tuple = (),
-                deadline: float | None = None) -> Attempt:
+                deadline: float | None = None, push: float | None = None) -> Attempt:
     """One solve from a path guess (separators s0 or their initial planes; duals
-    (lam_g, lam_x) of a previous solution of this structure for a warm start); IPOPT stops at
-    the deadline (time.perf_counter() value), if given."""
+    (lam_g, lam_x) of a previous solution of this structure for a warm start, pushed `push`
+    into the interior, see Built.solver); IPOPT stops at the deadline (time.perf_counter()
+    value), if given."""
     st = built.structure
     x0 = np.concatenate([xpath0, _initial_separators(built, values, xpath0) if s0 is None else s0])
-    solver = built.solver(warm=bool(duals),
+    solver = built.solver(warm=bool(duals), push=push,
                           wall_s=None if deadline is None else deadline - time.perf_counter())
     start = {"x0": x0, "p": pvec, "lbg": 0.0, "ubg": np.inf}
     if built.fixed is not None and built.fixed.any():
@@ -1081,26 +1093,17 @@ class Plan:
         R, t = np.array(R).reshape(3, -1, 3), np.array(t)
         return [Pose(R[:, k, :], t[:, k]) for k in range(w.shape[1])]
 
-    def cayley(self, w) -> np.ndarray:
-        """The path's own Cayley vector q(w), relative to its pivot rotation (R = R_p Cay(q)):
-        (3,) for a number w, (len(w), 3) for an array (one mapped call)."""
+    def cayley(self, w: float) -> np.ndarray:
+        """The path's own Cayley vector q(w), relative to its pivot rotation (R = R_p Cay(q))."""
         if self.problem.robot is not None:  # of the FK rotation (NaN at a half turn)
             pv = self.pivot or geodesic_pivot(self.problem.end.R)
-
-            def of(pose):
-                try:
-                    return cayley_from_matrix(pv.R.T @ pose.R)
-                except ValueError:
-                    return np.full(3, np.nan)
-            return np.array([of(p) for p in self.poses(w)]) if np.ndim(w) else of(self.pose(w))
+            try:
+                return cayley_from_matrix(pv.R.T @ self.pose(w).R)
+            except ValueError:
+                return np.full(3, np.nan)
         shape, x, q_f, _, q_0, _ = self._path()
         a, _ = shape.split(x)
-        if not np.ndim(w):
-            return np.array(cayley_at(float(w), q_f, a, q_0)).reshape(3)
-        ws = ca.SX.sym("w")
-        w = np.asarray(w, float).reshape(1, -1)
-        q = ca.Function("cayley", [ws], [cayley_at(ws, q_f, a, q_0)]).map(w.shape[1])(w)
-        return np.array(q).T
+        return np.array(cayley_at(float(w), q_f, a, q_0)).reshape(3)
 
     @property
     def feature_functions(self) -> ca.Function:
@@ -1196,9 +1199,12 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
             old = {(psel.w[k // m], k % m): lam for k, lam in zip(pb.rows_index, pa.duals[0])}
             lam_g = np.array([old.get((sel.w[k // m], k % m), 0.0) for k in b.rows_index])
             s0 = S.reshape(-1) if n_sep else np.zeros(0)
-            a = solve(b, route, xp, s0, (lam_g, lam_x))
-            if not _converged(a):
+            a = solve(b, route, xp, s0, (lam_g, lam_x), push=EXCHANGE_PUSH)
+            if not _converged(a):  # the round's log counts both tries
+                tried = a
                 a = solve(b, route, xp, s0)
+                a = replace(a, iterations=tried.iterations + a.iterations,
+                            solve_time_s=tried.solve_time_s + a.solve_time_s)
         current["built"] = b
         calls.append(sel)
         if _converged(a):
@@ -1357,10 +1363,11 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         return (f"; stopped: planner.max_cpu_time = {cfg.max_cpu_time:g} s spent"
                 if time.perf_counter() > deadline else "")
 
-    def solve(b: Built, route: int, x0, s0=None, duals=(), until: float | None = None) -> Attempt:
+    def solve(b: Built, route: int, x0, s0=None, duals=(), until: float | None = None,
+              push: float | None = None) -> Attempt:
         until = deadline if until is None else until
         a = _solve_start(b, pvecs[route], values[route], x0, until) if s0 is None and not duals \
-            else _solve_once(b, pvecs[route], values[route], x0, s0, duals, until)
+            else _solve_once(b, pvecs[route], values[route], x0, s0, duals, until, push)
         a = replace(a, route=route)
         solves.append(clock.solved(a))
         return a
@@ -1373,7 +1380,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         exchange loop from x0 or from a converged screening solve (its round 0)."""
         if cfg.transcription == "uniform":
             return solve(built, route, x0, until=polish_until)
-        return _exchange(built, route, x0, lambda *a: solve(*a, until=polish_until), clock,
+        return _exchange(built, route, x0, lambda *a, **k: solve(*a, until=polish_until, **k), clock,
                          pvecs[route], values[route], required, req_dense, dense_w, warm,
                          polish_until, screened)
 

@@ -8,8 +8,9 @@ The margins are semi-infinite constraints (every w in [0, 1]); the NLP holds fin
   points; after each solve every margin is evaluated on the dense grid (mapped calls, coarse
   to fine, the whole grid before the loop ends), and the local minima of each row that fall
   below its requirement plus a band become new (w, row) inequalities, row by row, so a slack
-  pair of entities costs nothing; the NLP is re-solved from the previous solution until the
-  dense check holds.
+  pair of entities costs nothing; a row that violates its requirement also gains the points
+  half-way to its nearest held pairs (``new_pairs``); the NLP is re-solved from the previous
+  solution until the dense check holds.
 
 A ``Selection`` is the set of (w, row) pairs, grouped by w into points; the planner builds the
 NLP of a selection and solves it. This module holds no solver: ``exchange`` takes the build,
@@ -33,6 +34,9 @@ MAX_ROUNDS = 12
 # Between rounds the dense grid is searched coarse to fine (every STRIDE-th sample, then the
 # neighbourhoods of the coarse minima); the whole grid is evaluated before the loop stops.
 STRIDE = 8
+# A row that violates its requirement gains, besides its dense minimum, the points half-way to
+# its nearest held pairs (new_pairs).
+HALFWAY = True
 
 
 @dataclass(frozen=True)
@@ -73,16 +77,43 @@ def add_pairs(sel: Selection, pairs: list[tuple[int, float]]) -> Selection:
     return Selection(tuple(ws), tuple(tuple(sorted(by_w[w])) for w in ws))
 
 
-def new_pairs(sel: Selection, slack: np.ndarray, threshold: np.ndarray,
-              dense_w: np.ndarray) -> list[tuple[int, float]]:
-    """Dense local minima below the threshold that the selection does not hold yet."""
+def new_pairs(sel: Selection, slack: np.ndarray, threshold: np.ndarray, dense_w: np.ndarray,
+              violation: np.ndarray | None = None, grid: np.ndarray | None = None
+              ) -> list[tuple[int, float]]:
+    """(row, w) pairs the selection does not hold yet: every local minimum of slack (n_rows,
+    k) at samples dense_w (k,) below its row's threshold and, where that minimum is below
+    -violation (n_rows,), the two points half-way to the row's nearest held w (or end) on either
+    side, snapped to a point of the selection within a quarter of that distance, else to the
+    nearest sample of grid (the whole dense grid; default dense_w).
+
+    Why the half-way points: between two held points a row sags, and held at its lowest sample
+    only it sags again, about half-way between there and the neighbour (§4.1: the same two rows
+    re-added for 10 rounds, 2 pairs a round); holding those points too localises the row's
+    binding w about four times faster per round. Snapping to existing points costs a pair, not
+    a point (every point evaluates all rows' derivatives)."""
+    grid = dense_w if grid is None else grid
     held = {(r, w) for w, rows in zip(sel.w, sel.rows) for r in rows}
-    out = []
-    for i, j in local_minima(slack, threshold):
-        w = float(dense_w[j])
-        if (i, w) not in held:
-            out.append((i, w))
-    return out
+    by_row: dict = {}
+    for w, rows in zip(sel.w, sel.rows):
+        for r in rows:
+            by_row.setdefault(r, []).append(w)
+    minima = [(i, j, float(dense_w[j])) for i, j in local_minima(slack, threshold)
+              if (i, float(dense_w[j])) not in held]  # a held one: the solver's tolerance
+    out = {(i, w) for i, _, w in minima}
+    points = set(sel.w) | {w for _, w in out}  # snap targets, growing
+    for i, j, w in minima:
+        if violation is None or not slack[i, j] < -violation[i]:
+            continue
+        hw = np.asarray(by_row.get(i, []), float)
+        for side in (hw[hw < w].max(initial=0.0), hw[hw > w].min(initial=1.0)):
+            target, reach = 0.5 * (w + side), 0.25 * abs(side - w)
+            near = [p for p in points if abs(p - target) <= reach]
+            v = (min(near, key=lambda p: (abs(p - target), p)) if near
+                 else float(grid[np.argmin(np.abs(grid - target))]))
+            if min(w, side) < v < max(w, side):
+                out.add((i, v))
+                points.add(v)
+    return sorted(p for p in out if p not in held)
 
 
 def coarse_to_fine(evaluate, n_w: int, threshold: np.ndarray, stride: int = STRIDE):
@@ -109,6 +140,7 @@ class Round:
     pairs: int
     points: int
     solver_status: str
+    objective: float
     iterations: int
     solve_time_s: float
     build_time_s: float
@@ -141,11 +173,12 @@ def exchange(start: Selection, solve, check, gap: np.ndarray, dense_w: np.ndarra
                     slack, idx = check(attempt, everything), everything
                 worst = float(slack.min())
                 if np.any(slack.min(axis=1) < -tol):
-                    add = new_pairs(sel, slack, BAND * gap, dense_w[idx])
+                    add = new_pairs(sel, slack, BAND * gap, dense_w[idx],
+                                    tol if HALFWAY else None, dense_w)
                 if add:
                     break
-        rounds.append(Round(sel.pairs, len(sel.w), attempt.solver_status, attempt.iterations,
-                            attempt.solve_time_s, build_s, worst, len(add)))
+        rounds.append(Round(sel.pairs, len(sel.w), attempt.solver_status, attempt.objective,
+                            attempt.iterations, attempt.solve_time_s, build_s, worst, len(add)))
         if not ok or not add or len(rounds) >= max_rounds or out_of_time():
             return attempt, sel, rounds
         sel, previous = add_pairs(sel, add), (attempt, sel)
