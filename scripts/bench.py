@@ -18,7 +18,8 @@ a wall-clock limit, so one slow or stuck case costs at most its limit and the pe
   process.
 * scaling: collocation N and number of spheres; time and peak memory; fitted exponents.
 * sim: closed-loop steps per second of ``servo.track_plan`` (fast path and formula path).
-* cli: ``vsplan solve`` wall time end to end (a fresh interpreter, imports included).
+* cli: ``vsplan solve`` wall time end to end (a fresh interpreter, imports included, bytecode
+  cached as installed; one run without bytecode beside it), with each stage's time and the rest.
 * options: IPOPT options on the same NLP (iterations and time each).
 * transcription: ``plan_path`` (the whole plan stage: route search, every solve, dense
   checks) with ``planner.transcription: adaptive`` and ``uniform`` side by side on the issue
@@ -38,8 +39,10 @@ import json
 import math
 import os
 import platform
+import re
 import resource
 import subprocess
+import shutil
 import sys
 import tempfile
 import time
@@ -623,8 +626,7 @@ def print_goals(out: dict) -> None:
                   f"{sec(med(r, 'solve_s'))} | "
                   f"{sec(med(r, 'build_s'))} | {sec(med(r, 'check_s'))} | {r['rounds'] or '-'} | {r['pairs']} |")
     print("\n### `vsplan solve --no-figures` (fresh interpreter, each scene's own planner settings)\n")
-    for r in out["cli"]:
-        print(f"- {r['file']}: {sec(r['wall_s']['median'])} ({r['status']}; stages {r['timings']})")
+    print_cli(out["cli"], heading=False)
     print("\n### Scaling from the first detour guess (no straight-line shortcut; caches cleared)\n")
     print("| sweep | spheres | N / dense samples | mode | status | dense check | plan stage | CPU | solves | build | checks | pairs held | rounds |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
@@ -819,37 +821,59 @@ def run_case(kind: str, spec: dict, timeout: float, env: dict | None = None) -> 
                      f"{proc.stderr[-1500:]}", "spec": spec}
 
 
+STAGE_LINE = re.compile(r"^(\w+)\s+(\d+\.\d+) s\s")  # `vsplan solve`'s progress lines
+
+
 def cli_wall(file: str, repeats: int, timeout: float) -> dict:
-    """`vsplan solve FILE -o TMP` wall time in a fresh interpreter (imports included)."""
+    """`vsplan solve FILE -o TMP --no-figures` wall time in a fresh interpreter (imports
+    included), with the time of each stage from its progress lines (write and report too,
+    which result.json cannot hold) and what is left outside them (interpreter start, imports,
+    argument parsing, exit). Timed runs have their bytecode cached, as an installed vsplan
+    does (a private pycache prefix, after one untimed run); one more run without bytecode
+    (every vsplan module compiled, PYTHONDONTWRITEBYTECODE=1 without a cache) is reported
+    beside them."""
     help_text = subprocess.run([sys.executable, "-m", "vsplan", "solve", "--help"], capture_output=True,
                                text=True, cwd=str(ROOT)).stdout
     extra = ["--no-figures"] if "--no-figures" in help_text else []
-    walls, codes = [], []
-    for _ in range(repeats):
+    pycache = tempfile.mkdtemp(prefix="vsplan-bench-pycache-")
+    cached = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    cached["PYTHONPYCACHEPREFIX"] = pycache
+    uncached = {k: v for k, v in os.environ.items() if k != "PYTHONPYCACHEPREFIX"}
+    uncached["PYTHONDONTWRITEBYTECODE"] = "1"
+
+    def run(env) -> dict:
         with tempfile.TemporaryDirectory() as tmp:
             cmd = [sys.executable, "-m", "vsplan", "solve", str(SCENES / file), "-o", tmp, *extra]
             t0 = time.perf_counter()
             try:
-                proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=str(ROOT))
-                codes.append(proc.returncode)
-                walls.append(time.perf_counter() - t0)
-                timings = {}
-                res = Path(tmp) / "result.json"
-                if res.exists():
-                    data = json.loads(res.read_text())
-                    timings = data.get("timings", {})
-                    status = data.get("status")
-                else:
-                    status = None
+                proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
+                                      cwd=str(ROOT), env=env)
             except subprocess.TimeoutExpired:
-                codes.append(None)
-                walls.append(float("nan"))
-                timings, status = {}, "timeout"
+                return {"code": None, "wall": float("nan"), "stages": {}, "status": "timeout"}
+            wall = time.perf_counter() - t0
+            stages = {}
+            for line in proc.stdout.splitlines():
+                m = STAGE_LINE.match(line)
+                if m:
+                    stages[m.group(1)] = float(m.group(2))
+            res = Path(tmp) / "result.json"
+            status = json.loads(res.read_text()).get("status") if res.exists() else None
+            return {"code": proc.returncode, "wall": wall, "stages": stages, "status": status}
+
+    run(cached)  # writes the bytecode
+    runs = [run(cached) for _ in range(repeats)]
+    cold = run(uncached)
+    shutil.rmtree(pycache, ignore_errors=True)
+    walls = [r["wall"] for r in runs]
+    mid = sorted(runs, key=lambda r: r["wall"])[len(runs) // 2]  # the median run's stages
     import_s = subprocess.run([sys.executable, "-c", "import time; t=time.perf_counter(); "
                                "import vsplan.cli, vsplan.pipeline; print(time.perf_counter()-t)"],
-                              capture_output=True, text=True, cwd=str(ROOT)).stdout.strip()
-    return {"file": file, "args": extra, "wall_s": stats(walls), "exit_codes": codes, "status": status,
-            "timings": timings, "import_s": float(import_s) if import_s else None}
+                              capture_output=True, text=True, cwd=str(ROOT), env=cached).stdout.strip()
+    return {"file": file, "args": extra, "wall_s": stats(walls), "exit_codes": [r["code"] for r in runs],
+            "status": mid["status"], "timings": mid["stages"],
+            "outside_stages_s": mid["wall"] - sum(mid["stages"].values()),
+            "wall_without_bytecode_s": cold["wall"], "import_s": float(import_s) if import_s else None,
+            "load": os.getloadavg()}
 
 
 def fit_exponent(xs, ys) -> float | None:
@@ -946,15 +970,19 @@ def print_sim(r: dict) -> None:
                   f"{'-' if c is None else f'{c:.0f}'} |")
 
 
-def print_cli(rows: list) -> None:
-    print("\n## `vsplan solve` end to end (fresh interpreter, imports included)\n")
-    print("| scene | args | wall s median [min, max] (n) | exit | status | import s | stage times s (result.json) |")
-    print("|---|---|---|---|---|---|---|")
+def print_cli(rows: list, heading: bool = True) -> None:
+    if heading:
+        print("\n## `vsplan solve` end to end (fresh interpreter, imports included)\n")
+    print("| scene | args | wall s median [min, max] (n) | exit | status | stages s (median run) | "
+          "outside the stages s | import s | wall without bytecode s | load |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         w = r["wall_s"]
         stages = ", ".join(f"{k} {v:.2f}" for k, v in r.get("timings", {}).items() if isinstance(v, (int, float)))
         print(f"| {r['file']} | {' '.join(r['args']) or '-'} | {sec(w['median'])} [{sec(w['min'])}, {sec(w['max'])}] "
-              f"({w['n']}) | {r['exit_codes']} | {r['status']} | {sec(r['import_s'])} | {stages} |")
+              f"({w['n']}) | {r['exit_codes']} | {r['status']} | {stages} | {sec(r.get('outside_stages_s'))} | "
+              f"{sec(r['import_s'])} | {sec(r.get('wall_without_bytecode_s'))} | "
+              f"{r.get('load', [float('nan')])[0]:.2f} |")
 
 
 def print_options(rows: list) -> None:

@@ -278,3 +278,27 @@ def test_static_point_moves_as_minus_v_minus_w_cross_p(twist):
     vel = (camera_from_parent(integrate_twist(start, twist, h), Pw)
            - camera_from_parent(integrate_twist(start, twist, -h), Pw)) / (2 * h)
     assert np.allclose(vel, -twist[:3] - np.cross(twist[3:], P0), atol=1e-8)
+
+
+def test_first_non_rotation_agrees_with_check_rotation():
+    """The vectorised pass over a stack of matrices refuses exactly what check_rotation refuses
+    (orthogonality and determinant within 1e-6, finite), and names the first such index."""
+    from vsplan.geometry import check_rotation, first_non_rotation
+
+    rng = np.random.default_rng(8)
+    Rs = Rotation.random(300, random_state=9).as_matrix()
+    for k, scale in zip(range(0, 300, 3), np.geomspace(1e-9, 1e-4, 100)):
+        Rs[k] = Rs[k] + scale * rng.normal(size=(3, 3))  # some inside the tolerance, some not
+    Rs[200] = -Rs[200]  # a reflection
+    Rs[250, 1, 2] = np.nan
+    refused = []
+    for k, R in enumerate(Rs):
+        try:
+            check_rotation(R)
+        except ValueError:
+            refused.append(k)
+    assert 0 < len(refused) < 150 and {200, 250} <= set(refused)
+    assert first_non_rotation(Rs) == refused[0]
+    keep = np.setdiff1d(np.arange(300), refused)
+    assert first_non_rotation(Rs[keep]) is None
+    assert first_non_rotation(Rs[refused[-1]:]) == 0

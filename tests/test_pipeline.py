@@ -172,6 +172,34 @@ def test_plan_csv(case, request, record_error):
     np.testing.assert_allclose(t1, est["t"], atol=1e-9)
 
 
+def test_csv_rows_are_the_plan_and_the_run_sampled_row_by_row(obstacle):
+    """plan.csv and tracking.csv are written by vectorised passes (mapped plan evaluations,
+    one formatting pass): each row equals the plan sampled at its own w by the one-point
+    calls, and every recorded number reads back exactly (shortest round-trip digits)."""
+    res, out = obstacle["result"], obstacle["out"]
+    plan = res.plan
+    rows = np.loadtxt(out / "plan.csv", delimiter=",", skiprows=1)
+    worst = 0.0
+    for row in rows:
+        pose = plan.pose(row[0])
+        worst = max(worst, np.abs(row[1:4] - pose.t).max(), np.abs(row[4:7] - plan.cayley(row[0])).max(),
+                    np.abs(row[7:16] - pose.R.ravel()).max())
+    assert worst < 1e-14  # the mapped evaluation differs from the one-point call by an ulp
+    run = res.tracking
+    header, recs = _read_csv(out / "tracking.csv")
+    assert len(recs) == run.steps
+    m = run.s_meas.shape[1]
+    kinds = run.check.kind_margins()
+    for k in (0, 1, run.steps // 2, run.steps - 1):
+        r = recs[k]
+        got = [float(r[h]) for h in header[:-1]]
+        want = [run.t[k], run.w[k], *run.tvec[k], *run.R[k].ravel(), *run.twist[k],
+                *run.s_meas[k], *run.s_ref[k], *(kinds[kind][k] for kind in kinds)]
+        assert len(got) == len(want) == 20 + 2 * m + len(kinds)
+        np.testing.assert_array_equal(got, want)
+        assert r["phase"] in ("track", "regulate")
+
+
 @pytest.mark.parametrize("case", ["three", "obstacle"])
 @pytest.mark.parametrize("name", ["tracking", "baseline"])
 def test_tracking_csv_layout(case, name, request):

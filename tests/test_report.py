@@ -195,7 +195,7 @@ def test_malformed_saved_outputs_exit_2_naming_the_file(case, solved_all, tmp_pa
 
 def test_missing_plotly_exits_1_naming_the_fix(solved, tmp_path, monkeypatch):
     copy = _copy_data(solved["out"], tmp_path / "copy")
-    monkeypatch.setitem(sys.modules, "plotly.offline", None)  # import plotly.offline fails
+    monkeypatch.setitem(sys.modules, "plotly", None)  # plotly is not installed
     code, _, stderr = _run(["report", str(copy)])
     assert code == 1 and "pip install 'vsplan[report]'" in stderr
     assert len(stderr.strip().splitlines()) == 1 and not (copy / "report.html").exists()

@@ -170,3 +170,37 @@ def test_pure_rotation_reports_error_relative_to_target_distance():
     dist = np.linalg.norm(sc.target.centers.mean(axis=0) - sc.desired.t)
     assert rel == pytest.approx(np.linalg.norm(ex.tvec[-1] - sc.desired.t) / dist, rel=1e-12)
     assert "nan" not in pipeline._run_line(ex)
+
+
+def test_a_one_image_goal_settles_when_the_camera_is_at_rest_there(record_error):
+    """A bare s* (m,) is one image (Estimate.s_desired, desired_features): its floors carry one
+    image's noise. They took it for control.desired_frames images before, ~5x too low: the
+    180 deg fly-around, at rest for every seed, settled for 6 of 12. Held against the true
+    pose: a settled run ends within 5 sigma of the pose one image fixes (servo.goal_pose_std,
+    plain arithmetic on the interaction matrix), and no run at rest there fails to settle."""
+    from vsplan.imaging import clipped_normal_std
+
+    counts = {"settled": 0, "false_success": 0, "false_failure": 0, "other": 0}
+    for sc in _scenes()[:14]:
+        cfg = dataclasses.replace(sc.control, lambda1=sc.control.regulation_gain)
+        rng = np.random.default_rng(sc.seed)
+        s_star = servo.desired_features(sc, None, 1, rng)
+        depths = camera_from_parent(sc.desired, sc.target.centers)[:, 2]
+        ex = servo.plain_ibvs(sc, s_star, depths, rng, control=cfg, noise_weighted=True)
+        sigma = np.full(s_star.size, clipped_normal_std(sc.camera.noise))
+        sd_t, sd_r = servo.goal_pose_std(sc, sc.desired, s_star, sigma)
+        deg, pct = _true_pose_error(sc, ex.R[-1], ex.tvec[-1])
+        travel = np.linalg.norm(sc.initial.t - sc.desired.t)
+        within = deg <= 5 * sd_r + POSE_TOL_DEG and pct <= 100 * 5 * sd_t / travel + POSE_TOL_PCT
+        d_deg, d_pct = _drift(sc, ex)
+        stopped = d_deg < STOPPED_DEG and d_pct < STOPPED_PCT
+        if ex.settled:
+            counts["settled" if within else "false_success"] += 1
+        else:
+            counts["false_failure" if within and stopped else "other"] += 1
+        assert not (ex.settled and not within), f"{sc.name}: settled {deg:.3f} deg / {pct:.3f} %"
+        assert ex.settled or not (within and stopped), (
+            f"{sc.name}: at rest {deg:.3f} deg / {pct:.3f} % from F* but not settled: {ex.reason}")
+    assert counts["settled"] >= 12, counts
+    for k, v in counts.items():
+        record_error(f"settling, one-image goal: runs {k} (of 14)", v)

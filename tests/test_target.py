@@ -3,6 +3,8 @@ tests/oracles.py, and the rank check that a target constrains all 6 degrees of f
 
 from __future__ import annotations
 
+import re
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -16,6 +18,7 @@ from vsplan.target import (
     Target,
     check_target_rank,
     features_at,
+    features_from_centers,
     interaction_at,
     stacked_feature_expr,
 )
@@ -61,6 +64,24 @@ def test_stacked_features_and_interaction_match_oracles(target, pose, record_err
     # The symbolic stacking (planner side) gives the same numbers in the same order.
     sym = stacked_feature_expr(target, [ca.DM(c) for c in centers], target.radii)
     assert np.allclose(np.array(ca.evalf(sym)).ravel(), s, rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize("target", [THREE_SPHERES, SPHERE_TWO_POINTS, MIXED])
+def test_features_of_many_views_at_once_match_the_oracles(target, record_error):
+    """features_from_centers on (k, n, 3) centres (one call per entity for all k views, as
+    plots and report.html sample a plan) against the oracles view by view."""
+    rng = np.random.default_rng(3)
+    poses = [Pose(Rotation.from_rotvec(rng.normal(0, 0.05, 3)).as_matrix(), rng.normal(0, 1, 3))
+             for _ in range(7)]
+    C = np.array([camera_coordinates(p, target.centers) for p in poses])
+    S = features_from_centers(target, C)
+    assert S.shape == (len(poses), target.feature_size)
+    err = max(np.abs(S[k] - oracle_features(target, C[k])).max() for k in range(len(poses)))
+    record_error("stacked features of many views vs oracles (abs)", err)
+    assert err < 1e-12
+    C[4, -1, 2] = -1.0  # the last entity behind the camera in one view: named
+    with pytest.raises(ValueError, match=re.escape(f"not in front of the camera: {target.labels[-1]}")):
+        features_from_centers(target, C)
 
 
 def test_feature_slices_follow_entity_order():

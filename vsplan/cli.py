@@ -18,7 +18,7 @@ import traceback
 from contextlib import nullcontext
 from pathlib import Path
 
-from . import __version__
+from . import FIGURE_FORMATS, __version__
 from .limits import (MAX_BLUR_PX, MAX_CAMPAIGN_RUNS, MAX_GREY_NOISE, MAX_PX, MAX_SUPERSAMPLE,
                      MAX_TIME_S, WORKERS_PER_CORE, max_workers)
 
@@ -356,10 +356,8 @@ def _add_job_options(p) -> None:
 
 
 def _add_figure_options(p, solve: bool) -> None:
-    from .results import FIGURE_FORMATS as FORMATS
-
     fig = p.add_mutually_exclusive_group() if solve else p
-    fig.add_argument("--figures", choices=FORMATS, default="png", metavar="FMT",
+    fig.add_argument("--figures", choices=FIGURE_FORMATS, default="png", metavar="FMT",
                      help="figure format: png (default), pdf or svg")
     if solve:
         fig.add_argument("--no-figures", action="store_true",

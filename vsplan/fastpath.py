@@ -105,12 +105,13 @@ def weighted_twist(e: np.ndarray, L: np.ndarray, G: np.ndarray, gain: float,
 class _Layout:
     """Index arrays for one tuple of boundary sizes (n_0, ..., n_k-1) of the spheres."""
 
+    counts: tuple  # (k) boundary vertices of each sphere
     cos: np.ndarray  # (T,) cos(theta) of every sphere's boundary, concatenated
     sin: np.ndarray
-    seg: np.ndarray  # (T,) sphere of each vertex
+    boundary: np.ndarray  # (end,) bool: the draws that are boundary offsets (x, y per vertex)
+    end: int  # draws of the spheres (centroid offsets and boundaries); the points' follow
     nxt: np.ndarray  # (T,) index of the next vertex of the same polygon
     starts: np.ndarray  # (k,) first vertex of each polygon
-    boundary: np.ndarray  # (2, T) positions of the x and y offsets in the draw vector
     offsets: list  # (k) positions of the centroid offsets in the draw vector
     points: list  # (n_points) positions of the point offsets
     factor: list  # (k) regular polygon factor (2 + cos(2 pi / n)) / 3
@@ -163,19 +164,20 @@ class AnalyticMeasurer:
         T = int(n.sum())
         starts = np.cumsum(n) - n
         pos = starts * 2 + 2 * np.arange(len(n))  # draw index of each sphere's centroid offset
-        rings = [self._ring(int(ni)) for ni in n]
-        seg = np.repeat(np.arange(len(n)), n)
-        local = np.arange(T) - starts[seg]  # vertex index within its polygon
-        bx = pos[seg] + 2 + 2 * local
+        end = int(pos[-1] + 2 + 2 * n[-1]) if len(n) else 0
+        boundary = np.ones(end, dtype=bool)  # draws: per sphere (x, y) offset, then (x, y) per vertex
+        boundary[pos] = False
+        boundary[pos + 1] = False
         nxt = np.arange(1, T + 1)
         nxt[starts + n - 1] = starts  # the last vertex closes its polygon
-        end = int(pos[-1] + 2 + 2 * n[-1]) if len(n) else 0
+        rings = [self._ring(c) for c in counts]
         n_points = len(self.target.points)
         lay = _Layout(
+            counts=tuple(counts),
             cos=np.concatenate([c for c, _ in rings]) if rings else np.zeros(0),
             sin=np.concatenate([s for _, s in rings]) if rings else np.zeros(0),
-            seg=seg, nxt=nxt, starts=starts, boundary=np.vstack([bx, bx + 1]),
-            offsets=pos.tolist(), points=(end + 2 * np.arange(n_points)).tolist(),
+            boundary=boundary, end=end, nxt=nxt, starts=starts, offsets=pos.tolist(),
+            points=(end + 2 * np.arange(n_points)).tolist(),
             factor=((2.0 + np.cos(2.0 * np.pi / n)) / 3.0).tolist(),
             total=end + 2 * n_points,
         )
@@ -228,9 +230,8 @@ class AnalyticMeasurer:
                     l11 = math.sqrt(4.0 * e[2])
                     l21 = 4.0 * e[3] / l11
                     Ls.append((l11, l21, math.sqrt(4.0 * e[4] - l21 * l21)))
-                Lr = np.take(np.array(Ls).T, lay.seg, axis=1)
-                P = np.take(z, lay.boundary)
-                P += Lr[:2] * lay.cos
+                Lr = np.repeat(np.array(Ls).T, lay.counts, axis=1)  # each sphere's L per vertex
+                P = z[:lay.end][lay.boundary].reshape(-1, 2).T + Lr[:2] * lay.cos
                 P[1] += Lr[2] * lay.sin
                 P1 = np.take(P, lay.nxt, axis=1)
                 S = P + P1

@@ -56,13 +56,28 @@ def check_rotation(R, tol: float = 1e-6) -> np.ndarray:
         raise ValueError(f"expected a (3, 3) rotation matrix, got shape {R.shape}")
     if not np.all(np.isfinite(R)):
         raise ValueError("rotation matrix has non-finite entries")
-    ortho = np.max(np.abs(R.T @ R - np.eye(3)))
-    det = np.linalg.det(R)
+    ortho, det = _rotation_defects(R)
     if ortho > tol or abs(det - 1.0) > tol:
         raise ValueError(
             f"expected a rotation matrix, |R^T R - I| = {ortho:.2g}, det = {det:.6g}"
         )
     return R
+
+
+def _rotation_defects(R: np.ndarray):
+    """(max |R^T R - I|, det R) of a (..., 3, 3) stack of matrices, per matrix."""
+    return np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max(axis=(-2, -1)), np.linalg.det(R)
+
+
+def first_non_rotation(R, tol: float = 1e-6) -> int | None:
+    """Index of the first matrix of R (n, 3, 3) that check_rotation refuses, or None (one
+    vectorised pass instead of n checks)."""
+    R = np.asarray(R, dtype=float).reshape(-1, 3, 3)
+    with np.errstate(invalid="ignore"):  # a non-finite matrix is refused below
+        ortho, det = _rotation_defects(R)
+    ok = np.isfinite(R).all(axis=(1, 2)) & (ortho <= tol) & (np.abs(det - 1.0) <= tol)
+    bad = np.flatnonzero(~ok)
+    return int(bad[0]) if bad.size else None
 
 
 def matrix_from_rotvec(r) -> np.ndarray:

@@ -1093,17 +1093,26 @@ class Plan:
         R, t = np.array(R).reshape(3, -1, 3), np.array(t)
         return [Pose(R[:, k, :], t[:, k]) for k in range(w.shape[1])]
 
-    def cayley(self, w: float) -> np.ndarray:
-        """The path's own Cayley vector q(w), relative to its pivot rotation (R = R_p Cay(q))."""
+    def cayley(self, w) -> np.ndarray:
+        """The path's own Cayley vector q(w), relative to its pivot rotation (R = R_p Cay(q)):
+        (3,) for a number w, (len(w), 3) for an array (one mapped call)."""
         if self.problem.robot is not None:  # of the FK rotation (NaN at a half turn)
             pv = self.pivot or geodesic_pivot(self.problem.end.R)
-            try:
-                return cayley_from_matrix(pv.R.T @ self.pose(w).R)
-            except ValueError:
-                return np.full(3, np.nan)
+
+            def of(pose):
+                try:
+                    return cayley_from_matrix(pv.R.T @ pose.R)
+                except ValueError:
+                    return np.full(3, np.nan)
+            return np.array([of(p) for p in self.poses(w)]) if np.ndim(w) else of(self.pose(w))
         shape, x, q_f, _, q_0, _ = self._path()
         a, _ = shape.split(x)
-        return np.array(cayley_at(float(w), q_f, a, q_0)).reshape(3)
+        if not np.ndim(w):
+            return np.array(cayley_at(float(w), q_f, a, q_0)).reshape(3)
+        ws = ca.SX.sym("w")
+        w = np.asarray(w, float).reshape(1, -1)
+        q = ca.Function("cayley", [ws], [cayley_at(ws, q_f, a, q_0)]).map(w.shape[1])(w)
+        return np.array(q).T
 
     @property
     def feature_functions(self) -> ca.Function:

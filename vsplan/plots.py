@@ -27,9 +27,10 @@ import numpy as np
 from .camera import normalized_from_pixel, pixel_from_normalized
 from .constraints import box_vertices
 from .features import sphere_ellipse
-from .geometry import Pose, camera_from_parent, compose
+from .geometry import Pose, camera_from_parent, compose, first_non_rotation
 from .imaging import ellipse_boundary, pixel_ellipse_from_normalized, pixel_error_matrix
-from .results import FIGURE_FORMATS as FORMATS, replace_dir
+from . import FIGURE_FORMATS as FORMATS
+from .results import replace_dir
 from .scenario import Scenario, ScenarioError, scenario_from_dict
 from .stopping import register_scratch, release_scratch
 from .target import features_from_centers
@@ -99,6 +100,7 @@ class Run:
     s_ref: np.ndarray  # (n, m) reference of the controller
     phase: tuple  # (n,) track | regulate | ibvs
     summary: dict = field(repr=False)  # the result.json section (violations, lost, ...)
+    margins: dict = field(default_factory=dict, repr=False)  # kind -> (n,) margin_<kind> column
 
     @property
     def poses(self) -> list[Pose]:
@@ -131,7 +133,7 @@ class Outputs:
     def units(self) -> str:
         return self.scenario.units
 
-    @property
+    @cached_property
     def plan_world(self) -> list[Pose] | None:
         """Planned camera poses in the world: estimated F° composed with the plan."""
         if self.plan_poses is None or self.est_initial is None:
@@ -145,8 +147,10 @@ class Outputs:
             return None
         tgt = self.scenario.target
         C0 = camera_from_parent(self.est_initial, tgt.centers)  # entity centres in F°
-        return np.array([features_from_centers(tgt, camera_from_parent(p, C0))
-                         for p in self.plan_poses])
+        R = np.array([p.R for p in self.plan_poses])
+        t = np.array([p.t for p in self.plan_poses])
+        # camera_from_parent at every planned pose: C[k] = (C0 - t_k) R_k, (k, n, 3)
+        return features_from_centers(tgt, (C0[None] - t[:, None]) @ R)
 
     @cached_property
     def plan_margins(self):
@@ -207,13 +211,17 @@ def _load_run(path: Path, name: str, m: int, summary: dict) -> Run:
     phase = tuple(r[header.index("phase")] for r in rows)
     if not np.all(np.isfinite(pose[:, [0, *range(2, 14)]])):
         raise OutputsError(f"{path}: t and the pose columns must be finite numbers")
-    for k, (R, t) in enumerate(zip(pose[:, 5:].reshape(-1, 3, 3), pose[:, 2:5])):
+    Rs = pose[:, 5:].reshape(-1, 3, 3)
+    k = first_non_rotation(Rs)  # one pass over all rows; Pose says what is wrong with it
+    if k is not None:
         try:
-            Pose(R, t)
+            Pose(Rs[k], pose[k, 2:5])
         except ValueError as exc:
             raise OutputsError(f"{path}: data row {k + 1}: {exc}") from None
-    return Run(name, pose[:, 0], pose[:, 1], pose[:, 5:].reshape(-1, 3, 3), pose[:, 2:5], twist,
-               s_meas, s_ref, phase, summary)
+    kinds = [h[len("margin_"):] for h in header if h.startswith("margin_")]
+    M = _columns(path, header, rows, [f"margin_{kind}" for kind in kinds])
+    return Run(name, pose[:, 0], pose[:, 1], Rs, pose[:, 2:5], twist, s_meas, s_ref, phase,
+               summary, {kind: M[:, i] for i, kind in enumerate(kinds)})
 
 
 def _load_joints(path: Path) -> tuple:
@@ -427,14 +435,18 @@ def save_figure(fig, path, fmt: str = "png") -> Path:
 
 # --- 3-D scene -----------------------------------------------------------------------------------
 
-def _frustum_segments(o: Outputs, pose: Pose, size: float) -> list[np.ndarray]:
-    """Line segments (world) of a camera frustum of depth `size` at a pose (true K)."""
+def frustum_corners(o: Outputs, size: float) -> np.ndarray:
+    """(4, 3) the image corners' rays in the camera frame (true K), the longest `size` long."""
     cam = o.scenario.camera
     corners = np.array([[0, 0], [cam.width, 0], [cam.width, cam.height], [0, cam.height]], float)
     xy = normalized_from_pixel(cam.K, corners)
     P = np.hstack([xy, np.ones((4, 1))])
-    P *= size / np.max(np.linalg.norm(P, axis=1))
-    Wp = P @ pose.R.T + pose.t
+    return P * (size / np.max(np.linalg.norm(P, axis=1)))
+
+
+def _frustum_segments(o: Outputs, pose: Pose, size: float) -> list[np.ndarray]:
+    """Line segments (world) of a camera frustum of depth `size` at a pose (true K)."""
+    Wp = frustum_corners(o, size) @ pose.R.T + pose.t
     segs = [np.array([pose.t, q]) for q in Wp]
     segs += [np.array([Wp[k], Wp[(k + 1) % 4]]) for k in range(4)]
     return segs

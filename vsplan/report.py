@@ -25,9 +25,9 @@ import numpy as np
 from . import features
 from .camera import intrinsics_vector, pixel_from_normalized, pixel_function
 from .constraints import box_vertices
-from .geometry import Pose, camera_from_parent
-from .plots import (ARM, KIND_ORDER, KIND_TITLES, VIOLATION, Outputs, _columns,
-                    _frustum_segments, _kind_unit, _MARGIN_KEYS, _read_csv, _track_pixels,
+from .geometry import Pose
+from .plots import (ARM, KIND_ORDER, KIND_TITLES, VIOLATION, Outputs, frustum_corners,
+                    _frustum_segments, _kind_unit, _MARGIN_KEYS, _track_pixels,
                     _violation_steps, _zoom_limits, arm_points, arm_poses, entity_color,
                     load_outputs)
 from .results import summary_rows
@@ -313,16 +313,18 @@ def scene_figure(o: Outputs, paths: dict | None = None) -> dict:
 
 # --- the camera's image ------------------------------------------------------------------------
 
-def _images(o: Outputs, poses: list) -> list[list]:
-    """Per pose, per entity: the true image (true K) as [cu, cv, l11, l21, l22] for a sphere
-    (its image is c + L (cos, sin), L L^T = 4 N lower triangular: docs/math.md §1), [u, v] for
-    a point, None behind the camera. One vectorised call of the image model for all poses."""
+def _images(o: Outputs, R: np.ndarray, t: np.ndarray) -> list[list]:
+    """Per camera pose (R (k, 3, 3), t (k, 3), world), per entity: the true image (true K) as
+    [cu, cv, l11, l21, l22] for a sphere (its image is c + L (cos, sin), L L^T = 4 N lower
+    triangular: docs/math.md §1), [u, v] for a point, None behind the camera. One vectorised
+    call of the image model for all poses."""
     sc = o.scenario
     tgt = sc.target
     K = sc.camera.K
-    C = np.array([camera_from_parent(p, tgt.centers) for p in poses]).reshape(len(poses), -1, 3)
+    R, t = np.asarray(R, float).reshape(-1, 3, 3), np.asarray(t, float).reshape(-1, 3)
+    C = (tgt.centers[None] - t[:, None]) @ R  # camera_from_parent at each pose, (k, n, 3)
     radii = np.array([e.radius for e in tgt.entities])
-    out = [[None] * len(radii) for _ in poses]
+    out = [[None] * len(radii) for _ in range(len(t))]
     ball = (radii > 0)[None, :] & (C[..., 2] > radii[None, :])
     ks, es = np.nonzero(ball)
     if len(ks):
@@ -364,7 +366,8 @@ def image_figure(o: Outputs) -> dict:
                            "x": _r(UV[:, i, 0], 2), "y": _r(UV[:, i, 1], 2),
                            "line": {"color": entity_color(i), "dash": "dash", "width": 1}})
     run = slider_run(o)
-    goal, start = _images(o, [sc.desired, Pose(run.R[0], run.tvec[0]) if run else sc.initial])
+    start = Pose(run.R[0], run.tvec[0]) if run else sc.initial
+    goal, start = _images(o, [sc.desired.R, start.R], [sc.desired.t, start.t])
     gx, gy = [], []
     for e, ent in zip(goal, tgt.entities):
         if e is not None:
@@ -432,34 +435,23 @@ def frames(o: Outputs, paths: dict | None = None) -> dict | None:
     paths = paths if paths is not None else _paths(o)
     span = _scene_span(o, paths)
     nd = _digits(span)
-    ref = _track_pixels(o, run.s_ref[keep])
-    poses = [Pose(run.R[k], run.tvec[k]) for k in keep]
-    out = {"run": run.name, "t": [], "w": [], "phase": [], "cam": [], "corners": [],
-           "image": _images(o, poses), "ref": []}
+    R, t = run.R[keep], run.tvec[keep]
+    # the frustum's far corners at every instant: corners R_k^T + t_k (as _frustum_segments)
+    corners = frustum_corners(o, 0.07 * span) @ np.swapaxes(R, 1, 2) + t[:, None]
+    w = run.w[keep]
+    out = {"run": run.name, "t": run.t[keep].tolist(),
+           "w": [float(v) if np.isfinite(v) else None for v in w],
+           "phase": [run.phase[k] for k in keep],
+           "cam": t.tolist(),  # full precision: the checked value
+           "corners": _r(corners.reshape(len(keep), -1), nd),
+           "image": _images(o, R, t), "ref": _r(_track_pixels(o, run.s_ref[keep]), 2)}
     if o.scenario.robot is not None and run.name in o.joints:  # the arm at each instant
         Q = o.joints[run.name][1]
         out["arm"] = [_r(arm_points(o.scenario.robot, Q[k]).T, nd) for k in keep]
-    for j, (k, pose) in enumerate(zip(keep, poses)):
-        corners = np.array([s[1] for s in _frustum_segments(o, pose, 0.07 * span)[:4]])
-        out["t"].append(float(run.t[k]))
-        out["w"].append(float(run.w[k]) if np.isfinite(run.w[k]) else None)
-        out["phase"].append(run.phase[k])
-        out["cam"].append([float(v) for v in run.tvec[k]])  # full precision: the checked value
-        out["corners"].append(_r(corners.ravel(), nd))
-        out["ref"].append(_r(ref[j], 2))
     return out
 
 
 # --- margins ----------------------------------------------------------------------------------
-
-def _run_kind_margins(o: Outputs, name: str) -> dict:
-    """kind -> (n,) smallest margin of that kind per step, read from tracking/baseline.csv."""
-    path = Path(o.out_dir) / f"{name}.csv"
-    header, rows = _read_csv(path)
-    kinds = [h[len("margin_"):] for h in header if h.startswith("margin_")]
-    M = _columns(path, header, rows, [f"margin_{k}" for k in kinds])
-    return {k: M[:, i] for i, k in enumerate(kinds)}
-
 
 def _binding(section: dict | None, kind: str) -> str:
     """'occlusion sphere[0]/sphere[1]': the row of that kind with the smallest margin."""
@@ -480,7 +472,7 @@ def margins_figure(o: Outputs) -> dict:
     for name in ("tracking", "baseline"):
         run = getattr(o, name)
         if run is not None and len(run.t):
-            cols.append((name, run.t, _run_kind_margins(o, name), o.result.get(name), "t (s)"))
+            cols.append((name, run.t, run.margins, o.result.get(name), "t (s)"))
     present = {k for c in cols for k in c[2]}
     kinds = [k for k in KIND_ORDER if k in present] + sorted(present - set(KIND_ORDER))
     titles = {"plan": "plan (planning model) along w", "tracking": "execution (true scene)",
@@ -824,6 +816,17 @@ _JS = r"""
 
 
 def _plotly_js() -> str:
+    """plotly.js of the installed plotly: its bundle file, read without importing plotly (the
+    package import costs more than the read), else plotly.offline.get_plotlyjs."""
+    from importlib.util import find_spec
+
+    spec = find_spec("plotly")
+    if spec is None:
+        raise ReportError(MISSING_PLOTLY)
+    for folder in spec.submodule_search_locations or ():
+        bundle = Path(folder) / "package_data" / "plotly.min.js"
+        if bundle.is_file():
+            return bundle.read_text(encoding="utf-8")
     try:
         from plotly.offline import get_plotlyjs
     except ImportError:

@@ -36,7 +36,6 @@ STATUSES = ("success", "infeasible", "plan_failed", "estimation_failed", "tracki
 PLAN_ROWS = 201
 OUTPUT_FILES = ("result.json", "plan.csv", "tracking.csv", "baseline.csv", "plan_joints.csv",
                 "joints.csv", "baseline_joints.csv")
-FIGURE_FORMATS = ("png", "pdf", "svg")  # here, not in plots.py: the CLI parser needs no matplotlib
 PLAN_HEADER = ["w", "tx", "ty", "tz", "qx", "qy", "qz",
                "r11", "r12", "r13", "r21", "r22", "r23", "r31", "r32", "r33"]
 TRACK_HEADER = ["t", "w", "tx", "ty", "tz", "r11", "r12", "r13", "r21", "r22", "r23",
@@ -155,43 +154,42 @@ def feature_labels(scenario: Scenario) -> list[str]:
 
 # --- CSV -------------------------------------------------------------------------------------
 
-def _fmt(v) -> str:
-    v = float(v)
-    return repr(v) if math.isfinite(v) else ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
-
-
-def _csv(header: list[str], rows) -> str:
+def _csv(header: list[str], values, tail: list[str] | None = None) -> str:
+    """CSV text: header, then one row per row of the float matrix `values` (each number as
+    repr(float): shortest round-trip digits, 'nan', 'inf', '-inf'), then tail[k] if given."""
+    M = np.asarray(values, dtype=float).tolist()  # (rows, columns): Python floats
     lines = [",".join(header)]
-    lines += [",".join(r if isinstance(r, str) else _fmt(r) for r in row) for row in rows]
+    if tail is None:
+        lines += [",".join(map(repr, row)) for row in M]
+    else:
+        lines += [",".join(map(repr, row)) + "," + end for row, end in zip(M, tail)]
     return "\n".join(lines) + "\n"
 
 
 def plan_csv(plan, rows: int = PLAN_ROWS) -> str:
-    """plan.csv text: the planned pose in F° at `rows` (>= 2) evenly spaced w in [0, 1]."""
+    """plan.csv text: the planned pose in F° at `rows` (>= 2) evenly spaced w in [0, 1]
+    (mapped evaluations over all w, not one call per row)."""
     arm = plan.problem.robot  # a joint plan: its joints q1..qn (rad) too
     ws = np.linspace(0.0, 1.0, int(rows))
+    poses = plan.poses(ws)
     Q = plan.joints(ws) if arm is not None else np.zeros((len(ws), 0))
-    out = []
-    for w, q in zip(ws, Q):
-        pose = plan.pose(w)
-        out.append([w, *pose.t, *plan.cayley(w), *pose.R.reshape(-1), *q])
-    return _csv(PLAN_HEADER + ([f"q{k + 1}" for k in range(arm.shape.n)] if arm else []), out)
+    M = np.column_stack([ws, np.array([p.t for p in poses]), plan.cayley(ws),
+                         np.array([p.R.reshape(-1) for p in poses]), Q])
+    return _csv(PLAN_HEADER + ([f"q{k + 1}" for k in range(arm.shape.n)] if arm else []), M)
 
 
 def tracking_csv(execution) -> str:
     """tracking.csv / baseline.csv text: one row per recorded step of an Execution."""
     from .servo import PHASES
 
-    m = execution.s_meas.shape[1]
+    n, m = execution.steps, execution.s_meas.shape[1]  # every record has n rows
     kinds = execution.check.kind_margins() if execution.check is not None else {}
     header = (TRACK_HEADER + [f"s{k}_meas" for k in range(m)] + [f"s{k}_plan" for k in range(m)]
               + [f"margin_{kind}" for kind in kinds] + ["phase"])
-    rows = []
-    for k in range(execution.steps):
-        rows.append([execution.t[k], execution.w[k], *execution.tvec[k], *execution.R[k].reshape(-1),
-                     *execution.twist[k], *execution.s_meas[k], *execution.s_ref[k],
-                     *(kinds[kind][k] for kind in kinds), PHASES[int(execution.phase[k])]])
-    return _csv(header, rows)
+    M = np.column_stack([execution.t, execution.w, execution.tvec, execution.R.reshape(n, 9),
+                         execution.twist, execution.s_meas, execution.s_ref,
+                         *(kinds[kind] for kind in kinds)])
+    return _csv(header, M, [PHASES[int(p)] for p in execution.phase])
 
 
 def joints_csv(execution) -> str:
@@ -199,14 +197,19 @@ def joints_csv(execution) -> str:
     to the next row) per recorded step of an Execution through the arm."""
     J = execution.joints
     n = len(J.joints)
+    k = min(len(execution.t), len(J.q), len(J.dq))
     header = ["t"] + [f"q{i + 1}" for i in range(n)] + [f"dq{i + 1}" for i in range(n)]
-    return _csv(header, ([t, *q, *dq] for t, q, dq in zip(execution.t, J.q, J.dq)))
+    return _csv(header, np.column_stack([execution.t[:k], np.reshape(J.q, (-1, n))[:k],
+                                         np.reshape(J.dq, (-1, n))[:k]]))
 
 
 def plan_joints_csv(pj) -> str:
     """plan_joints.csv text: w, q1..qn (rad) of an arm_servo.PlanJoints."""
-    header = ["w"] + [f"q{i + 1}" for i in range(len(pj.joints))]
-    return _csv(header, ([w, *q] for w, q in zip(pj.w, pj.q)))
+    n = len(pj.joints)
+    header = ["w"] + [f"q{i + 1}" for i in range(n)]
+    k = min(len(pj.w), len(pj.q))
+    return _csv(header, np.column_stack([np.asarray(pj.w, float)[:k],
+                                         np.reshape(np.asarray(pj.q, float), (-1, n))[:k]]))
 
 
 def write_result(result: Result, out_dir) -> Result:

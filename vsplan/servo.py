@@ -704,14 +704,17 @@ def _rng(rng_or_seed) -> np.random.Generator:
     return np.random.default_rng(rng_or_seed)
 
 
-def _as_goal(scenario: Scenario, s_desired, cfg: ControlConfig) -> GoalImage:
-    """A GoalImage as given, or for a bare s* (m,): the model's noise on every row and
-    control.desired_frames images averaged."""
+def _as_goal(scenario: Scenario, s_desired) -> GoalImage:
+    """A GoalImage as given, or for a bare s* (m,): one image, the model's noise on every row.
+
+    A bare vector does not say how many images it averages, and one is what it usually is
+    (Estimate.s_desired, ``desired_features``). Taking it for control.desired_frames images
+    set the settling floors ~5x below the offset that one image's noise leaves at rest: the
+    180 deg fly-around, at rest 1 deg / 1 % from F* for every seed, settled for 6 of 12."""
     if isinstance(s_desired, GoalImage):
         return s_desired
     s = np.asarray(s_desired, dtype=float)
-    return GoalImage(s, np.full(s.size, clipped_normal_std(scenario.camera.noise)),
-                     int(cfg.desired_frames))
+    return GoalImage(s, np.full(s.size, clipped_normal_std(scenario.camera.noise)), 1)
 
 
 def _planned_table(ff, ws: np.ndarray):
@@ -731,7 +734,8 @@ def track_plan(scenario: Scenario, plan, s_desired, rng_or_seed=None, *,
     """Follow plan's image trajectory from the true F°, then regulate to s_desired (s*).
 
     plan: a successful planner.Plan; s_desired: the goal, a GoalImage (``desired_image``) or
-    (m,) measured desired features (normalized, K_estimated), e.g. Estimate.s_desired. feedforward / interaction override
+    (m,) measured desired features (normalized, K_estimated) of one image, e.g.
+    Estimate.s_desired (an average of several: pass its GoalImage). feedforward / interaction override
     scenario.control; control replaces it. fast: per-step numbers by the numpy twins of
     ``vsplan.fastpath`` (default; ~20-50x faster) or, False, by the library's CasADi formulas
     (the reference the twins are tested against). arm: execute through scenario.robot
@@ -745,7 +749,7 @@ def track_plan(scenario: Scenario, plan, s_desired, rng_or_seed=None, *,
         raise ValueError(f"control.interaction must be one of {INTERACTIONS}, got {cfg.interaction!r}")
     if not (cfg.dt > 0 and cfg.duration >= 0 and cfg.regulation_time > 0):
         raise ValueError("control: need dt > 0, duration >= 0 and regulation_time > 0")
-    goal = _as_goal(scenario, s_desired, cfg)
+    goal = _as_goal(scenario, s_desired)
     s_star = goal.s
     tgt = scenario.target
     l1, l2 = cfg.lambda1, cfg.lambda2
@@ -803,7 +807,7 @@ def plain_ibvs(scenario: Scenario, s_desired, desired_depths, rng_or_seed=None, 
     (default: the textbook law, a least-squares fit in pixels). arm: as in track_plan.
     """
     cfg = control or scenario.control
-    goal = _as_goal(scenario, s_desired, cfg)
+    goal = _as_goal(scenario, s_desired)
     s_star = goal.s
     tgt = scenario.target
     depths = np.asarray(desired_depths, dtype=float).reshape(-1)

@@ -141,20 +141,25 @@ def stacked_feature_expr(target: Target, centers_cam, radii) -> ca.SX | ca.MX:
 
 
 def _numeric(target: Target, what: str, centers_cam: np.ndarray) -> list[np.ndarray]:
-    """Evaluate each entity's '<kind>_<what>' Function at its camera-frame centre."""
+    """Evaluate each entity's '<kind>_<what>' Function at its camera-frame centre; centres
+    (n, 3), or (k, n, 3) for k views at once (one call per entity: (size, k) each)."""
+    C = np.asarray(centers_cam, dtype=float)
     behind = [
-        lab for lab, c, e in zip(target.labels, centers_cam, target.entities) if c[2] <= e.radius
+        lab for i, (lab, e) in enumerate(zip(target.labels, target.entities))
+        if np.any(C[..., i, 2] <= e.radius)
     ]
     if behind:
         raise ValueError(f"not in front of the camera: {', '.join(behind)}")
     return [
-        np.array(features.function(f"{e.kind}_{what}")(c, e.radius))
-        for c, e in zip(centers_cam, target.entities)
+        np.array(features.function(f"{e.kind}_{what}")(C[..., i, :].T, e.radius))
+        for i, e in enumerate(target.entities)
     ]
 
 
 def features_from_centers(target: Target, centers_cam: np.ndarray) -> np.ndarray:
-    """Stacked normalized features for camera-frame centres (n, 3)."""
+    """Stacked normalized features (m,) for camera-frame centres (n, 3); (k, m) for (k, n, 3)."""
+    if np.ndim(centers_cam) == 3:
+        return np.vstack(_numeric(target, "feature", centers_cam)).T
     return np.concatenate([f.reshape(-1) for f in _numeric(target, "feature", centers_cam)])
 
 
