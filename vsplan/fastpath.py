@@ -136,10 +136,17 @@ class AnalyticMeasurer:
     clip_px: float = 1.0
     boundary_spacing_px: float = 1.0
     _layouts: dict = field(default_factory=dict, repr=False, compare=False)
+    _k: tuple = field(default=(), init=False, repr=False, compare=False)  # K, K_est as floats
 
     def __post_init__(self):
-        object.__setattr__(self, "K", check_intrinsics(self.K))
-        object.__setattr__(self, "K_estimated", check_intrinsics(self.K_estimated))
+        K, Ke = check_intrinsics(self.K), check_intrinsics(self.K_estimated)
+        object.__setattr__(self, "K", K)
+        object.__setattr__(self, "K_estimated", Ke)
+        # inv(A_est) = [[ia, ib], [0, id]], A_est = K_estimated[:2, :2]
+        object.__setattr__(self, "_k", (
+            float(K[0, 0]), float(K[0, 1]), float(K[0, 2]), float(K[1, 1]), float(K[1, 2]),
+            1.0 / Ke[0, 0], -Ke[0, 1] / (Ke[0, 0] * Ke[1, 1]), 1.0 / Ke[1, 1],
+            float(Ke[0, 2]), float(Ke[1, 2])))
         if self.std_px < 0 or self.clip_px < 0:
             raise ValueError(f"noise std_px and clip_px must be >= 0, got {self.std_px}, {self.clip_px}")
 
@@ -193,11 +200,7 @@ class AnalyticMeasurer:
         """
         tgt = self.target
         ns = len(tgt.spheres)
-        K, Ke = self.K, self.K_estimated
-        fx, sk, cu, fy, cv = float(K[0, 0]), float(K[0, 1]), float(K[0, 2]), float(K[1, 1]), float(K[1, 2])
-        # inv(A_est) = [[ia, ib], [0, id]], A_est = K_estimated[:2, :2]
-        ia, ib, id_ = 1.0 / Ke[0, 0], -Ke[0, 1] / (Ke[0, 0] * Ke[1, 1]), 1.0 / Ke[1, 1]
-        ecu, ecv = float(Ke[0, 2]), float(Ke[1, 2])
+        fx, sk, cu, fy, cv, ia, ib, id_, ecu, ecv = self._k
         rows = C.tolist()
         out = []
         # Spheres: the exact pixel ellipse, centroid (u, v) and moments N = A N_n A^T
@@ -221,7 +224,7 @@ class AnalyticMeasurer:
             # n boundary samples ~1 px apart along the RMS semi-axis (imaging._analytic_sphere)
             lay = self._layout(tuple(max(16, math.ceil(2.0 * math.pi * math.sqrt(2.0 * (e[2] + e[4]))
                                                         / spacing)) for e in ell))
-            z = np.clip(rng.normal(0.0, self.std_px, lay.total), -self.clip_px, self.clip_px)
+            z = rng.normal(0.0, self.std_px, lay.total).clip(-self.clip_px, self.clip_px)
             if ns:
                 # Boundary points relative to the centre (central moments do not depend on
                 # it): (cos, sin) L^T with L L^T = 4 N (Cholesky), plus the edge noise.

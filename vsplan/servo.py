@@ -595,7 +595,7 @@ def _simulate(scenario: Scenario, phases: list, goal: GoalImage, rng, cfg: Contr
                 done = True
                 break
             e_px = W_star @ (s - s_star)
-            err = float(np.max(np.abs(e_px)))
+            err = float(np.abs(e_px).max())  # array methods: no fromnumeric wrapper per step
             if ph.settle:
                 total += e_px - ring[head]
                 ring[head] = e_px
@@ -605,8 +605,8 @@ def _simulate(scenario: Scenario, phases: list, goal: GoalImage, rng, cfg: Contr
                     total = ring.sum(axis=0)
                 if filled == n:
                     mean_px = np.abs(total / n)
-                    final_filtered = float(np.max(mean_px))
-                    final_ratio = float(np.max(mean_px / test.floor_px))
+                    final_filtered = float(mean_px.max())
+                    final_ratio = float((mean_px / test.floor_px).max())
                     below = below + 1 if final_ratio < 1.0 else 0
                     if below >= test.hold_steps:
                         settled, success, settle_time = True, True, t
@@ -627,7 +627,7 @@ def _simulate(scenario: Scenario, phases: list, goal: GoalImage, rng, cfg: Contr
                 reason = f"control failed at t = {t:.2f} s: {exc}"
                 done = True
                 break
-            if not np.all(np.isfinite(twist)):
+            if not np.isfinite(twist).all():
                 reason = f"control failed at t = {t:.2f} s: non-finite twist"
                 done = True
                 break
