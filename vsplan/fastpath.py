@@ -143,10 +143,9 @@ class AnalyticMeasurer:
         object.__setattr__(self, "K", K)
         object.__setattr__(self, "K_estimated", Ke)
         # inv(A_est) = [[ia, ib], [0, id]], A_est = K_estimated[:2, :2]
-        object.__setattr__(self, "_k", (
-            float(K[0, 0]), float(K[0, 1]), float(K[0, 2]), float(K[1, 1]), float(K[1, 2]),
-            1.0 / Ke[0, 0], -Ke[0, 1] / (Ke[0, 0] * Ke[1, 1]), 1.0 / Ke[1, 1],
-            float(Ke[0, 2]), float(Ke[1, 2])))
+        object.__setattr__(self, "_k", tuple(float(v) for v in (
+            K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2],
+            1.0 / Ke[0, 0], -Ke[0, 1] / (Ke[0, 0] * Ke[1, 1]), 1.0 / Ke[1, 1], Ke[0, 2], Ke[1, 2])))
         if self.std_px < 0 or self.clip_px < 0:
             raise ValueError(f"noise std_px and clip_px must be >= 0, got {self.std_px}, {self.clip_px}")
 
@@ -252,8 +251,8 @@ class AnalyticMeasurer:
                     e[2] = (q[3] / (12.0 * a) - mx * mx) / f
                     e[4] = (q[4] / (12.0 * a) - my * my) / f
                     e[3] = (q[5] / (24.0 * a) - mx * my) / f
-                    e[0] += z[o]
-                    e[1] += z[o + 1]
+                    e[0] += float(z[o])  # Python floats from here: cheaper scalar arithmetic
+                    e[1] += float(z[o + 1])
         # Normalize with K_estimated: p_n = A^-1 (p - c), N_n = A^-1 N A^-T (docs/math.md §8);
         # s3 = 2 tr(N_n) (imaging.sphere_feature_from_moments).
         for u, v, N00, N01, N11 in ell:
@@ -266,7 +265,7 @@ class AnalyticMeasurer:
             pu, pv = fx * x + sk * y + cu, fy * y + cv
             if z is not None:
                 o = lay.points[j - ns]
-                pu, pv = pu + z[o], pv + z[o + 1]
+                pu, pv = pu + float(z[o]), pv + float(z[o + 1])
             out += [ia * (pu - ecu) + ib * (pv - ecv), id_ * (pv - ecv)]
         return np.array(out, dtype=float)
 
