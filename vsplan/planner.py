@@ -201,17 +201,18 @@ class _Params:
 
 
 def _param_values(problem: Problem, st: Structure, pivot: Pivot | None = None,
-                  ends: np.ndarray | None = None, route: int = 0) -> dict:
+                  ends: np.ndarray | None = None, route: int = 0, rows: tuple | None = None) -> dict:
     """Numbers of the parameter vector. pivot: of the path (default: halfway along the short
     turn); ends: report margins (n_rows, 2) at w = 0, 1, which cap the NLP requirement there
-    (``end_requirements``); route: a joint path's end q* (``ArmProblem.q_ends``)."""
+    (``end_requirements``); route: a joint path's end q* (``ArmProblem.q_ends``); rows: the
+    structure's report rows when the caller has them (else built by ``_report_rows``)."""
     cfg = problem.config
     end = problem.end
     pivot = pivot or geodesic_pivot(end.R)
     boxes = [ob for ob in problem.obstacles if ob.kind == "box"]
     balls = [ob for ob in problem.obstacles if ob.kind != "box"]
     length = max(float(np.linalg.norm(end.t)), 1e-9 + float(np.max(np.abs(problem.target.centers))))
-    req = NLP_MARGIN_INFLATION * required_margins(_report_rows(st), cfg.margins)
+    req = NLP_MARGIN_INFLATION * required_margins(rows or _report_rows(st), cfg.margins)
     req_start, req_end = (req, req) if ends is None else (np.minimum(req, ends[:, 0]),
                                                           np.minimum(req, ends[:, 1]))
     return {
@@ -1680,7 +1681,8 @@ def pose_margins(problem: Problem, poses) -> tuple[tuple, np.ndarray, np.ndarray
     problem's frame, e.g. an executed trajectory checked against the true scene."""
     st = _margin_structure(_structure(problem))
     fn, rows, params, vec = _pose_margins_function(st)
-    pvec = params.pack(_param_values(problem, st))
+    # its rows: a margin_model of the structure just for them would build the margins twice
+    pvec = params.pack(_param_values(problem, st, rows=rows))
     n = len(poses)
     t = np.array([p.t for p in poses]).T.reshape(3, n)
     if vec is not None and n >= VECTORIZE_FROM:
