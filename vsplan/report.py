@@ -31,7 +31,7 @@ from .plots import (ARM, KIND_ORDER, KIND_TITLES, VIOLATION, Outputs, frustum_co
                     _violation_steps, _zoom_limits, arm_points, arm_poses, entity_color,
                     load_outputs)
 from .results import summary_rows
-from .scenario import write_text_atomic
+from .scenario import write_bytes_atomic
 
 REPORT_NAME = "report.html"
 MAX_FRAMES = 300  # slider instants (the last step always among them)
@@ -71,6 +71,8 @@ def display_indices(n: int, limit: int, keep=(), series=()) -> np.ndarray:
 def _r(a, digits: int) -> list:
     """Rounded nested lists for the page (nan -> None)."""
     a = np.round(np.asarray(a, dtype=float), digits)
+    if np.isfinite(a).all():
+        return a.tolist()
     return [None if not math.isfinite(v) else v for v in a.ravel().tolist()] if a.ndim <= 1 \
         else [_r(x, digits) for x in a]
 
@@ -815,9 +817,9 @@ _JS = r"""
 """
 
 
-def _plotly_js() -> str:
-    """plotly.js of the installed plotly: its bundle file, read without importing plotly (the
-    package import costs more than the read), else plotly.offline.get_plotlyjs."""
+def _plotly_js() -> bytes:
+    """plotly.js of the installed plotly (UTF-8): its bundle file, read without importing
+    plotly (the package import costs more than the read), else plotly.offline.get_plotlyjs."""
     from importlib.util import find_spec
 
     spec = find_spec("plotly")
@@ -826,12 +828,12 @@ def _plotly_js() -> str:
     for folder in spec.submodule_search_locations or ():
         bundle = Path(folder) / "package_data" / "plotly.min.js"
         if bundle.is_file():
-            return bundle.read_text(encoding="utf-8")
+            return bundle.read_bytes()
     try:
         from plotly.offline import get_plotlyjs
     except ImportError:
         raise ReportError(MISSING_PLOTLY) from None
-    return get_plotlyjs()
+    return get_plotlyjs().encode("utf-8")
 
 
 def _json(data) -> str:
@@ -855,6 +857,12 @@ def _sections(o: Outputs) -> list[str]:
 
 def report_html(o: Outputs) -> str:
     """The whole page (str); ReportError when plotly is missing."""
+    return report_bytes(o).decode("utf-8")
+
+
+def report_bytes(o: Outputs) -> bytes:
+    """The whole page, UTF-8 (plotly.js goes in as the bytes of its bundle, never decoded:
+    5 MB less to decode and encode); ReportError when plotly is missing."""
     js = _plotly_js()
     sc = o.scenario
     paths = _paths(o)
@@ -868,14 +876,16 @@ def report_html(o: Outputs) -> str:
     }
     title = html.escape(f"vsplan report: {sc.name}")
     desc = html.escape(sc.description or "") if getattr(sc, "description", None) else ""
-    return "\n".join([
+    head = "\n".join([
         "<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
-        f"<title>{title}</title><style>{_CSS}</style>",
-        f"<script>{js}</script></head><body>",
+        f"<title>{title}</title><style>{_CSS}</style>", "<script>"])
+    tail = "\n".join([
+        "</script></head><body>",
         f"<h1>{title}</h1>", f"<p>{desc}</p>" if desc else "",
         *_sections(o),
         f'<script type="application/json" id="vsplan-data">{_json(data)}</script>',
         f"<script>{_JS}</script>", "</body></html>", ""])
+    return b"".join([head.encode("utf-8"), js, tail.encode("utf-8")])
 
 
 def write_report(out_dir, outputs: Outputs | None = None) -> Path:
@@ -888,5 +898,5 @@ def write_report(out_dir, outputs: Outputs | None = None) -> Path:
         # a job from images without true poses: the estimated poses stand in for them
         o = replace(o, scenario=replace(o.scenario, initial=o.est_initial, desired=o.est_desired))
     path = Path(out_dir) / REPORT_NAME
-    write_text_atomic(path, report_html(o))
+    write_bytes_atomic(path, report_bytes(o))
     return path
