@@ -370,12 +370,9 @@ def test_failed_job_report_shows_what_it_has(browser, solved_all, tmp_path):
         log["page"].close()
 
 
-def test_robot_report_has_a_joints_panel_against_the_urdf_limits(browser, tmp_path_factory):
-    # a UR5 scene whose free-camera plan takes q1 past its limit: the execution stops there
-    import xml.etree.ElementTree as ET
-
-    import plotly.graph_objects as go
-
+@pytest.fixture(scope="module")
+def ur5_solved(tmp_path_factory):
+    """A UR5 scene whose free-camera plan takes q1 past its limit: the execution stops there."""
     from robot_scenes import ur5_q1_data
 
     d = tmp_path_factory.mktemp("ur5")
@@ -383,6 +380,29 @@ def test_robot_report_has_a_joints_panel_against_the_urdf_limits(browser, tmp_pa
     (d / "ur5.yaml").write_text(json.dumps(data))  # JSON is YAML
     code, _, stderr = _run(["solve", str(d / "ur5.yaml"), "-o", str(d), "--no-figures"])
     assert code == 1 and "joint q1 (shoulder_pan_joint) upper limit" in stderr
+    return d, data
+
+
+def test_robot_report_of_solve_is_the_one_of_the_saved_files(ur5_solved, tmp_path):
+    """`vsplan solve` gives the report the numbers it wrote (results.csv_tables), `vsplan
+    report` parses the files: the same page, joints files included."""
+    d, _ = ur5_solved
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    for name in json.loads((d / "result.json").read_text())["files"]:
+        shutil.copyfile(d / name, copy / name)
+    assert {"joints.csv", "baseline_joints.csv"} <= {p.name for p in copy.iterdir()}
+    code, _, stderr = _run(["report", str(copy)])
+    assert code == 0, stderr
+    assert (copy / "report.html").read_bytes() == (d / "report.html").read_bytes()
+
+
+def test_robot_report_has_a_joints_panel_against_the_urdf_limits(browser, ur5_solved):
+    import xml.etree.ElementTree as ET
+
+    import plotly.graph_objects as go
+
+    d, data = ur5_solved
     fig = report.joints_figure(report.load_outputs(d))
     go.Figure(data=fig["data"], layout=fig["layout"])  # raises on an unknown property
     urdf = [j.find("limit") for j in ET.parse(ROOT / "vsplan" / "robots" / "ur5.urdf").getroot()

@@ -201,7 +201,7 @@ def solve(scenario, out_dir=None, seed: int | None = None,
     OSError when OUT cannot be written, stopping.Interrupted on SIGINT / SIGTERM.
     """
     from . import stopping
-    from .results import commit_stage, discard_stage, open_stage, write_stage
+    from .results import commit_stage, csv_tables, discard_stage, open_stage, write_stage
 
     if stop_after not in ("plan", "baseline"):
         raise ValueError(f"stop_after must be 'plan' or 'baseline', got {stop_after!r}")
@@ -262,7 +262,8 @@ def solve(scenario, out_dir=None, seed: int | None = None,
         if staged is not None:
             t0 = time.perf_counter()
             timings["total_s"] = time.perf_counter() - t_all  # the file's: all but writing it
-            result = write_stage(result, staged, out_dir)
+            tables = csv_tables(result)  # the report takes the numbers, not the files' text
+            result = write_stage(result, staged, out_dir, tables)
             if figures is not None:
                 from .plots import write_figures
 
@@ -272,7 +273,7 @@ def solve(scenario, out_dir=None, seed: int | None = None,
             if report:
                 from .report import REPORT_NAME, write_report
 
-                stage("report", lambda: write_report(staged),
+                stage("report", lambda: write_report(staged, tables=tables),
                       lambda path: f"{Path(out_dir) / REPORT_NAME} "
                       f"({path.stat().st_size / 1e6:.1f} MB)")
             commit_stage(staged, out_dir)

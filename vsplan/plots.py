@@ -30,7 +30,7 @@ from .features import sphere_ellipse
 from .geometry import Pose, camera_from_parent, compose, first_non_rotation
 from .imaging import ellipse_boundary, pixel_ellipse_from_normalized, pixel_error_matrix
 from . import FIGURE_FORMATS as FORMATS
-from .results import replace_dir
+from .results import Table, replace_dir
 from .scenario import Scenario, ScenarioError, scenario_from_dict
 from .stopping import register_scratch, release_scratch
 from .target import features_from_centers
@@ -176,7 +176,12 @@ class Outputs:
         return out
 
 
-def _read_csv(path: Path) -> tuple[list[str], list[list[str]]]:
+def _read_csv(path: Path, tables: dict | None = None) -> tuple[list[str], object]:
+    """(header, data rows) of a CSV file; its results.Table when `tables` has it (the numbers
+    the file was written from: the same to the last digit, without parsing them back)."""
+    table = (tables or {}).get(path.name)
+    if table is not None:
+        return list(table.header), table
     try:
         with open(path, newline="", encoding="utf-8") as f:
             rows = list(csv.reader(f))
@@ -187,11 +192,13 @@ def _read_csv(path: Path) -> tuple[list[str], list[list[str]]]:
     return rows[0], rows[1:]
 
 
-def _columns(path: Path, header: list[str], rows: list[list[str]], names: list[str]) -> np.ndarray:
+def _columns(path: Path, header: list[str], rows, names: list[str]) -> np.ndarray:
     missing = [n for n in names if n not in header]
     if missing:
         raise OutputsError(f"{path}: missing column(s) {', '.join(missing)}")
     idx = [header.index(n) for n in names]
+    if isinstance(rows, Table):
+        return rows.values[:, idx].reshape(-1, len(idx))
     try:
         values = [[float(r[i]) for i in idx] for r in rows]
         return np.array(values, dtype=float).reshape(-1, len(idx))
@@ -199,8 +206,8 @@ def _columns(path: Path, header: list[str], rows: list[list[str]], names: list[s
         raise OutputsError(f"{path}: a row is malformed (not a number, or too short)") from None
 
 
-def _load_run(path: Path, name: str, m: int, summary: dict) -> Run:
-    header, rows = _read_csv(path)
+def _load_run(path: Path, name: str, m: int, summary: dict, tables: dict | None = None) -> Run:
+    header, rows = _read_csv(path, tables)
     pose = _columns(path, header, rows, ["t", "w", "tx", "ty", "tz"]
                     + [f"r{i}{j}" for i in (1, 2, 3) for j in (1, 2, 3)])
     twist = _columns(path, header, rows, ["vx", "vy", "vz", "wx", "wy", "wz"])
@@ -208,7 +215,7 @@ def _load_run(path: Path, name: str, m: int, summary: dict) -> Run:
     s_ref = _columns(path, header, rows, [f"s{k}_plan" for k in range(m)])
     if "phase" not in header:
         raise OutputsError(f"{path}: missing column phase")
-    phase = tuple(r[header.index("phase")] for r in rows)
+    phase = rows.text if isinstance(rows, Table) else tuple(r[header.index("phase")] for r in rows)
     if not np.all(np.isfinite(pose[:, [0, *range(2, 14)]])):
         raise OutputsError(f"{path}: t and the pose columns must be finite numbers")
     Rs = pose[:, 5:].reshape(-1, 3, 3)
@@ -224,10 +231,10 @@ def _load_run(path: Path, name: str, m: int, summary: dict) -> Run:
                summary, {kind: M[:, i] for i, kind in enumerate(kinds)})
 
 
-def _load_joints(path: Path) -> tuple:
-    """(w or t, q (k, n)[, dq (k, n)]) of plan_joints.csv / joints.csv (results.joints_csv)
+def _load_joints(path: Path, tables: dict | None = None) -> tuple:
+    """(w or t, q (k, n)[, dq (k, n)]) of plan_joints.csv / joints.csv (results.joints_table)
     or of a joint plan's plan.csv (its q1..qn)."""
-    header, rows = _read_csv(path)
+    header, rows = _read_csv(path, tables)
     n = sum(h.startswith("q") and h[1:].isdigit() for h in header)
     x = _columns(path, header, rows, [header[0]])[:, 0]
     q = _columns(path, header, rows, [f"q{i + 1}" for i in range(n)])
@@ -242,8 +249,11 @@ def _pose(d: dict | None) -> Pose | None:
     return Pose(np.array(d["R"], float), np.array(d["t"], float))
 
 
-def load_outputs(out_dir) -> Outputs:
-    """Load OUT/result.json and the CSV files it lists; OutputsError (one line) if unusable."""
+def load_outputs(out_dir, tables: dict | None = None) -> Outputs:
+    """Load OUT/result.json and the CSV files it lists; OutputsError (one line) if unusable.
+
+    tables: name -> results.Table of CSV files just written from them (results.csv_tables;
+    `vsplan solve` passes them on to the report): their numbers instead of parsing the files."""
     out = Path(out_dir)
     if not out.is_dir():
         raise OutputsError(f"{out}: no such directory")
@@ -275,14 +285,14 @@ def load_outputs(out_dir) -> Outputs:
         if not (out / name).is_file():
             raise OutputsError(f"{out}: {name} is listed in result.json but missing")
     try:  # hand-edited or foreign numbers: one line naming the part, never a traceback
-        return _load_parts(out, js, scenario, files)
+        return _load_parts(out, js, scenario, files, tables)
     except OutputsError:
         raise
     except (ValueError, TypeError, KeyError, IndexError, AttributeError) as exc:
         raise OutputsError(f"{rj}: malformed saved outputs ({type(exc).__name__}: {exc})") from None
 
 
-def _load_parts(out: Path, js: dict, scenario, files: list) -> Outputs:
+def _load_parts(out: Path, js: dict, scenario, files: list, tables: dict | None) -> Outputs:
     m = scenario.target.feature_size
     est = js.get("estimation") or {}
     if (est.get("intrinsics") or {}).get("refined"):  # the plan and servo believed this K
@@ -293,21 +303,21 @@ def _load_parts(out: Path, js: dict, scenario, files: list) -> Outputs:
     goal = js.get("desired_features") or {}
     s_star = np.array(goal["s"], float) if goal.get("s") is not None else None
     plan_w = plan_poses = None
-    joints = {name: _load_joints(out / file) for name, file in JOINT_FILES.items()
+    joints = {name: _load_joints(out / file, tables) for name, file in JOINT_FILES.items()
               if file in files and scenario.robot is not None}
     if "plan.csv" in files:
         path = out / "plan.csv"
-        header, rows = _read_csv(path)
+        header, rows = _read_csv(path, tables)
         P = _columns(path, header, rows, ["w", "tx", "ty", "tz"]
                      + [f"r{i}{j}" for i in (1, 2, 3) for j in (1, 2, 3)])
         plan_w = P[:, 0]
         plan_poses = tuple(Pose(r[4:].reshape(3, 3), r[1:4]) for r in P)
         if scenario.robot is not None and "q1" in header:  # a joint plan's own q1..qn
-            joints["plan"] = _load_joints(path)[:2]
+            joints["plan"] = _load_joints(path, tables)[:2]
     runs = {}
     for name, file in (("tracking", "tracking.csv"), ("baseline", "baseline.csv")):
         if file in files:
-            runs[name] = _load_run(out / file, name, m, js.get(name) or {})
+            runs[name] = _load_run(out / file, name, m, js.get(name) or {}, tables)
     return Outputs(out, js, scenario, est_initial, est_desired, s_star, plan_w, plan_poses,
                    runs.get("tracking"), runs.get("baseline"), joints)
 

@@ -888,12 +888,13 @@ def report_bytes(o: Outputs) -> bytes:
     return b"".join([head.encode("utf-8"), js, tail.encode("utf-8")])
 
 
-def write_report(out_dir, outputs: Outputs | None = None) -> Path:
-    """Write OUT/report.html from the saved outputs, atomically; returns its path.
+def write_report(out_dir, outputs: Outputs | None = None, tables: dict | None = None) -> Path:
+    """Write OUT/report.html from the saved outputs, atomically; returns its path. tables:
+    the CSV files' results.Table as just written (plots.load_outputs), skips parsing them.
 
     OutputsError (one line) when OUT is unusable, ReportError when plotly is missing.
     """
-    o = outputs if outputs is not None else load_outputs(out_dir)
+    o = outputs if outputs is not None else load_outputs(out_dir, tables)
     if not o.scenario.has_truth and o.est_initial is not None and o.est_desired is not None:
         # a job from images without true poses: the estimated poses stand in for them
         o = replace(o, scenario=replace(o.scenario, initial=o.est_initial, desired=o.est_desired))

@@ -154,32 +154,41 @@ def feature_labels(scenario: Scenario) -> list[str]:
 
 # --- CSV -------------------------------------------------------------------------------------
 
-def _csv(header: list[str], values, tail: list[str] | None = None) -> str:
-    """CSV text: header, then one row per row of the float matrix `values` (each number as
-    repr(float): shortest round-trip digits, 'nan', 'inf', '-inf'), then tail[k] if given."""
-    M = np.asarray(values, dtype=float).tolist()  # (rows, columns): Python floats
-    lines = [",".join(header)]
-    if tail is None:
-        lines += [",".join(map(repr, row)) for row in M]
-    else:
-        lines += [",".join(map(repr, row)) + "," + end for row, end in zip(M, tail)]
-    return "\n".join(lines) + "\n"
+@dataclass(frozen=True)
+class Table:
+    """One CSV file's content in memory: values (rows, k) of its first k columns, and text
+    (rows,) of a last column of words (tracking.csv's phase), else ()."""
+
+    header: tuple
+    values: np.ndarray
+    text: tuple = ()
+
+    def csv(self) -> str:
+        """The file's text: every number as repr(float) (shortest digits that read back to
+        the same float; 'nan', 'inf', '-inf'), one pass over all rows."""
+        lines = [",".join(self.header)]
+        M = np.asarray(self.values, dtype=float).tolist()  # Python floats
+        if self.text:
+            lines += [",".join(map(repr, row)) + "," + end for row, end in zip(M, self.text)]
+        else:
+            lines += [",".join(map(repr, row)) for row in M]
+        return "\n".join(lines) + "\n"
 
 
-def plan_csv(plan, rows: int = PLAN_ROWS) -> str:
-    """plan.csv text: the planned pose in F° at `rows` (>= 2) evenly spaced w in [0, 1]
-    (mapped evaluations over all w, not one call per row)."""
+def plan_table(plan, rows: int = PLAN_ROWS) -> Table:
+    """plan.csv: the planned pose in F° at `rows` (>= 2) evenly spaced w in [0, 1] (mapped
+    evaluations over all w, not one call per row)."""
     arm = plan.problem.robot  # a joint plan: its joints q1..qn (rad) too
     ws = np.linspace(0.0, 1.0, int(rows))
     poses = plan.poses(ws)
     Q = plan.joints(ws) if arm is not None else np.zeros((len(ws), 0))
     M = np.column_stack([ws, np.array([p.t for p in poses]), plan.cayley(ws),
                          np.array([p.R.reshape(-1) for p in poses]), Q])
-    return _csv(PLAN_HEADER + ([f"q{k + 1}" for k in range(arm.shape.n)] if arm else []), M)
+    return Table(tuple(PLAN_HEADER + ([f"q{k + 1}" for k in range(arm.shape.n)] if arm else [])), M)
 
 
-def tracking_csv(execution) -> str:
-    """tracking.csv / baseline.csv text: one row per recorded step of an Execution."""
+def tracking_table(execution) -> Table:
+    """tracking.csv / baseline.csv: one row per recorded step of an Execution."""
     from .servo import PHASES
 
     n, m = execution.steps, execution.s_meas.shape[1]  # every record has n rows
@@ -189,27 +198,44 @@ def tracking_csv(execution) -> str:
     M = np.column_stack([execution.t, execution.w, execution.tvec, execution.R.reshape(n, 9),
                          execution.twist, execution.s_meas, execution.s_ref,
                          *(kinds[kind] for kind in kinds)])
-    return _csv(header, M, [PHASES[int(p)] for p in execution.phase])
+    return Table(tuple(header), M, tuple(PHASES[int(p)] for p in execution.phase))
 
 
-def joints_csv(execution) -> str:
-    """joints.csv / baseline_joints.csv text: t, q1..qn (rad), dq1..dqn (rad/s applied from t
+def joints_table(execution) -> Table:
+    """joints.csv / baseline_joints.csv: t, q1..qn (rad), dq1..dqn (rad/s applied from t
     to the next row) per recorded step of an Execution through the arm."""
     J = execution.joints
     n = len(J.joints)
     k = min(len(execution.t), len(J.q), len(J.dq))
     header = ["t"] + [f"q{i + 1}" for i in range(n)] + [f"dq{i + 1}" for i in range(n)]
-    return _csv(header, np.column_stack([execution.t[:k], np.reshape(J.q, (-1, n))[:k],
-                                         np.reshape(J.dq, (-1, n))[:k]]))
+    return Table(tuple(header), np.column_stack([execution.t[:k], np.reshape(J.q, (-1, n))[:k],
+                                                np.reshape(J.dq, (-1, n))[:k]]))
 
 
-def plan_joints_csv(pj) -> str:
-    """plan_joints.csv text: w, q1..qn (rad) of an arm_servo.PlanJoints."""
+def plan_joints_table(pj) -> Table:
+    """plan_joints.csv: w, q1..qn (rad) of an arm_servo.PlanJoints."""
     n = len(pj.joints)
-    header = ["w"] + [f"q{i + 1}" for i in range(n)]
     k = min(len(pj.w), len(pj.q))
-    return _csv(header, np.column_stack([np.asarray(pj.w, float)[:k],
-                                         np.reshape(np.asarray(pj.q, float), (-1, n))[:k]]))
+    return Table(tuple(["w"] + [f"q{i + 1}" for i in range(n)]),
+                 np.column_stack([np.asarray(pj.w, float)[:k],
+                                  np.reshape(np.asarray(pj.q, float), (-1, n))[:k]]))
+
+
+def csv_tables(result: Result) -> dict:
+    """File name -> Table of every CSV file the result has (docs/design.md §5)."""
+    tables = {}
+    if result.plan is not None and getattr(result.plan, "success", False):
+        tables["plan.csv"] = plan_table(result.plan)
+    if result.tracking is not None:
+        tables["tracking.csv"] = tracking_table(result.tracking)
+    if result.baseline is not None:
+        tables["baseline.csv"] = tracking_table(result.baseline)
+    if result.plan_joints is not None:  # a free-camera plan's (a joint plan's are in plan.csv)
+        tables["plan_joints.csv"] = plan_joints_table(result.plan_joints)
+    for name, run in (("joints.csv", result.tracking), ("baseline_joints.csv", result.baseline)):
+        if run is not None and getattr(run, "joints", None) is not None:
+            tables[name] = joints_table(run)
+    return tables
 
 
 def write_result(result: Result, out_dir) -> Result:
@@ -241,23 +267,14 @@ def open_stage(out_dir) -> Path:
     return stage
 
 
-def write_stage(result: Result, stage, out_dir) -> Result:
+def write_stage(result: Result, stage, out_dir, tables: dict | None = None) -> Result:
     """Write result.json and the result's CSV files into the staging directory (every text
-    is made before any file is written); returns the result with out_dir and files set."""
+    is made before any file is written); returns the result with out_dir and files set.
+    tables: csv_tables(result), when the caller has them already."""
     from dataclasses import replace
 
-    texts = {}
-    if result.plan is not None and getattr(result.plan, "success", False):
-        texts["plan.csv"] = plan_csv(result.plan)
-    if result.tracking is not None:
-        texts["tracking.csv"] = tracking_csv(result.tracking)
-    if result.baseline is not None:
-        texts["baseline.csv"] = tracking_csv(result.baseline)
-    if result.plan_joints is not None:  # a free-camera plan's (a joint plan's are in plan.csv)
-        texts["plan_joints.csv"] = plan_joints_csv(result.plan_joints)
-    for name, run in (("joints.csv", result.tracking), ("baseline_joints.csv", result.baseline)):
-        if run is not None and getattr(run, "joints", None) is not None:
-            texts[name] = joints_csv(run)
+    tables = csv_tables(result) if tables is None else tables
+    texts = {name: table.csv() for name, table in tables.items()}
     result = replace(result, out_dir=str(Path(out_dir)), files=tuple(texts) + ("result.json",))
     texts["result.json"] = json_text(result.to_dict())
     for name, text in texts.items():
