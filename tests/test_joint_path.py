@@ -223,3 +223,46 @@ def test_a_failed_joint_plan_names_the_joint_the_only_camera_path_crosses():
     cams = [compose(scene.initial.R, scene.initial.t, free.pose(x).R, free.pose(x).t) for x in w]
     Q = follow_dh(scene, ur5_dh, cams, scene.robot.q_initial)
     assert Q[:, 5].max() > urdf_limits("ur5")[1][5] - scene.robot.joint_margin + 0.1
+
+
+def test_joint_nlp_derivatives_by_row_group_match_finite_differences(record_error):
+    """The joint NLP of a selection whose points hold every row, one image row, one joint row
+    or a box row (its camera and joint rows are separate per-point functions, evaluated where
+    held): the assembled constraint Jacobian against central differences of the NLP's g, and
+    its Lagrangian Hessian against central differences of that Jacobian's J^T lam."""
+    import casadi as ca
+
+    from vsplan import planner
+    from vsplan.transcription import Selection
+
+    scene = scenario_from_dict(ur5_short_way_only_data())
+    problem = arm.joint_problem(scene, problem_from_scenario(scene, scene.initial, scene.desired),
+                                ends=1)
+    st = planner._structure(problem)
+    rows = planner.margin_model(st).rows
+    kinds = [r.kind for r in rows]
+    fov, joint, box = kinds.index("fov"), kinds.index("joint_speed"), kinds.index("collision")
+    sel = Selection((0.2, 0.35, 0.5, 0.8), (tuple(range(len(rows))), (fov,), (joint,), (box, fov)))
+    built = planner.build(replace(st, collocation=len(sel.w)), sel)
+    assert len(planner.margin_model(st).groups) == 2
+    p = built.params.pack(planner._param_values(problem, st))
+    rng = np.random.default_rng(7)
+    x = np.concatenate([0.1 * rng.standard_normal(st.n_path),
+                        rng.standard_normal(built.n_x - st.n_path)])
+    g = ca.Function("g", [built.nlp["x"], built.nlp["p"]], [built.nlp["g"]])
+    jac, hess = built.options["jac_g"], built.options["hess_lag"]
+    gx, J = (np.array(v) for v in jac(x, p))
+    assert np.abs(gx.ravel() - np.array(g(x, p)).ravel()).max() < 1e-12
+    h, eye = 1e-6, np.eye(len(x))
+    J_fd = np.column_stack([np.array(g(x + h * e, p) - g(x - h * e, p)).ravel() / (2 * h)
+                            for e in eye])
+    lam = rng.standard_normal(built.n_g)
+    grad = lambda z: np.array(jac(z, p)[1]).T @ lam  # noqa: E731
+    H_fd = np.column_stack([(grad(x + h * e) - grad(x - h * e)) / (2 * h) for e in eye])
+    H = np.array(hess(x, p, 0.0, lam))
+    iu = np.triu_indices(len(x))
+    err_j = np.abs(J - J_fd).max() / max(1.0, np.abs(J_fd).max())
+    err_h = np.abs(H[iu] - H_fd[iu]).max() / max(1.0, np.abs(H_fd).max())
+    record_error("joint NLP Jacobian by row group vs central FD (rel)", err_j)
+    record_error("joint NLP Hessian by row group vs central FD of the Jacobian (rel)", err_h)
+    assert err_j < 1e-6 and err_h < 1e-5

@@ -35,6 +35,9 @@ MAX_ENDS = 3
 UNBOUNDED = 1e3
 #: two IK solutions closer than this (rad, max over joints) are the same end
 SAME_END = 1e-3
+#: phase 1 (planner.relax_scales): the unit of a joint row's violation, so that a path the arm
+#: cannot make is diagnosed by the joint rows it breaks, not by hard rows that make phase 1 fail
+RELAX_FLOORS = {"joint": 0.01, "joint_speed": 0.01, "manipulability": 1e-3}
 
 
 @dataclass(frozen=True)
@@ -204,7 +207,8 @@ def rows(shape: JointShape, w, q, dq_dw, P: dict) -> list:
         out.append((speed[k], lambda r, k=k, v=v: ca.vertcat(v - r - dq_dt[k], v - r + dq_dt[k])))
     det = cons.manipulability_squared(robot.screws(q))
     floor = P["manipulability_floor"]
-    out.append((ca.sqrt(ca.fmax(det, 0)) - floor, lambda r: det - (floor + r) ** 2))
+    # (a phase-1 requirement below -floor asks for nothing: fmax keeps it from rising again)
+    out.append((ca.sqrt(ca.fmax(det, 0)) - floor, lambda r: det - ca.fmax(floor + r, 0) ** 2))
     return out
 
 

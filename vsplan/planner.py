@@ -453,8 +453,10 @@ _NO_NLP_GRAD = {"no_nlp_grad": True, "calc_lam_p": False, "calc_lam_x": False,
 _QPOASES_OPTIONS = {"printLevel": "none", "error_on_fail": False, "nWSR": 2000}
 
 
-def _point_derivatives(mm: "MarginModel", n_path: int, full: bool) -> tuple[ca.Function, ca.Function]:
-    """Per-collocation-point Jacobian and Lagrangian-Hessian blocks of the NLP margins.
+def _point_derivatives(mm: "MarginModel", n_path: int, full: bool,
+                       rows: tuple[int, int] | None = None) -> tuple[ca.Function, ca.Function]:
+    """Per-collocation-point Jacobian and Lagrangian-Hessian blocks of the NLP margins (of the
+    NLP rows first .. stop - 1 of a point if ``rows``, one of ``MarginModel.groups``).
 
     With z = (path coefficients x, separators s) of one point: (g, dg/dx, dg/ds) and
     (H_xx, H_xs, H_ss) of lam^T g, each block upper-triangular unless `full`. The margins
@@ -473,6 +475,8 @@ def _point_derivatives(mm: "MarginModel", n_path: int, full: bool) -> tuple[ca.F
     ny = A.size1_out(0)
     ys, sv = ca.SX.sym("y", ny), ca.vec(s)
     g = mm.inner_fn(ys, s, w, p)
+    if rows is not None:
+        g = g[rows[0]:rows[1]]
     lam = ca.SX.sym("lam", g.numel())
     H = ca.hessian(ca.dot(lam, g), ca.vertcat(ys, sv))[0]
     jac_y = ca.Function("point_jac_y", [ys, s, w, p], [g, ca.jacobian(g, ys), ca.jacobian(g, sv)])
@@ -504,6 +508,10 @@ class MarginModel:
     layout: tuple  # (first, stop, separator column or -1) of each report row's NLP rows
     m: int  # NLP rows per point
     margins_vec: Vectorized | None = None  # margins_fn evaluated by numpy (``evaluate_margins``)
+    # (first, stop) NLP rows of each row group: each group's derivatives are a per-point
+    # function of their own, evaluated only at the points that hold one of its rows (a joint
+    # path's joint rows apart from the camera's: docs/design.md §17)
+    groups: tuple = ()
 
 
 def margin_model(st: Structure) -> MarginModel:
@@ -547,10 +555,13 @@ def _margin_model(st: Structure) -> MarginModel:
     inner = ca.Function("nlp_margins_y", [y, s, w, p], [g_nlp])
     report = ca.Function("margins_y", [y, w, p], [g_rep])
     margins = ca.Function("margins", [w, x, p], [report(y_of_x, w, p)])
+    m = int(g_nlp.numel())
+    cut = layout[len(rows) - len(extra)][0] if extra else m  # the added rows' NLP rows come last
     return MarginModel(st, params, margins,
                        ca.Function("nlp_margins", [w, x, s, p], [inner(y_of_x, s, w, p)]),
                        ca.Function("pose_y", [w, x, p], [y_of_x]), inner,
-                       tuple(rows), tuple(layout), int(g_nlp.numel()), vectorize(margins))
+                       tuple(rows), tuple(layout), m, vectorize(margins),
+                       ((0, cut), (cut, m)) if 0 < cut < m else ((0, m),))
 
 
 @lru_cache(maxsize=16)
@@ -564,7 +575,8 @@ def _point_functions(st: Structure) -> tuple:
     x, p = ca.SX.sym("x", n_path), ca.SX.sym("p", params.size)
     P = params.unpack(p)
     full = st.solver == "sqpmethod"  # its QPs take the whole Hessian; IPOPT the upper triangle
-    point_jac, point_hess = _point_derivatives(mm, n_path, full)
+    groups = tuple((a, b, *_point_derivatives(mm, n_path, full, (a, b))) for a, b in mm.groups)
+    point_jac, point_hess = groups[0][2:] if len(groups) == 1 else _whole_point(groups, mm.m)
     if st.objective == "length" and isinstance(shape, JointShape):
         obj = joint_path.length_objective(shape, x[:shape.size], P["q_start"], P["q_end"])
     elif st.objective == "length":
@@ -578,7 +590,20 @@ def _point_functions(st: Structure) -> tuple:
     H_obj = ca.hessian(obj, x)[0]
     objective = ca.Function("objective", [x, p], [obj, ca.gradient(obj, x),
                                                   H_obj if full else ca.triu(H_obj)])
-    return (params, nlp_fn, margins_fn, point_jac, point_hess, objective, mm.rows, mm.layout, mm.m)
+    return (params, nlp_fn, margins_fn, point_jac, point_hess, objective, mm.rows, mm.layout,
+            groups, mm.m)
+
+
+def _whole_point(groups: tuple, m: int) -> tuple[ca.Function, ca.Function]:
+    """The Jacobian and Hessian blocks of all of a point's rows from its row groups' functions
+    ((first, stop, jac, hess) each): rows stacked, Hessians summed (MX, no derivation)."""
+    jac0 = groups[0][2]
+    W, X, S, P = (ca.MX.sym(n, *jac0.sparsity_in(i).shape) for i, n in enumerate("wxsp"))
+    lam = ca.MX.sym("lam", m)
+    outs = [jac(W, X, S, P) for _, _, jac, _ in groups]
+    hs = [hess(W, X, S, P, lam[a:b]) for a, b, _, hess in groups]
+    return (ca.Function("point_jac", [W, X, S, P], [ca.vertcat(*o) for o in zip(*outs)]),
+            ca.Function("point_hess", [W, X, S, P, lam], [sum(h) for h in zip(*hs)]))
 
 
 @lru_cache(maxsize=32)
@@ -591,7 +616,7 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
     CasADi expand and differentiate the whole N-point graph: same values, a fraction of the
     build time and memory. The per-point functions are shared by every N and selection."""
     t0 = time.perf_counter()
-    params, nlp_fn, margins_fn, point_jac, point_hess, objective, rows, layout, m = \
+    params, nlp_fn, margins_fn, _, _, objective, rows, layout, groups, m = \
         _point_functions(replace(st, collocation=1))
     n_path, n_sep = st.n_path, n_separators(st)
     full = st.solver == "sqpmethod"
@@ -610,32 +635,61 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
     Xpath = X[:n_path]
     Svars = ca.reshape(X[n_path:], 4, n_sep * N)  # point j: columns j n_sep .. (j+1) n_sep
     f, grad_f, hess_f = objective(Xpath, Pm)
-    # Stack the per-point blocks: rows are point-major, as in vec(G).
-    Gj, Jx, Js = point_jac.map(N, "serial")(W, Xpath, Svars, Pm)
-    if idx is None:
-        lam_all = lam_g
-    else:
-        pick = ca.DM(ca.Sparsity.triplet(n_g, m * N, list(range(n_g)), idx.tolist()), 1.0)
-        lam_all = ca.mtimes(pick.T, lam_g)  # unselected rows: multiplier 0
-    Hxx, Hxs, Hss = point_hess.map("point_hess_map", "serial", N, [1, 3], [0])(
-        W, Xpath, Svars, Pm, ca.reshape(lam_all, m, N))
+    # Per row group, its per-point blocks at the points that hold one of its rows, stacked
+    # group by group (v); `where` maps the NLP's rows (point-major, as in vec(G)) into v.
+    flat = np.arange(m * N) if idx is None else idx
+    point, row = flat // m, flat % m
+    where, parts, n_v = np.empty(len(flat), int), [], 0
+    for a, b, jac, hess in groups:
+        inside = (row >= a) & (row < b)
+        pts = np.unique(point[inside])
+        if len(pts):
+            where[inside] = n_v + np.searchsorted(pts, point[inside]) * (b - a) + row[inside] - a
+            parts.append((b - a, jac, hess, pts, n_v))
+            n_v += (b - a) * len(pts)
+    stacked = n_v == n_g and np.array_equal(where, np.arange(n_g))  # v is the NLP's g
+    pick = None if stacked else ca.DM(ca.Sparsity.triplet(n_g, n_v, list(range(n_g)),
+                                                          where.tolist()), 1.0)
+    lam_v = lam_g if stacked else ca.mtimes(pick.T, lam_g)  # unselected rows: multiplier 0
+    g_v, jac_v, Hxx, Hxs, Hss_diag = [], [], 0, 0, 0
+    for nk, jac, hess, pts, offset in parts:
+        Nk, every = len(pts), len(pts) == N
+        Wk = W if every else ca.DM(grid[pts]).T
+        Sk = Svars if every or not n_sep else ca.horzcat(
+            *(Svars[:, j * n_sep:(j + 1) * n_sep] for j in pts))
+        G, Jx, Js = jac.map(Nk, "serial")(Wk, Xpath, Sk, Pm)
+        Hxx_k, Hxs_k, Hss_k = hess.map("point_hess_map", "serial", Nk, [1, 3], [0])(
+            Wk, Xpath, Sk, Pm, ca.reshape(lam_v[offset:offset + nk * Nk], nk, Nk))
+        Hxx = Hxx + Hxx_k
+        g_v.append(ca.vec(G))
+        J = ca.vertcat(*ca.horzsplit(Jx, n_path)) if n_path else ca.MX(nk * Nk, 0)  # degree 1/1
+        if n_sep:
+            # the group's separator columns among all points' (identity when it has them all)
+            cols = (4 * n_sep * pts[:, None] + np.arange(4 * n_sep)).ravel()
+            E = None if every else ca.DM(ca.Sparsity.triplet(
+                len(cols), 4 * n_sep * N, list(range(len(cols))), cols.tolist()), 1.0)
+            place = (lambda M: M) if every else (lambda M, E=E: ca.mtimes(M, E))
+            D = ca.diagcat(*ca.horzsplit(Hss_k, 4 * n_sep))
+            J = ca.horzcat(J, place(ca.diagcat(*ca.horzsplit(Js, 4 * n_sep))))
+            Hxs = Hxs + place(Hxs_k)
+            Hss_diag = Hss_diag + (D if every else ca.mtimes([E.T, D, E]))
+        jac_v.append(J)
     H_top = lam_f * hess_f + Hxx
-    jac_g = ca.vertcat(*ca.horzsplit(Jx, n_path)) if n_path else ca.MX(m * N, 0)  # degree 1/1
+    jac_g = ca.vertcat(*jac_v)
     if n_sep:
-        S_blocks = ca.horzsplit(Js, 4 * n_sep)
-        jac_g = ca.horzcat(jac_g, ca.diagcat(*S_blocks))
-        Hss_diag = ca.diagcat(*ca.horzsplit(Hss, 4 * n_sep))
         lower = Hxs.T if full else ca.MX(Hxs.shape[1], n_path)
         H = ca.blockcat([[H_top, Hxs], [lower, Hss_diag]])
         grad_f = ca.vertcat(grad_f, ca.MX(4 * n_sep * N, 1))
     else:
         H = H_top
-    g_all = ca.vec(Gj)
+    g_all = ca.vertcat(*g_v)
     # IPOPT evaluates g alone at every trial point: from the margins, not from the Jacobian
     # function, whose SX evaluation computes the derivatives too (§4.2 + Panda: 4x the work).
     g_nlp = ca.vec(nlp_fn.map(N, "serial")(W, Xpath, Svars, Pm))
     if idx is not None:
-        g_all, g_nlp, jac_g = ca.mtimes(pick, g_all), ca.mtimes(pick, g_nlp), ca.mtimes(pick, jac_g)
+        g_nlp = g_nlp[idx.tolist()]
+    if not stacked:
+        g_all, jac_g = ca.mtimes(pick, g_all), ca.mtimes(pick, jac_g)
     # Dense, for any structure: IPOPT's interface reads the gradient as a dense vector
     # (structural zeros for the separators made it diverge on §4.1: 374 iterations, infeasible).
     grad_f = ca.densify(grad_f)
@@ -878,7 +932,7 @@ def relax_scales(rows, required, length: float) -> np.ndarray:
     """Phase 1: the unit of each row's violation (its requirement, at least a small floor in
     its unit); 0 keeps a row hard: depth, since behind the camera there is no image to check."""
     floor = {"fov": 1.0, "occlusion": 0.1, "occlusion_eq19": 1e-3, "collision": 1e-3 * length,
-             "visibility": 1e-3 * length}
+             "visibility": 1e-3 * length, **joint_path.RELAX_FLOORS}
     return np.array([0.0 if r.kind not in floor else max(float(q), floor[r.kind])
                      for r, q in zip(rows, required)])
 
