@@ -226,10 +226,11 @@ def test_a_failed_joint_plan_names_the_joint_the_only_camera_path_crosses():
 
 
 def test_joint_nlp_derivatives_by_row_group_match_finite_differences(record_error):
-    """The joint NLP of a selection whose points hold every row, one image row, one joint row
-    or a box row (its camera and joint rows are separate per-point functions, evaluated where
-    held): the assembled constraint Jacobian against central differences of the NLP's g, and
-    its Lagrangian Hessian against central differences of that Jacobian's J^T lam."""
+    """The joint NLP of a selection whose points hold every row, one image row or one joint
+    row alone (twice each: those rows' own per-point functions) or a box and an image row (the
+    camera rows' group; the joint rows' group at the first point): the assembled constraint
+    Jacobian against central differences of the NLP's g, and its Lagrangian Hessian against
+    central differences of that Jacobian's J^T lam."""
     import casadi as ca
 
     from vsplan import planner
@@ -242,9 +243,12 @@ def test_joint_nlp_derivatives_by_row_group_match_finite_differences(record_erro
     rows = planner.margin_model(st).rows
     kinds = [r.kind for r in rows]
     fov, joint, box = kinds.index("fov"), kinds.index("joint_speed"), kinds.index("collision")
-    sel = Selection((0.2, 0.35, 0.5, 0.8), (tuple(range(len(rows))), (fov,), (joint,), (box, fov)))
+    sel = Selection((0.2, 0.35, 0.5, 0.65, 0.8, 0.9),
+                    (tuple(range(len(rows))), (fov,), (joint,), (fov,), (box, fov), (joint,)))
     built = planner.build(replace(st, collocation=len(sel.w)), sel)
-    assert len(planner.margin_model(st).groups) == 2
+    units = planner._row_units(st, sel, planner.margin_model(st).layout,
+                               planner._point_functions(replace(st, collocation=1))[-2], 6)
+    assert [u[4].tolist() for u in units] == [[1, 3], [2, 5], [0, 4], [0]]
     p = built.params.pack(planner._param_values(problem, st))
     rng = np.random.default_rng(7)
     x = np.concatenate([0.1 * rng.standard_normal(st.n_path),

@@ -635,18 +635,17 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
     Xpath = X[:n_path]
     Svars = ca.reshape(X[n_path:], 4, n_sep * N)  # point j: columns j n_sep .. (j+1) n_sep
     f, grad_f, hess_f = objective(Xpath, Pm)
-    # Per row group, its per-point blocks at the points that hold one of its rows, stacked
-    # group by group (v); `where` maps the NLP's rows (point-major, as in vec(G)) into v.
+    # Per unit (a row group, or one row held alone: ``_row_units``) its per-point blocks at its
+    # points, stacked unit by unit (v); `where` maps the NLP's rows (point-major, as in
+    # vec(G)) into v.
     flat = np.arange(m * N) if idx is None else idx
     point, row = flat // m, flat % m
     where, parts, n_v = np.empty(len(flat), int), [], 0
-    for a, b, jac, hess in groups:
-        inside = (row >= a) & (row < b)
-        pts = np.unique(point[inside])
-        if len(pts):
-            where[inside] = n_v + np.searchsorted(pts, point[inside]) * (b - a) + row[inside] - a
-            parts.append((b - a, jac, hess, pts, n_v))
-            n_v += (b - a) * len(pts)
+    for a, b, jac, hess, pts in _row_units(st, sel, layout, groups, N):
+        inside = (row >= a) & (row < b) & np.isin(point, pts)
+        where[inside] = n_v + np.searchsorted(pts, point[inside]) * (b - a) + row[inside] - a
+        parts.append((b - a, jac, hess, pts, n_v))
+        n_v += (b - a) * len(pts)
     stacked = n_v == n_g and np.array_equal(where, np.arange(n_g))  # v is the NLP's g
     pick = None if stacked else ca.DM(ca.Sparsity.triplet(n_g, n_v, list(range(n_g)),
                                                           where.tolist()), 1.0)
@@ -726,6 +725,43 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
                   0.0, rows, sel, fixed, idx, margin_model(st).margins_vec)
     built.solver()  # fail here, not in the first solve, if CasADi rejects the problem
     return replace(built, build_time_s=time.perf_counter() - t0)
+
+
+# A point that holds one row alone is evaluated by that row's own derivative functions when
+# the row is held alone at ROW_FUNCTIONS_FROM points or more (each row's are derived once per
+# structure, ~12 ms through FK): on a joint path a fov row costs 7.5k instructions (Hessian
+# and Jacobian) against 18k for all the camera rows (§4.2 + Panda), and the exchange adds
+# mostly such points. A camera path's point is cheap (6.1k for all rows): one function.
+ROW_FUNCTIONS_FROM = 2
+
+
+def _row_units(st: Structure, sel: Selection | None, layout, groups, N: int) -> list:
+    """(first, stop, jac, hess, points) of the per-point functions that evaluate a build's
+    rows: each row held alone at enough points (joint paths), then each row group at the
+    points holding its other rows; points index the build's grid."""
+    alone: dict = {}
+    if sel is not None and isinstance(st.shape, JointShape):
+        for j, held in enumerate(sel.rows):
+            if len(held) == 1:
+                alone.setdefault(held[0], []).append(j)
+    alone = {r: pts for r, pts in alone.items() if len(pts) >= ROW_FUNCTIONS_FROM}
+    units, single = [], np.zeros(N, bool)
+    for r, pts in sorted(alone.items()):
+        a, b, _ = layout[r]
+        units.append((a, b, *_row_derivatives(replace(st, collocation=1), a, b), np.array(pts)))
+        single[pts] = True
+    for a, b, jac, hess in groups:
+        held = [j for j in range(N) if not single[j] and (
+            sel is None or any(a <= layout[r][0] < b for r in sel.rows[j]))]
+        if held:
+            units.append((a, b, jac, hess, np.array(held)))
+    return units
+
+
+@lru_cache(maxsize=256)
+def _row_derivatives(st: Structure, first: int, stop: int) -> tuple[ca.Function, ca.Function]:
+    """_point_derivatives of NLP rows first .. stop - 1 of a structure (one report row)."""
+    return _point_derivatives(margin_model(st), st.n_path, st.solver == "sqpmethod", (first, stop))
 
 
 def _selected(sel: Selection, layout, m: int, n_path: int, n_sep: int):
