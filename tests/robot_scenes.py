@@ -26,9 +26,9 @@ def ur5_short_way_only_data() -> dict:
     """The UR5 scene with two points beside the spheres, 330 px left and right of the image
     centre at F° (depth 300 mm), and a ceiling box 40 mm above the camera (clearance 20 mm).
     The free-camera plan turns the image 29 deg the short way, past q6's upper limit (as in
-    the shipped scene); the arm's other way round turns it -331 deg, through 90 deg where the
-    points would span 660 px of the 600 px image height unless the camera rose ~40 mm, which
-    the ceiling forbids. planner.max_cpu_time 4 s keeps the (failing) joint plan short."""
+    the shipped scene); the joint plan turns it -331 deg the other way round, rising at most
+    ~19 mm under the ceiling (measured: success at N = 37 adaptive points in 3.5 s at load 4;
+    an earlier docstring here said the ceiling forbids it: it does not)."""
     import numpy as np
 
     from vsplan.geometry import Pose
@@ -40,5 +40,5 @@ def ur5_short_way_only_data() -> dict:
                              for u in (-330.0, 330.0)]
     d["obstacles"] = [{"box": {"center": [380, 260, round(F0.t[2] + 45, 3)],
                                "size": [700, 700, 10]}}]
-    d["planner"]["max_cpu_time"] = 4.0
+    d["planner"]["max_cpu_time"] = 60.0
     return d

@@ -206,23 +206,63 @@ def test_solve_writes_the_joint_plan_and_both_verdicts(tmp_path):
     assert np.abs(rows[:, -6:] - Q).max() < 1e-9
 
 
-def test_a_failed_joint_plan_names_the_joint_the_only_camera_path_crosses():
-    """Points near both image borders and a ceiling: only the short turn keeps them in view,
-    and the arm cannot make it (q6 past its limit). The job's reason says so by the joint."""
+def test_the_joint_plan_unwinds_the_wrist_the_only_camera_path_crosses():
+    """Points near both image borders and a ceiling: the free-camera plan turns the image the
+    short way, past q6's limit; the joint plan turns q6 the other way round (-331 deg) under
+    the ceiling. The job says why the free plan was not used, by the joint."""
     from vsplan.pipeline import solve
 
     scene = scenario_from_dict(ur5_short_way_only_data())
-    d = solve(scene, None, progress=None, stop_after="plan").to_dict()
-    assert d["status"] in ("infeasible", "plan_failed") and d["robot"]["plan_used"] == "joints"
+    result = solve(scene, None, progress=None, stop_after="plan")
+    d = result.to_dict()
+    assert d["status"] == "success" and d["robot"]["plan_used"] == "joints", d["reason"]
     assert d["robot"]["free_plan"]["status"] == "success"
-    assert "the free-camera plan found cannot be followed by the arm: joint q6 (wrist_3_joint) " \
-           "upper: -" in d["reason"], d["reason"]
-    # independent: Newton on the DH model along the (true-pose) free plan crosses q6's URDF limit
+    assert d["robot"]["first_violation"]["message"].startswith(
+        "joint q6 (wrist_3_joint) upper: -")
+    assert d["robot"]["joint_plan"]["satisfied"]
+    # independent: Newton on the DH model along the (true-pose) free plan crosses q6's URDF
+    # limit; the joint plan's q(w) (numpy polynomials) keeps inside every URDF limit
     free = plan_scenario(scene)
     w = np.linspace(0, 1, 101)
     cams = [compose(scene.initial.R, scene.initial.t, free.pose(x).R, free.pose(x).t) for x in w]
     Q = follow_dh(scene, ur5_dh, cams, scene.robot.q_initial)
-    assert Q[:, 5].max() > urdf_limits("ur5")[1][5] - scene.robot.joint_margin + 0.1
+    lower, upper, _ = urdf_limits("ur5")
+    margin = scene.robot.joint_margin
+    assert Q[:, 5].max() > upper[5] - margin + 0.1
+    joint = result.plan
+    Qj = np.array([p(np.linspace(0, 1, 2001)) for p in joint_polynomials(joint, scene)]).T
+    assert joint.success and Qj[-1, 5] < Qj[0, 5] - 5.5
+    assert (Qj - (lower + margin)).min() >= -1e-9 and (upper - margin - Qj).min() >= -1e-9
+
+
+def test_a_joint_infeasible_plan_names_the_joint_itself():
+    """The UR5 scene at 2 % of its joint speeds: no joint path under the servo's timing keeps
+    them. The joint plan's own verdict (phase 1, joint rows relaxed in rad/s) is infeasible and
+    names joint speeds; each named shortfall is on its returned q(w) (numpy polynomials), under
+    the URDF velocity limits read by plain XML."""
+    import re
+
+    from vsplan.spec import load_yaml
+
+    data = load_yaml((ROOT / "scenarios" / SCENES["ur5"][0]).read_text())
+    del data["poses"]["initial"]  # derived from q_initial
+    data["robot"]["speed_scale"] = 0.02
+    # bounded by iterations, not by time: the verdict does not depend on the machine's speed
+    data["planner"] = {**data.get("planner", {}), "max_iter": 150, "max_cpu_time": 120.0}
+    scene = scenario_from_dict(data)
+    problem = problem_from_scenario(scene, scene.initial, scene.desired)
+    plan = arm.plan_joint_path(scene, problem, plan_scenario(scene))
+    assert plan.status == "infeasible" and "(phase 1) still violates" in plan.message, plan.message
+    named = re.findall(r"joint q(\d) speed: (-[\d.e-]+) rad/s at w≈([\d.]+)", plan.message)
+    assert named, plan.message
+    w = np.linspace(0, 1, 2001)
+    polys = joint_polynomials(plan, scene)
+    velocity = urdf_limits("ur5")[2]
+    for k, value, _ in named:
+        i = int(k) - 1
+        margin = (scene.robot.speed_scale * velocity[i]
+                  - np.abs(polys[i].deriv()(w)) * scene.control.lambda2 * (1 - w))
+        assert margin.min() < 0 and abs(margin.min() - float(value)) <= 5e-3 * abs(float(value))
 
 
 def test_joint_nlp_derivatives_by_row_group_match_finite_differences(record_error):
