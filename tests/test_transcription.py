@@ -82,21 +82,23 @@ def test_local_minima_are_found_row_by_row():
 
 
 def test_new_pairs_add_a_violated_minimum_with_its_half_way_points():
-    """transcription.new_pairs on closed-form slack: a violated row gains its minimum and the
-    points half-way to its nearest held w on either side (the right one snapped to a point
-    already in the selection within a quarter of the distance); a row below its threshold but
-    not violated gains its minimum only; held pairs are not repeated."""
+    """transcription.new_pairs on closed-form slack: a violated row gains its minima and, at
+    its lowest one, the points half-way to its nearest held w on either side (the right one
+    snapped to a point already in the selection within a quarter of the distance); a row below
+    its threshold but not violated gains its minimum only; held pairs are not repeated."""
     w = np.linspace(0, 1, 1001)
     base = transcription.Selection((0.25, 0.5, 0.75), ((0, 1), (0, 1), (0, 1)))
     sel = transcription.add_pairs(base, [(1, 0.47)])  # a point that row 0 is not held at
-    slack = np.vstack([(w - 0.42) ** 2 - 0.01, (w - 0.8) ** 2 + 0.0005])
+    # row 0 dips at 0.42 (-0.01, its lowest) and at 0.9 (-0.005, no half-way points there)
+    slack = np.vstack([np.minimum((w - 0.42) ** 2 - 0.01, (w - 0.9) ** 2 - 0.005),
+                       (w - 0.8) ** 2 + 0.0005])
     got = transcription.new_pairs(sel, slack, np.array([0.001, 0.001]), w,
                                   violation=np.array([0.001, 0.001]))
-    assert np.allclose([v for _, v in got], [0.335, 0.42, 0.47, 0.8], atol=1e-12)
-    assert [r for r, _ in got] == [0, 0, 0, 1]
+    assert np.allclose([v for _, v in got], [0.335, 0.42, 0.47, 0.9, 0.8], atol=1e-12)
+    assert [r for r, _ in got] == [0, 0, 0, 0, 1]
     assert 0.47 in [v for _, v in got]  # the existing point itself, not a new sample near it
     plain = transcription.new_pairs(sel, slack, np.array([0.001, 0.001]), w)
-    assert np.allclose([v for _, v in plain], [0.42, 0.8], atol=1e-12)
+    assert np.allclose([v for _, v in plain], [0.42, 0.9, 0.8], atol=1e-12)
     again = transcription.add_pairs(sel, got)
     assert transcription.new_pairs(again, slack, np.array([0.001, 0.001]), w,
                                    violation=np.array([0.001, 0.001])) == []

@@ -81,16 +81,21 @@ def new_pairs(sel: Selection, slack: np.ndarray, threshold: np.ndarray, dense_w:
               violation: np.ndarray | None = None, grid: np.ndarray | None = None
               ) -> list[tuple[int, float]]:
     """(row, w) pairs the selection does not hold yet: every local minimum of slack (n_rows,
-    k) at samples dense_w (k,) below its row's threshold and, where that minimum is below
-    -violation (n_rows,), the two points half-way to the row's nearest held w (or end) on either
-    side, snapped to a point of the selection within a quarter of that distance, else to the
-    nearest sample of grid (the whole dense grid; default dense_w).
+    k) at samples dense_w (k,) below its row's threshold and, where a row's lowest such minimum
+    is below -violation (n_rows,), the two points half-way from it to the row's nearest held w
+    (or end) on either side, snapped to a point of the selection or of this round within a
+    quarter of that distance, else to the nearest sample of grid (the whole dense grid;
+    default dense_w).
 
     Why the half-way points: between two held points a row sags, and held at its lowest sample
     only it sags again, about half-way between there and the neighbour (§4.1: the same two rows
     re-added for 10 rounds, 2 pairs a round); holding those points too localises the row's
-    binding w about four times faster per round. Snapping to existing points costs a pair, not
-    a point (every point evaluates all rows' derivatives)."""
+    binding w about four times faster per round. Only at the row's lowest minimum: a row that
+    violates at several places is a path still moving between rounds, where more points cost
+    without settling (a generated 4-sphere + box scene, 120-180 deg: 12 unsettled rounds with
+    neighbours at every violated minimum, 7 settled rounds with them at the lowest only).
+    Snapping to existing points costs a pair, not a point (every point evaluates all rows'
+    derivatives)."""
     grid = dense_w if grid is None else grid
     held = {(r, w) for w, rows in zip(sel.w, sel.rows) for r in rows}
     by_row: dict = {}
@@ -101,8 +106,12 @@ def new_pairs(sel: Selection, slack: np.ndarray, threshold: np.ndarray, dense_w:
               if (i, float(dense_w[j])) not in held]  # a held one: the solver's tolerance
     out = {(i, w) for i, _, w in minima}
     points = set(sel.w) | {w for _, w in out}  # snap targets, growing
+    worst: dict = {}  # row -> sample of its lowest new minimum
+    for i, j, _ in minima:
+        if i not in worst or slack[i, j] < slack[i, worst[i]]:
+            worst[i] = j
     for i, j, w in minima:
-        if violation is None or not slack[i, j] < -violation[i]:
+        if violation is None or worst[i] != j or not slack[i, j] < -violation[i]:
             continue
         hw = np.asarray(by_row.get(i, []), float)
         for side in (hw[hw < w].max(initial=0.0), hw[hw > w].min(initial=1.0)):
