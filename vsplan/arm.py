@@ -60,9 +60,17 @@ def camera_pose(spec, robot: Robot, q) -> Pose:
 
 def flange_target(spec, camera: Pose) -> np.ndarray:
     """(4, 4) flange pose in the robot root frame (metres) that puts the camera at ``camera``."""
-    F = compose(compose(invert(spec.base), camera), invert(spec.hand_eye))
-    H = np.eye(4)
-    H[:3, :3], H[:3, 3] = F.R, F.t / spec.scale
+    return flange_targets(spec, camera.R[None], camera.t[None])[0]
+
+
+def flange_targets(spec, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(k, 4, 4) flange poses (root frame, metres) of camera poses R (k, 3, 3), t (k, 3) in the
+    world: inv(base) · camera · inv(hand_eye), translation divided by the scale."""
+    Rb, tb, Rh, th = spec.base.R, spec.base.t, spec.hand_eye.R, spec.hand_eye.t
+    H = np.zeros((len(t), 4, 4))
+    H[:, :3, :3] = Rb.T @ R @ Rh.T
+    H[:, :3, 3] = ((t - tb) @ Rb - H[:, :3, :3] @ th) / spec.scale
+    H[:, 3, 3] = 1.0
     return H
 
 
@@ -113,10 +121,10 @@ def check_reach(spec, desired: Pose) -> None:
                          f"and {np.degrees(res.rotation_error):.3g} deg away")
 
 
-def follow(robot: Robot, targets: list[np.ndarray], q0: np.ndarray, lost_tol: float = 1e-6,
+def follow(robot: Robot, targets, q0: np.ndarray, lost_tol: float = 1e-6,
            iterations: int = 50) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Resolved-rate IK along flange poses (metres) from q0, no limits: (Q, pos err m, rot err
-    rad) per pose; NaN after the first pose missed by more than lost_tol (m and rad)."""
+    """Resolved-rate IK along flange poses (k, 4, 4; metres) from q0, no limits: (Q, pos err
+    m, rot err rad) per pose; NaN after the first pose missed by more than lost_tol (m, rad)."""
     unbounded = np.full(robot.n, np.inf)
     Q = np.full((len(targets), robot.n), np.nan)
     ep, er = np.full(len(targets), np.nan), np.full(len(targets), np.nan)
@@ -135,10 +143,12 @@ def manipulability(robot: Robot, q) -> float:
     return float(robot.manipulability(np.asarray(q, float)))
 
 
-def plan_targets(scenario, plan, w: np.ndarray) -> list[np.ndarray]:
-    """Flange poses (4, 4; root frame, metres) that put the camera on a camera Plan (in F°)
-    executed from the true F°, at path parameters w: flange_target of F°·plan(w)."""
-    return [flange_target(scenario.robot, compose(scenario.initial, p)) for p in plan.poses(w)]
+def plan_targets(scenario, plan, w: np.ndarray) -> np.ndarray:
+    """Flange poses (k, 4, 4; root frame, metres) that put the camera on a camera Plan (in F°)
+    executed from the true F°, at path parameters w: flange_targets of F°·plan(w)."""
+    R, t = plan.pose_arrays(w)
+    F0 = scenario.initial
+    return flange_targets(scenario.robot, F0.R @ R, t @ F0.R.T + F0.t)
 
 
 def path_verdict(spec, poses: list[Pose], w: np.ndarray, lambda2: float,
@@ -147,7 +157,9 @@ def path_verdict(spec, poses: list[Pose], w: np.ndarray, lambda2: float,
 
     Joint speeds assume the servo's timing w(t) = 1 - exp(-lambda2 t), dw/dt = lambda2 (1 - w).
     """
-    return _follow_verdict(spec, [flange_target(spec, p) for p in poses], w, lambda2, reach_tol)
+    return _follow_verdict(spec, flange_targets(spec, np.array([p.R for p in poses]),
+                                                np.array([p.t for p in poses])), w, lambda2,
+                           reach_tol)
 
 
 def _follow_verdict(spec, targets: list, w: np.ndarray, lambda2: float,

@@ -1176,12 +1176,16 @@ class Plan:
 
     def poses(self, w) -> list[Pose]:
         """Planned camera poses (in F°) at path parameters w (k,): one mapped call."""
+        R, t = self.pose_arrays(w)
+        return [Pose(R[k], t[k]) for k in range(len(t))]
+
+    def pose_arrays(self, w) -> tuple[np.ndarray, np.ndarray]:
+        """(R (k, 3, 3), t (k, 3)) of ``poses`` (F°, scenario lengths), without Pose objects."""
         w = np.asarray(w, float).reshape(1, -1)
         ws = ca.SX.sym("w")
         R, t = self._pose_expr(ws)
         R, t = ca.Function("poses", [ws], [R, t]).map(w.shape[1])(w)
-        R, t = np.array(R).reshape(3, -1, 3), np.array(t)
-        return [Pose(R[:, k, :], t[:, k]) for k in range(w.shape[1])]
+        return np.array(R).reshape(3, -1, 3).transpose(1, 0, 2), np.array(t).T
 
     def cayley(self, w) -> np.ndarray:
         """The path's own Cayley vector q(w), relative to its pivot rotation (R = R_p Cay(q)):
