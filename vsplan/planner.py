@@ -504,6 +504,7 @@ class MarginModel:
     layout: tuple  # (first, stop, separator column or -1) of each report row's NLP rows
     m: int  # NLP rows per point
     margins_vec: Vectorized | None = None  # margins_fn evaluated by numpy (``evaluate_margins``)
+    centre_fn: ca.Function | None = None  # (w, x, p) -> camera centre t(w) in F° (3,)
 
 
 def margin_model(st: Structure) -> MarginModel:
@@ -547,10 +548,11 @@ def _margin_model(st: Structure) -> MarginModel:
     inner = ca.Function("nlp_margins_y", [y, s, w, p], [g_nlp])
     report = ca.Function("margins_y", [y, w, p], [g_rep])
     margins = ca.Function("margins", [w, x, p], [report(y_of_x, w, p)])
+    centre = ca.Function("centre", [w, x, p], [ca.Function("centre_y", [y, w, p], [t])(y_of_x, w, p)])
     return MarginModel(st, params, margins,
                        ca.Function("nlp_margins", [w, x, s, p], [inner(y_of_x, s, w, p)]),
                        ca.Function("pose_y", [w, x, p], [y_of_x]), inner,
-                       tuple(rows), tuple(layout), int(g_nlp.numel()), vectorize(margins))
+                       tuple(rows), tuple(layout), int(g_nlp.numel()), vectorize(margins), centre)
 
 
 @lru_cache(maxsize=16)
@@ -714,34 +716,24 @@ def _initial_separators(built: Built, values: dict, xpath: np.ndarray) -> np.nda
     n_sep = n_separators(st)
     if n_sep == 0:
         return np.zeros(0)
-    shape = st.shape
     obstacles = [values["box_vertices"][:, 8 * k:8 * (k + 1)] for k in range(st.boxes)]
     obstacles += [values["balls"][:, k] for k in range(st.balls)]
 
-    def plane(toward, ob):
-        if ob.shape == (3, 8):
-            d = toward - ob.mean(axis=1)
-            n = d / max(np.linalg.norm(d), 1e-12)
-            return np.append(n, np.max(n @ ob))
-        d = toward - ob[:3]
-        n = d / max(np.linalg.norm(d), 1e-12)
-        return np.append(n, n @ ob[:3] + ob[3])
+    def planes(toward, ob):
+        """(4, n) planes at the n points toward (3, n)."""
+        d = toward - (ob.mean(axis=1) if ob.shape == (3, 8) else ob[:3])[:, None]
+        n = d / np.maximum(np.linalg.norm(d, axis=0), 1e-12)
+        off = np.max(ob.T @ n, axis=0) if ob.shape == (3, 8) else ob[:3] @ n + ob[3]
+        return np.vstack([n, off])
 
-    S = np.zeros((4, n_sep, len(built.grid)))
+    grid = np.asarray(built.grid, float)
+    T = np.array(margin_model(st).centre_fn.map(len(grid))(
+        grid, xpath[:st.n_path], built.params.pack(values))).reshape(3, len(grid))
     centers = np.asarray(values["centers"], float).reshape(3, -1)
-    for j, w in enumerate(built.grid):
-        if isinstance(shape, JointShape):
-            t = joint_path.pose_at(shape, w, xpath[:shape.size],
-                                   {k: ca.DM(np.asarray(values[k], float))
-                                    for k, _ in joint_path.layout(shape)})[1]
-        else:
-            _, t = pose_at(shape, w, ca.DM(xpath[:shape.size]), ca.DM(values["q_f"]),
-                           ca.DM(values["t_f"]), values["length"])
-        t = np.array(t).reshape(3)
-        cols = [plane(t, obstacles[k]) for k in range(st.boxes)]
-        if st.visibility:
-            cols += [plane(0.5 * (t + centers[:, i]), ob) for i in range(centers.shape[1]) for ob in obstacles]
-        S[:, :, j] = np.array(cols).T
+    cols = [planes(T, obstacles[k]) for k in range(st.boxes)]
+    if st.visibility:
+        cols += [planes(0.5 * (T + centers[:, [i]]), ob) for i in range(centers.shape[1]) for ob in obstacles]
+    S = np.stack(cols, axis=1)  # (4, n_sep, points)
     return S.ravel(order="F")
 
 
@@ -838,7 +830,12 @@ def _solve_once(built: Built, pvec: np.ndarray, values: dict, xpath0: np.ndarray
 
 
 SQP_COARSE_COLLOCATION = 10
-SCREEN_COLLOCATION = 12  # grid of the multi-start screening
+SCREEN_COLLOCATION = 12  # grid of the multi-start screening that only ranks the routes
+# Grid of the screening whose solves are the exchange's round 0 (adaptive, with obstacles):
+# every row at these points stays in every later round's NLP, so it is a coarse cover like
+# the exchange's own. Measured on §4.1 and 15 generated obstacle scenes (docs/performance.md,
+# session 6): plan stage 1.5-2.5x faster than with 12 points, the same or a better optimum.
+EXCHANGE_SCREEN_COLLOCATION = 4
 # Iteration limit of a screening solve: a start that needs more on the coarse grid ranks as
 # not converged (measured: 24-55 iterations on §4.1, 24-48 on the fly-around's good routes,
 # 86-250 on the infeasible ring).
@@ -848,9 +845,10 @@ DIAGNOSIS_SHARE = 0.15  # of the time limit that the polish leaves to phase 1
 POLISHED_ROUTES = 2  # best screened routes re-solved on the full grid
 
 
-def _screen_points(st: Structure) -> int:
-    """Collocation points of the route screening (a uniform grid: transcription.cover)."""
-    return min(SCREEN_COLLOCATION, st.collocation)
+def _screen_points(st: Structure, exchange: bool = False) -> int:
+    """Collocation points of the route screening (a uniform grid: transcription.cover);
+    exchange: its solves start the exchange loop."""
+    return min(EXCHANGE_SCREEN_COLLOCATION if exchange else SCREEN_COLLOCATION, st.collocation)
 
 
 def _distinct_optima(screen: list, n_path: int) -> list[int]:
@@ -1201,7 +1199,7 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
 
     gap = np.asarray(values["req"], float).reshape(-1) - required
     start = (warm.selection if warm is not None else transcription.cover(len(built.rows))
-             if screened is None else transcription.cover(len(built.rows), _screen_points(st)))
+             if screened is None else transcription.cover(len(built.rows), _screen_points(st, True)))
     a, sel, rounds = transcription.exchange(start, solve_sel, check, gap, dense_w,
                                             out_of_time=lambda: time.perf_counter() > deadline)
 
@@ -1480,6 +1478,8 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
               for x0 in initial_guesses(st, values[k], n_starts, orbit)]
     screen = []
     warm = None
+    # With obstacles the adaptive polish goes on from the route's screening solve (below).
+    seeds_exchange = cfg.transcription == "adaptive" and bool(problem.obstacles)
     if warm_start is not None and warm_start.success and len(warm_start.x) >= st.shape.size:
         xw = np.asarray(warm_start.x, float)
         same = len(xw) == built.n_x  # same structure: separators and multipliers carry over
@@ -1500,7 +1500,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         if len(routes) > 1:
             # Route search, coarse to fine: every start is solved on a coarse grid (cheap), and
             # only the best coarse routes are polished on the full grid (docs/design.md §7, issue #10).
-            coarse = clock.built(replace(st, collocation=_screen_points(st),
+            coarse = clock.built(replace(st, collocation=_screen_points(st, seeds_exchange),
                                          max_iter=min(SCREEN_MAX_ITER, st.max_iter)))
             # The screening may spend half of the time limit, so that the polish has its turn.
             until = time.perf_counter() + SCREEN_SHARE * max(deadline - time.perf_counter(), 0.0)
@@ -1542,7 +1542,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                 continue
             xc = None if sa is None else sa.x[: st.shape.size]
             first, second = (x0, xc) if problem.obstacles or xc is None else (xc, x0)
-            if cfg.transcription == "adaptive" and problem.obstacles and sa is not None:
+            if seeds_exchange and sa is not None:
                 # The exchange goes on from the screening's own solve, so it keeps the screened
                 # route (from the guess on its 6-point cover, a generated scene's path went round
                 # the box the other way: 0.718 instead of 0.672).
