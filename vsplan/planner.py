@@ -319,21 +319,25 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None
         # ball; a segment for a point). NLP: a separating plane per pair, camera centre and
         # ball at least `sight` in front, the obstacle behind (exact: convex sets are disjoint
         # iff a plane separates them). Report: the exact distance by sight_clearance.
-        obstacles = [(f"obstacle box[{k}]", dist, V, 0.0) for k, (_, V, dist) in enumerate(boxes)]
+        # The report's clearance is one SX function per obstacle kind, inlined per pair (the
+        # golden-section graph took ~20 ms of Python per pair to build).
+        box_sight, ball_sight = _as_function(box_sight_clearance, (3, 3, 1, 15)), _as_function(ball_sight_clearance, (3, 3, 1, 4))
+        obstacles = [(f"obstacle box[{k}]", lambda a, c, rc, f=frame: box_sight(a, c, rc, f), V, 0.0)
+                     for k, (frame, V, _) in enumerate(boxes)]
         for k in range(st.balls):
             o, rb = P["balls"][:3, k], P["balls"][3, k]
             obstacles.append((f"obstacle ball[{k}]",
-                              lambda x, o=o, rb=rb: cons.ball_distance(x, o, rb), o, rb))
+                              lambda a, c, rc, b=P["balls"][:, k]: ball_sight(a, c, rc, b), o, rb))
         col = st.boxes
         for i, lab in enumerate(labels):
             ci = P["centers"][:, i]
-            for name, dist, V, rb in obstacles:
+            for name, sight, V, rb in obstacles:
                 def plane(q, col=col, ci=ci, V=V, rb=rb, ri=r[i]):
                     nrm, b = S[:3, col], S[3, col]
                     return ca.vertcat(ca.dot(nrm, t) - b - q, ca.dot(nrm, ci) - b - ri - q,
                                       (b - ca.mtimes(nrm.T, V) - rb).T, 1 - ca.dot(nrm, nrm))
                 add(Row("visibility", f"visibility {lab}/{name}", "length"),
-                    cons.sight_clearance(t, ci, r[i], dist), plane if S is not None else None, col)
+                    sight(t, ci, r[i]), plane if S is not None else None, col)
                 col += 1
     for row, report, nlp in extra:
         add(row, report, nlp)
@@ -359,8 +363,23 @@ def _report_rows(st: Structure) -> tuple:
 def _box(P: dict, k: int):
     """(frame, vertices (3, 8), signed distance function) of box k from the parameters."""
     frame = P["box_frames"][:, k]
+    return frame, P["box_vertices"][:, 8 * k:8 * (k + 1)], _frame_distance(frame)
+
+
+def _frame_distance(frame):
+    """Signed distance function of the box with frame (centre, half sizes, axes by column)."""
     centre, half, R = frame[:3], frame[3:6], ca.reshape(frame[6:], 3, 3)
-    return frame, P["box_vertices"][:, 8 * k:8 * (k + 1)], lambda x: cons.box_distance(x, centre, half, R)
+    return lambda x: cons.box_distance(x, centre, half, R)
+
+
+def box_sight_clearance(apex, center, radius, frame):
+    """cons.sight_clearance of a viewing cone to the box of this frame (length)."""
+    return cons.sight_clearance(apex, center, radius, _frame_distance(frame))
+
+
+def ball_sight_clearance(apex, center, radius, ball):
+    """cons.sight_clearance of a viewing cone to the ball (centre, radius) (length)."""
+    return cons.sight_clearance(apex, center, radius, lambda x: cons.ball_distance(x, ball[:3], ball[3]))
 
 
 def ramped_requirement(full, start, end, w, width: float = END_RAMP):
