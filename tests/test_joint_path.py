@@ -206,20 +206,107 @@ def test_solve_writes_the_joint_plan_and_both_verdicts(tmp_path):
     assert np.abs(rows[:, -6:] - Q).max() < 1e-9
 
 
-def test_a_failed_joint_plan_names_the_joint_the_only_camera_path_crosses():
-    """Points near both image borders and a ceiling: only the short turn keeps them in view,
-    and the arm cannot make it (q6 past its limit). The job's reason says so by the joint."""
+def test_the_joint_plan_unwinds_the_wrist_the_only_camera_path_crosses():
+    """Points near both image borders and a ceiling: the free-camera plan turns the image the
+    short way, past q6's limit; the joint plan turns q6 the other way round (-331 deg) under
+    the ceiling. The job says why the free plan was not used, by the joint."""
     from vsplan.pipeline import solve
 
     scene = scenario_from_dict(ur5_short_way_only_data())
-    d = solve(scene, None, progress=None, stop_after="plan").to_dict()
-    assert d["status"] in ("infeasible", "plan_failed") and d["robot"]["plan_used"] == "joints"
+    result = solve(scene, None, progress=None, stop_after="plan")
+    d = result.to_dict()
+    assert d["status"] == "success" and d["robot"]["plan_used"] == "joints", d["reason"]
     assert d["robot"]["free_plan"]["status"] == "success"
-    assert "the free-camera plan found cannot be followed by the arm: joint q6 (wrist_3_joint) " \
-           "upper: -" in d["reason"], d["reason"]
-    # independent: Newton on the DH model along the (true-pose) free plan crosses q6's URDF limit
+    assert d["robot"]["first_violation"]["message"].startswith(
+        "joint q6 (wrist_3_joint) upper: -")
+    assert d["robot"]["joint_plan"]["satisfied"]
+    # independent: Newton on the DH model along the (true-pose) free plan crosses q6's URDF
+    # limit; the joint plan's q(w) (numpy polynomials) keeps inside every URDF limit
     free = plan_scenario(scene)
     w = np.linspace(0, 1, 101)
     cams = [compose(scene.initial.R, scene.initial.t, free.pose(x).R, free.pose(x).t) for x in w]
     Q = follow_dh(scene, ur5_dh, cams, scene.robot.q_initial)
-    assert Q[:, 5].max() > urdf_limits("ur5")[1][5] - scene.robot.joint_margin + 0.1
+    lower, upper, _ = urdf_limits("ur5")
+    margin = scene.robot.joint_margin
+    assert Q[:, 5].max() > upper[5] - margin + 0.1
+    joint = result.plan
+    Qj = np.array([p(np.linspace(0, 1, 2001)) for p in joint_polynomials(joint, scene)]).T
+    assert joint.success and Qj[-1, 5] < Qj[0, 5] - 5.5
+    assert (Qj - (lower + margin)).min() >= -1e-9 and (upper - margin - Qj).min() >= -1e-9
+
+
+def test_a_joint_infeasible_plan_names_the_joint_itself():
+    """The UR5 scene at 2 % of its joint speeds: no joint path under the servo's timing keeps
+    them. The joint plan's own verdict (phase 1, joint rows relaxed in rad/s) is infeasible and
+    names joint speeds; each named shortfall is on its returned q(w) (numpy polynomials), under
+    the URDF velocity limits read by plain XML."""
+    import re
+
+    from vsplan.spec import load_yaml
+
+    data = load_yaml((ROOT / "scenarios" / SCENES["ur5"][0]).read_text())
+    del data["poses"]["initial"]  # derived from q_initial
+    data["robot"]["speed_scale"] = 0.02
+    # bounded by iterations, not by time: the verdict does not depend on the machine's speed
+    data["planner"] = {**data.get("planner", {}), "max_iter": 150, "max_cpu_time": 120.0}
+    scene = scenario_from_dict(data)
+    problem = problem_from_scenario(scene, scene.initial, scene.desired)
+    plan = arm.plan_joint_path(scene, problem, plan_scenario(scene))
+    assert plan.status == "infeasible" and "(phase 1) still violates" in plan.message, plan.message
+    named = re.findall(r"joint q(\d) speed: (-[\d.e-]+) rad/s at w≈([\d.]+)", plan.message)
+    assert named, plan.message
+    w = np.linspace(0, 1, 2001)
+    polys = joint_polynomials(plan, scene)
+    velocity = urdf_limits("ur5")[2]
+    for k, value, _ in named:
+        i = int(k) - 1
+        margin = (scene.robot.speed_scale * velocity[i]
+                  - np.abs(polys[i].deriv()(w)) * scene.control.lambda2 * (1 - w))
+        assert margin.min() < 0 and abs(margin.min() - float(value)) <= 5e-3 * abs(float(value))
+
+
+def test_joint_nlp_derivatives_by_row_group_match_finite_differences(record_error):
+    """The joint NLP of a selection whose points hold every row, one image row or one joint
+    row alone (twice each: those rows' own per-point functions) or a box and an image row (the
+    camera rows' group; the joint rows' group at the first point): the assembled constraint
+    Jacobian against central differences of the NLP's g, and its Lagrangian Hessian against
+    central differences of that Jacobian's J^T lam."""
+    import casadi as ca
+
+    from vsplan import planner
+    from vsplan.transcription import Selection
+
+    scene = scenario_from_dict(ur5_short_way_only_data())
+    problem = arm.joint_problem(scene, problem_from_scenario(scene, scene.initial, scene.desired),
+                                ends=1)
+    st = planner._structure(problem)
+    rows = planner.margin_model(st).rows
+    kinds = [r.kind for r in rows]
+    fov, joint, box = kinds.index("fov"), kinds.index("joint_speed"), kinds.index("collision")
+    sel = Selection((0.2, 0.35, 0.5, 0.65, 0.8, 0.9),
+                    (tuple(range(len(rows))), (fov,), (joint,), (fov,), (box, fov), (joint,)))
+    built = planner.build(replace(st, collocation=len(sel.w)), sel)
+    units = planner._row_units(st, sel, planner.margin_model(st).layout,
+                               planner._point_functions(replace(st, collocation=1))[-2], 6)
+    assert [u[4].tolist() for u in units] == [[1, 3], [2, 5], [0, 4], [0]]
+    p = built.params.pack(planner._param_values(problem, st))
+    rng = np.random.default_rng(7)
+    x = np.concatenate([0.1 * rng.standard_normal(st.n_path),
+                        rng.standard_normal(built.n_x - st.n_path)])
+    g = ca.Function("g", [built.nlp["x"], built.nlp["p"]], [built.nlp["g"]])
+    jac, hess = built.options["jac_g"], built.options["hess_lag"]
+    gx, J = (np.array(v) for v in jac(x, p))
+    assert np.abs(gx.ravel() - np.array(g(x, p)).ravel()).max() < 1e-12
+    h, eye = 1e-6, np.eye(len(x))
+    J_fd = np.column_stack([np.array(g(x + h * e, p) - g(x - h * e, p)).ravel() / (2 * h)
+                            for e in eye])
+    lam = rng.standard_normal(built.n_g)
+    grad = lambda z: np.array(jac(z, p)[1]).T @ lam  # noqa: E731
+    H_fd = np.column_stack([(grad(x + h * e) - grad(x - h * e)) / (2 * h) for e in eye])
+    H = np.array(hess(x, p, 0.0, lam))
+    iu = np.triu_indices(len(x))
+    err_j = np.abs(J - J_fd).max() / max(1.0, np.abs(J_fd).max())
+    err_h = np.abs(H[iu] - H_fd[iu]).max() / max(1.0, np.abs(H_fd).max())
+    record_error("joint NLP Jacobian by row group vs central FD (rel)", err_j)
+    record_error("joint NLP Hessian by row group vs central FD of the Jacobian (rel)", err_h)
+    assert err_j < 1e-6 and err_h < 1e-5
