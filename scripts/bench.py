@@ -860,18 +860,20 @@ def cli_wall(file: str, repeats: int, timeout: float) -> dict:
             status = json.loads(res.read_text()).get("status") if res.exists() else None
             return {"code": proc.returncode, "wall": wall, "stages": stages, "status": status}
 
-    run(cached)  # writes the bytecode
+    run(cached)  # writes the bytecode (of numpy, CasADi, ... too: the prefix holds it all)
     runs = [run(cached) for _ in range(repeats)]
     cold = run(uncached)
-    shutil.rmtree(pycache, ignore_errors=True)
-    walls = [r["wall"] for r in runs]
-    mid = sorted(runs, key=lambda r: r["wall"])[len(runs) // 2]  # the median run's stages
     import_s = subprocess.run([sys.executable, "-c", "import time; t=time.perf_counter(); "
                                "import vsplan.cli, vsplan.pipeline; print(time.perf_counter()-t)"],
                               capture_output=True, text=True, cwd=str(ROOT), env=cached).stdout.strip()
+    shutil.rmtree(pycache, ignore_errors=True)
+    walls = [r["wall"] for r in runs]
+    mid = sorted(runs, key=lambda r: r["wall"])[len(runs) // 2]  # the median run's stages
+    # `write` is timed around the figures and the report stages too: counted once
+    inside = sum(v for k, v in mid["stages"].items() if k not in ("figures", "report"))
     return {"file": file, "args": extra, "wall_s": stats(walls), "exit_codes": [r["code"] for r in runs],
             "status": mid["status"], "timings": mid["stages"],
-            "outside_stages_s": mid["wall"] - sum(mid["stages"].values()),
+            "outside_stages_s": mid["wall"] - inside,
             "wall_without_bytecode_s": cold["wall"], "import_s": float(import_s) if import_s else None,
             "load": os.getloadavg()}
 
@@ -973,7 +975,8 @@ def print_sim(r: dict) -> None:
 def print_cli(rows: list, heading: bool = True) -> None:
     if heading:
         print("\n## `vsplan solve` end to end (fresh interpreter, imports included)\n")
-    print("| scene | args | wall s median [min, max] (n) | exit | status | stages s (median run) | "
+    print("| scene | args | wall s median [min, max] (n) | exit | status | stages s (median run; "
+          "write includes report) | "
           "outside the stages s | import s | wall without bytecode s | load |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
