@@ -273,6 +273,31 @@ def test_subprocess_never_shows_a_traceback(tmp_path):
     assert proc.stdout == "OK paper-sphere-points-obstacle: 1 sphere, 2 points, 1 obstacle\n"
 
 
+def test_executable_exits_with_the_jobs_code_and_everything_written(tmp_path):
+    """`python -m vsplan plan|solve` ends by os._exit after flushing (cli.run skips the
+    interpreter's teardown): the exit code, the whole printed report and OUT are all there,
+    also with stdout closed early (a pipe to `head`)."""
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "vsplan", "plan", str(BASE_FILE), "-o", str(out)],
+                          capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.splitlines()[-1].startswith("min margins: ")  # the last line printed
+    js = json.loads((out / "result.json").read_text())
+    assert js["status"] == "success" and (out / "plan.csv").is_file()
+    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]  # no staging left
+    proc = subprocess.run([sys.executable, "-m", "vsplan", "plan", str(tmp_path / "none.yaml"),
+                           "-o", str(out)], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 2 and len(proc.stderr.splitlines()) == 1
+    head = subprocess.Popen([sys.executable, "-m", "vsplan", "plan", str(BASE_FILE), "-o",
+                             str(tmp_path / "piped")], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, cwd=ROOT)
+    head.stdout.readline()
+    head.stdout.close()  # the reader went away: the job goes on, its code, no traceback
+    _, err = head.communicate(timeout=300)
+    assert head.returncode == 0 and err == b"", err
+    assert json.loads((tmp_path / "piped" / "result.json").read_text())["status"] == "success"
+
+
 # --- validate / schema / init ---------------------------------------------------------------------
 
 def test_validate_shipped_directory(capsys):

@@ -250,6 +250,15 @@ def _cmd_render(args) -> int:
 
 # --- vsplan solve / vsplan plan (issue #6) ------------------------------------------------------
 
+def _progress(line: str) -> None:
+    """A progress line on stdout; when its reader has gone (a pipe to `head`), the job goes
+    on with stdout sent to /dev/null (it used to end as 'cannot write the results to OUT')."""
+    try:
+        print(line)
+    except BrokenPipeError:
+        _detach_stdout()
+
+
 def _job(args, stop_after: str) -> int:
     """Shared by solve and plan: load, make OUT, run the pipeline, print, exit 0/1/2."""
     from .pipeline import default_out_dir, solve, validate
@@ -264,7 +273,7 @@ def _job(args, stop_after: str) -> int:
         return EXIT_INPUT
     figures = None if stop_after != "baseline" or args.no_figures else args.figures
     try:
-        result = solve(loaded, out, seed=args.seed, progress=print, stop_after=stop_after,
+        result = solve(loaded, out, seed=args.seed, progress=_progress, stop_after=stop_after,
                        figures=figures, animate=stop_after == "baseline" and args.animate,
                        report=stop_after == "baseline" and not args.no_report,
                        time_limit=args.time_limit)
@@ -755,6 +764,28 @@ def main(argv: list[str] | None = None) -> int:
         return _internal_error(args, exc)
 
 
+FAST_EXIT_COMMANDS = ("solve", "plan")  # they start no process and leave no thread behind
+
+
+def run() -> None:
+    """The `vsplan` executable: main(), then the exit. After solve and plan (every file
+    written, synced and moved into OUT, the staging directory removed) the interpreter's
+    teardown, which frees numpy's and CasADi's objects one by one (~50 ms, more under load),
+    is skipped: stdout and stderr are flushed and the process ends with os._exit. The other
+    commands exit normally (a campaign's worker pools, for one, are shut down at exit)."""
+    argv = sys.argv[1:]
+    code = main(argv)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    if command in FAST_EXIT_COMMANDS:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(code)
+    sys.exit(code)
+
+
 def _internal_error(args, exc: BaseException) -> int:
     if args.traceback:
         traceback.print_exception(exc)
@@ -781,4 +812,4 @@ def _detach_stdout() -> None:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run()
