@@ -320,21 +320,25 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None
         # ball; a segment for a point). NLP: a separating plane per pair, camera centre and
         # ball at least `sight` in front, the obstacle behind (exact: convex sets are disjoint
         # iff a plane separates them). Report: the exact distance by sight_clearance.
-        obstacles = [(f"obstacle box[{k}]", dist, V, 0.0) for k, (_, V, dist) in enumerate(boxes)]
+        # The report's clearance is one SX function per obstacle kind, inlined per pair (the
+        # golden-section graph took ~20 ms of Python per pair to build).
+        box_sight, ball_sight = _as_function(box_sight_clearance, (3, 3, 1, 15)), _as_function(ball_sight_clearance, (3, 3, 1, 4))
+        obstacles = [(f"obstacle box[{k}]", lambda a, c, rc, f=frame: box_sight(a, c, rc, f), V, 0.0)
+                     for k, (frame, V, _) in enumerate(boxes)]
         for k in range(st.balls):
             o, rb = P["balls"][:3, k], P["balls"][3, k]
             obstacles.append((f"obstacle ball[{k}]",
-                              lambda x, o=o, rb=rb: cons.ball_distance(x, o, rb), o, rb))
+                              lambda a, c, rc, b=P["balls"][:, k]: ball_sight(a, c, rc, b), o, rb))
         col = st.boxes
         for i, lab in enumerate(labels):
             ci = P["centers"][:, i]
-            for name, dist, V, rb in obstacles:
+            for name, sight, V, rb in obstacles:
                 def plane(q, col=col, ci=ci, V=V, rb=rb, ri=r[i]):
                     nrm, b = S[:3, col], S[3, col]
                     return ca.vertcat(ca.dot(nrm, t) - b - q, ca.dot(nrm, ci) - b - ri - q,
                                       (b - ca.mtimes(nrm.T, V) - rb).T, 1 - ca.dot(nrm, nrm))
                 add(Row("visibility", f"visibility {lab}/{name}", "length"),
-                    cons.sight_clearance(t, ci, r[i], dist), plane if S is not None else None, col)
+                    sight(t, ci, r[i]), plane if S is not None else None, col)
                 col += 1
     for row, report, nlp in extra:
         add(row, report, nlp)
@@ -360,8 +364,23 @@ def _report_rows(st: Structure) -> tuple:
 def _box(P: dict, k: int):
     """(frame, vertices (3, 8), signed distance function) of box k from the parameters."""
     frame = P["box_frames"][:, k]
+    return frame, P["box_vertices"][:, 8 * k:8 * (k + 1)], _frame_distance(frame)
+
+
+def _frame_distance(frame):
+    """Signed distance function of the box with frame (centre, half sizes, axes by column)."""
     centre, half, R = frame[:3], frame[3:6], ca.reshape(frame[6:], 3, 3)
-    return frame, P["box_vertices"][:, 8 * k:8 * (k + 1)], lambda x: cons.box_distance(x, centre, half, R)
+    return lambda x: cons.box_distance(x, centre, half, R)
+
+
+def box_sight_clearance(apex, center, radius, frame):
+    """cons.sight_clearance of a viewing cone to the box of this frame (length)."""
+    return cons.sight_clearance(apex, center, radius, _frame_distance(frame))
+
+
+def ball_sight_clearance(apex, center, radius, ball):
+    """cons.sight_clearance of a viewing cone to the ball (centre, radius) (length)."""
+    return cons.sight_clearance(apex, center, radius, lambda x: cons.ball_distance(x, ball[:3], ball[3]))
 
 
 def ramped_requirement(full, start, end, w, width: float = END_RAMP):
@@ -524,6 +543,7 @@ class MarginModel:
     # function of their own, evaluated only at the points that hold one of its rows (a joint
     # path's joint rows apart from the camera's: docs/design.md §17)
     groups: tuple = ()
+    centre_fn: ca.Function | None = None  # (w, x, p) -> camera centre t(w) in F° (3,)
 
 
 def margin_model(st: Structure) -> MarginModel:
@@ -569,11 +589,12 @@ def _margin_model(st: Structure) -> MarginModel:
     margins = ca.Function("margins", [w, x, p], [report(y_of_x, w, p)])
     m = int(g_nlp.numel())
     cut = layout[len(rows) - len(extra)][0] if extra else m  # the added rows' NLP rows come last
+    centre = ca.Function("centre", [w, x, p], [ca.Function("centre_y", [y, w, p], [t])(y_of_x, w, p)])
     return MarginModel(st, params, margins,
                        ca.Function("nlp_margins", [w, x, s, p], [inner(y_of_x, s, w, p)]),
                        ca.Function("pose_y", [w, x, p], [y_of_x]), inner,
                        tuple(rows), tuple(layout), m, vectorize(margins),
-                       ((0, cut), (cut, m)) if 0 < cut < m else ((0, m),))
+                       ((0, cut), (cut, m)) if 0 < cut < m else ((0, m),), centre)
 
 
 @lru_cache(maxsize=16)
@@ -819,34 +840,24 @@ def _initial_separators(built: Built, values: dict, xpath: np.ndarray) -> np.nda
     n_sep = n_separators(st)
     if n_sep == 0:
         return np.zeros(0)
-    shape = st.shape
     obstacles = [values["box_vertices"][:, 8 * k:8 * (k + 1)] for k in range(st.boxes)]
     obstacles += [values["balls"][:, k] for k in range(st.balls)]
 
-    def plane(toward, ob):
-        if ob.shape == (3, 8):
-            d = toward - ob.mean(axis=1)
-            n = d / max(np.linalg.norm(d), 1e-12)
-            return np.append(n, np.max(n @ ob))
-        d = toward - ob[:3]
-        n = d / max(np.linalg.norm(d), 1e-12)
-        return np.append(n, n @ ob[:3] + ob[3])
+    def planes(toward, ob):
+        """(4, n) planes at the n points toward (3, n)."""
+        d = toward - (ob.mean(axis=1) if ob.shape == (3, 8) else ob[:3])[:, None]
+        n = d / np.maximum(np.linalg.norm(d, axis=0), 1e-12)
+        off = np.max(ob.T @ n, axis=0) if ob.shape == (3, 8) else ob[:3] @ n + ob[3]
+        return np.vstack([n, off])
 
-    S = np.zeros((4, n_sep, len(built.grid)))
+    grid = np.asarray(built.grid, float)
+    T = np.array(margin_model(st).centre_fn.map(len(grid))(
+        grid, xpath[:st.n_path], built.params.pack(values))).reshape(3, len(grid))
     centers = np.asarray(values["centers"], float).reshape(3, -1)
-    for j, w in enumerate(built.grid):
-        if isinstance(shape, JointShape):
-            t = joint_path.pose_at(shape, w, xpath[:shape.size],
-                                   {k: ca.DM(np.asarray(values[k], float))
-                                    for k, _ in joint_path.layout(shape)})[1]
-        else:
-            _, t = pose_at(shape, w, ca.DM(xpath[:shape.size]), ca.DM(values["q_f"]),
-                           ca.DM(values["t_f"]), values["length"])
-        t = np.array(t).reshape(3)
-        cols = [plane(t, obstacles[k]) for k in range(st.boxes)]
-        if st.visibility:
-            cols += [plane(0.5 * (t + centers[:, i]), ob) for i in range(centers.shape[1]) for ob in obstacles]
-        S[:, :, j] = np.array(cols).T
+    cols = [planes(T, obstacles[k]) for k in range(st.boxes)]
+    if st.visibility:
+        cols += [planes(0.5 * (T + centers[:, [i]]), ob) for i in range(centers.shape[1]) for ob in obstacles]
+    S = np.stack(cols, axis=1)  # (4, n_sep, points)
     return S.ravel(order="F")
 
 
@@ -944,7 +955,12 @@ def _solve_once(built: Built, pvec: np.ndarray, values: dict, xpath0: np.ndarray
 
 
 SQP_COARSE_COLLOCATION = 10
-SCREEN_COLLOCATION = 12  # grid of the multi-start screening
+SCREEN_COLLOCATION = 12  # grid of the multi-start screening that only ranks the routes
+# Grid of the screening whose solves are the exchange's round 0 (adaptive, with obstacles):
+# every row at these points stays in every later round's NLP, so it is a coarse cover like
+# the exchange's own. Measured on §4.1 and 15 generated obstacle scenes (docs/performance.md,
+# session 6): plan stage 1.5-2.5x faster than with 12 points, the same or a better optimum.
+EXCHANGE_SCREEN_COLLOCATION = 4
 # Iteration limit of a screening solve: a start that needs more on the coarse grid ranks as
 # not converged (measured: 24-55 iterations on §4.1, 24-48 on the fly-around's good routes,
 # 86-250 on the infeasible ring).
@@ -954,9 +970,10 @@ DIAGNOSIS_SHARE = 0.15  # of the time limit that the polish leaves to phase 1
 POLISHED_ROUTES = 2  # best screened routes re-solved on the full grid
 
 
-def _screen_points(st: Structure) -> int:
-    """Collocation points of the route screening (a uniform grid: transcription.cover)."""
-    return min(SCREEN_COLLOCATION, st.collocation)
+def _screen_points(st: Structure, exchange: bool = False) -> int:
+    """Collocation points of the route screening (a uniform grid: transcription.cover);
+    exchange: its solves start the exchange loop."""
+    return min(EXCHANGE_SCREEN_COLLOCATION if exchange else SCREEN_COLLOCATION, st.collocation)
 
 
 def _distinct_optima(screen: list, n_path: int) -> list[int]:
@@ -1319,7 +1336,7 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
 
     gap = np.asarray(values["req"], float).reshape(-1) - required
     start = (warm.selection if warm is not None else transcription.cover(len(built.rows))
-             if screened is None else transcription.cover(len(built.rows), _screen_points(st)))
+             if screened is None else transcription.cover(len(built.rows), _screen_points(st, True)))
     a, sel, rounds = transcription.exchange(start, solve_sel, check, gap, dense_w,
                                             out_of_time=lambda: time.perf_counter() > deadline)
 
@@ -1599,6 +1616,8 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
               for x0 in initial_guesses(st, values[k], n_starts, orbit)]
     screen = []
     warm = None
+    # With obstacles the adaptive polish goes on from the route's screening solve (below).
+    seeds_exchange = cfg.transcription == "adaptive" and bool(problem.obstacles)
     if warm_start is not None and warm_start.success and len(warm_start.x) >= st.shape.size:
         xw = np.asarray(warm_start.x, float)
         same = len(xw) == built.n_x  # same structure: separators and multipliers carry over
@@ -1619,7 +1638,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         if len(routes) > 1:
             # Route search, coarse to fine: every start is solved on a coarse grid (cheap), and
             # only the best coarse routes are polished on the full grid (docs/design.md §7, issue #10).
-            coarse = clock.built(replace(st, collocation=_screen_points(st),
+            coarse = clock.built(replace(st, collocation=_screen_points(st, seeds_exchange),
                                          max_iter=min(SCREEN_MAX_ITER, st.max_iter)))
             # The screening may spend half of the time limit, so that the polish has its turn.
             until = time.perf_counter() + SCREEN_SHARE * max(deadline - time.perf_counter(), 0.0)
@@ -1661,7 +1680,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                 continue
             xc = None if sa is None else sa.x[: st.shape.size]
             first, second = (x0, xc) if problem.obstacles or xc is None else (xc, x0)
-            if cfg.transcription == "adaptive" and problem.obstacles and sa is not None:
+            if seeds_exchange and sa is not None:
                 # The exchange goes on from the screening's own solve, so it keeps the screened
                 # route (from the guess on its 6-point cover, a generated scene's path went round
                 # the box the other way: 0.718 instead of 0.672).
