@@ -101,3 +101,22 @@ def test_a_solve_stopped_by_its_limit_is_not_called_infeasible():
     _, problem = _problem("paper_three_spheres.yaml", max_iter=3)
     plan = planner.plan_path(problem)
     assert plan.status == "plan_failed" and "Maximum_Iterations_Exceeded" in plan.message
+
+
+def test_a_failed_polish_where_a_coarse_path_holds_is_not_called_infeasible(monkeypatch):
+    """Every solve but phase 1 reports IPOPT's local Infeasible_Problem_Detected; phase 1
+    finds a path that holds every margin on its coarse grid (the scene plans), so the verdict
+    is plan_failed and says so (seen on a 180 deg turn: a cold exchange round ended so)."""
+    _, problem = _problem("paper_three_spheres.yaml")
+    solve_once = planner._solve_once
+
+    def failing(built, *args, **kwargs):
+        a = solve_once(built, *args, **kwargs)
+        if built.structure.elastic:
+            return a
+        return replace(a, solver_status="Infeasible_Problem_Detected", solver_success=False)
+
+    monkeypatch.setattr(planner, "_solve_once", failing)
+    plan = planner.plan_path(problem)
+    assert plan.status == "plan_failed" and not plan.success, plan.message
+    assert "Infeasible_Problem_Detected" in plan.message and "coarse grid" in plan.message

@@ -1336,7 +1336,7 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
 
     gap = np.asarray(values["req"], float).reshape(-1) - required
     start = (warm.selection if warm is not None else transcription.cover(len(built.rows))
-             if screened is None else transcription.cover(len(built.rows), _screen_points(st, True)))
+             if screened is None else screened.selection)
     a, sel, rounds = transcription.exchange(start, solve_sel, check, gap, dense_w,
                                             out_of_time=lambda: time.perf_counter() > deadline)
 
@@ -1652,7 +1652,10 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             # between its points), without obstacles from the coarse optimum (the fly-around
             # took 284-295 iterations from the guesses on the full grid).
             ranked = _distinct_optima(screen, st.shape.size)[:POLISHED_ROUTES]
-            screened = [screen[i] if _converged(screen[i]) else None for i in ranked]
+            # A screening solve holds every row at the coarse grid's points (its selection).
+            cover = transcription.cover(len(rows), len(coarse.grid))
+            screened = [replace(screen[i], selection=cover) if _converged(screen[i]) else None
+                        for i in ranked]
             routes = [routes[i] for i in ranked]
             if not any(map(_converged, screen)):
                 # No start converged on the coarse grid: phase 1 from the least violated one
@@ -1698,12 +1701,14 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
               "screen_time_s": sum(a.solve_time_s for a in screen),
               "warm_start": None if warm is None else _converged(warm),
               "turns_deg": [pv.turn_deg for pv in pivots]}
+    held = any(map(_converged, screen))  # a path holds every margin at the screening's points
     if not feasible and time.perf_counter() < deadline:
         # Every polish failed: phase 1 names what blocks, or finds a path to polish once more.
         verdict, start = diagnose(attempts + screen, "", starts)
         if verdict is not None:
             return verdict
         if start is not None:
+            held = True
             routes.append(start)
             attempts.append(polish(*start))
             starts["polished"] += 1
@@ -1715,11 +1720,17 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         dense = _dense_check(rows, req_dense, M, dense_w)
         msg = (f"no feasible path found from {len(attempts)} start(s) (solver: {best.solver_status})"
                + (f"; most violated: {'; '.join(describe_violation(v) for v in viol[:3])}"
-                  if viol else "") + spent())
-        # A solver stopped by a limit (iterations, time) proves nothing: plan_failed.
+                  if viol else "")
+               + ("; a path holding every margin at the coarse grid's points exists (the "
+                  "screening or phase 1), the full transcription did not converge" if held else "")
+               + spent())
+        # A solver stopped by a limit (iterations, time) proves nothing: plan_failed; nor does
+        # a polish that failed where a coarse path holds (IPOPT's Infeasible_Problem_Detected
+        # is a local statement: seen in an exchange round of a 180 deg turn whose screening
+        # and phase 1 had found such a path).
         limited = best.solver_status.startswith("Maximum_")
-        status = "infeasible" if not limited and ("Infeasible" in best.solver_status or viol) \
-            else "plan_failed"
+        status = "infeasible" if not limited and not held and (
+            "Infeasible" in best.solver_status or viol) else "plan_failed"
         return make(False, status, msg, best, M, dense, viol, starts, st.collocation)
 
     best = min(feasible, key=lambda a: a.objective)
