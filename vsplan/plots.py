@@ -198,7 +198,7 @@ def _columns(path: Path, header: list[str], rows, names: list[str]) -> np.ndarra
         raise OutputsError(f"{path}: missing column(s) {', '.join(missing)}")
     idx = [header.index(n) for n in names]
     if isinstance(rows, Table):
-        return rows.values[:, idx].reshape(-1, len(idx))
+        return rows.values[:, idx]
     try:
         values = [[float(r[i]) for i in idx] for r in rows]
         return np.array(values, dtype=float).reshape(-1, len(idx))
