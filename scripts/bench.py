@@ -399,7 +399,8 @@ def case_sim(spec: dict) -> dict:
         plan = plan_scenario(scene, initial=est.initial, desired=est.desired)
     if not plan.success:
         return {"scene": scene.name, "error": f"plan failed: {plan.message}"}
-    s_star = servo.desired_features(scene, est.s_desired, scene.control.desired_frames, 1)
+    # the goal image as the pipeline measures it (a GoalImage: its frames set the settling floors)
+    s_star = servo.desired_image(scene, est.s_desired, scene.control.desired_frames, 1)
     servo.track_plan(scene, plan, s_star, 1)  # warm: pose_margins structure, feature functions
     out = {"scene": scene.name}
     for label, fast, reps in (("fast", True, spec["repeats"]), ("formula", False, spec["formula_repeats"])):
