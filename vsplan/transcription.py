@@ -8,7 +8,7 @@ The margins are semi-infinite constraints (every w in [0, 1]); the NLP holds fin
   points; after each solve every margin is evaluated on the dense grid (mapped calls, coarse
   to fine, the whole grid before the loop ends), and the local minima of each row that fall
   below its requirement plus a band become new (w, row) inequalities, row by row, so a slack
-  pair of entities costs nothing; a row that violates its requirement also gains the points
+  pair of entities costs nothing; at its lowest violated minimum a row also gains the points
   half-way to its nearest held pairs (``new_pairs``); the NLP is re-solved from the previous
   solution until the dense check holds.
 
@@ -34,9 +34,6 @@ MAX_ROUNDS = 12
 # Between rounds the dense grid is searched coarse to fine (every STRIDE-th sample, then the
 # neighbourhoods of the coarse minima); the whole grid is evaluated before the loop stops.
 STRIDE = 8
-# A row that violates its requirement gains, besides its dense minimum, the points half-way to
-# its nearest held pairs (new_pairs).
-HALFWAY = True
 
 
 @dataclass(frozen=True)
@@ -182,8 +179,7 @@ def exchange(start: Selection, solve, check, gap: np.ndarray, dense_w: np.ndarra
                     slack, idx = check(attempt, everything), everything
                 worst = float(slack.min())
                 if np.any(slack.min(axis=1) < -tol):
-                    add = new_pairs(sel, slack, BAND * gap, dense_w[idx],
-                                    tol if HALFWAY else None, dense_w)
+                    add = new_pairs(sel, slack, BAND * gap, dense_w[idx], tol, dense_w)
                 if add:
                     break
         rounds.append(Round(sel.pairs, len(sel.w), attempt.solver_status, attempt.objective,
