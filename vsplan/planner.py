@@ -322,7 +322,8 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None
         # iff a plane separates them). Report: the exact distance by sight_clearance.
         # The report's clearance is one SX function per obstacle kind, inlined per pair (the
         # golden-section graph took ~20 ms of Python per pair to build).
-        box_sight, ball_sight = _as_function(box_sight_clearance, (3, 3, 1, 15)), _as_function(ball_sight_clearance, (3, 3, 1, 4))
+        box_sight = _as_function(box_sight_clearance, (3, 3, 1, 15))
+        ball_sight = _as_function(ball_sight_clearance, (3, 3, 1, 4))
         obstacles = [(f"obstacle box[{k}]", lambda a, c, rc, f=frame: box_sight(a, c, rc, f), V, 0.0)
                      for k, (frame, V, _) in enumerate(boxes)]
         for k in range(st.balls):
@@ -380,7 +381,8 @@ def box_sight_clearance(apex, center, radius, frame):
 
 def ball_sight_clearance(apex, center, radius, ball):
     """cons.sight_clearance of a viewing cone to the ball (centre, radius) (length)."""
-    return cons.sight_clearance(apex, center, radius, lambda x: cons.ball_distance(x, ball[:3], ball[3]))
+    return cons.sight_clearance(apex, center, radius,
+                                lambda x: cons.ball_distance(x, ball[:3], ball[3]))
 
 
 def ramped_requirement(full, start, end, w, width: float = END_RAMP):
@@ -589,7 +591,8 @@ def _margin_model(st: Structure) -> MarginModel:
     margins = ca.Function("margins", [w, x, p], [report(y_of_x, w, p)])
     m = int(g_nlp.numel())
     cut = layout[len(rows) - len(extra)][0] if extra else m  # the added rows' NLP rows come last
-    centre = ca.Function("centre", [w, x, p], [ca.Function("centre_y", [y, w, p], [t])(y_of_x, w, p)])
+    centre_y = ca.Function("centre_y", [y, w, p], [t])
+    centre = ca.Function("centre", [w, x, p], [centre_y(y_of_x, w, p)])
     return MarginModel(st, params, margins,
                        ca.Function("nlp_margins", [w, x, s, p], [inner(y_of_x, s, w, p)]),
                        ca.Function("pose_y", [w, x, p], [y_of_x]), inner,
