@@ -102,3 +102,32 @@ def test_new_pairs_add_a_violated_minimum_with_its_half_way_points():
     again = transcription.add_pairs(sel, got)
     assert transcription.new_pairs(again, slack, np.array([0.001, 0.001]), w,
                                    violation=np.array([0.001, 0.001])) == []
+
+
+def test_a_warm_round_stopped_at_its_cap_continues_warm(monkeypatch):
+    """§4.2 with the warm cap below what its last round needs (11 iterations): the round goes
+    on from its own iterate instead of a cold re-solve (which may leave the route), and reaches
+    the uniform grid's optimum (rel 1e-4)."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    from vsplan import planner
+    from vsplan.scenario import load_scenario
+
+    sc = load_scenario(Path(__file__).parents[1] / "scenarios" / "paper_three_spheres.yaml")
+    uniform = planner.plan_scenario(replace(sc, planner=replace(sc.planner, transcription="uniform")),
+                                    n_starts=1)
+    monkeypatch.setattr(planner, "WARM_MAX_ITER", 8)
+    cold, solve_once = [], planner._solve_once
+
+    def spy(built, pvec, values, x0, s0=None, duals=(), *args, **kwargs):
+        cold.append(not duals)
+        return solve_once(built, pvec, values, x0, s0, duals, *args, **kwargs)
+
+    monkeypatch.setattr(planner, "_solve_once", spy)
+    plan = planner.plan_scenario(sc, n_starts=1)
+    assert plan.status == "success" and uniform.status == "success"
+    assert plan.transcription["mode"] == "adaptive"
+    assert max(r["iterations"] for r in plan.transcription["round_log"]) > 8  # the cap was hit
+    assert cold[0] and not any(cold[1:]), cold  # round 0 only is cold
+    assert abs(plan.objective - uniform.objective) <= 1e-4 * abs(uniform.objective)

@@ -1323,12 +1323,19 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
             old = {(psel.w[k // m], k % m): lam for k, lam in zip(pb.rows_index, pa.duals[0])}
             lam_g = np.array([old.get((sel.w[k // m], k % m), 0.0) for k in b.rows_index])
             s0 = S.reshape(-1) if n_sep else np.zeros(0)
-            a = solve(b, route, xp, s0, (lam_g, lam_x), push=EXCHANGE_PUSH)
-            if not _converged(a):  # the round's log counts both tries
-                tried = a
-                a = solve(b, route, xp, s0)
-                a = replace(a, iterations=tried.iterations + a.iterations,
-                            solve_time_s=tried.solve_time_s + a.solve_time_s)
+            tries = [solve(b, route, xp, s0, (lam_g, lam_x), push=EXCHANGE_PUSH)]
+            t = tries[-1]
+            if t.solver_status == "Maximum_Iterations_Exceeded" and np.all(np.isfinite(t.x)):
+                # Stopped at WARM_MAX_ITER, not failed: go on once from its own iterate. A cold
+                # re-solve from xp often left the route for another optimum, and the rounds
+                # after it hopped between routes (docs/design.md §7).
+                tries.append(solve(b, route, t.x[:n_path], t.x[n_path:], t.duals,
+                                   push=EXCHANGE_PUSH))
+            if not _converged(tries[-1]):
+                tries.append(solve(b, route, xp, s0))
+            # the round's log counts every try
+            a = replace(tries[-1], iterations=sum(t.iterations for t in tries),
+                        solve_time_s=sum(t.solve_time_s for t in tries))
         current["built"] = b
         calls.append(sel)
         if _converged(a):
