@@ -158,6 +158,7 @@ def table(new_csv: str, old_csv: str, figure: str | None) -> None:
         a2.plot(x, tn, "o-", label="this planner")
         a2.plot(x, to, "s--", label="before #16")
         a2.set_ylabel("median plan stage time (s)")
+        a2.set_yscale("log")  # the two planners differ by 10-100x from 90 deg on
         for a in (a1, a2):
             a.set_xlabel("rotation, initial to desired pose (deg, mean of the bin)")
             a.grid(alpha=0.3)
