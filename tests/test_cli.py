@@ -298,6 +298,20 @@ def test_executable_exits_with_the_jobs_code_and_everything_written(tmp_path):
     assert json.loads((tmp_path / "piped" / "result.json").read_text())["status"] == "success"
 
 
+def test_executable_under_a_profiler_exits_normally(tmp_path):
+    """`python -m cProfile -o F -m vsplan plan ...`: the fast exit is skipped, so the profiler
+    writes F at exit (it could not after os._exit), and the job's code is kept."""
+    import pstats
+
+    prof = tmp_path / "plan.prof"
+    proc = subprocess.run([sys.executable, "-m", "cProfile", "-o", str(prof), "-m", "vsplan",
+                           "plan", str(BASE_FILE), "-o", str(tmp_path / "out")],
+                          capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
+    stats = pstats.Stats(str(prof)).stats  # the profile is there and readable
+    assert any(name == "plan_path" for (_, _, name) in stats)
+
+
 # --- validate / schema / init ---------------------------------------------------------------------
 
 def test_validate_shipped_directory(capsys):

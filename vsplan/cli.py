@@ -772,11 +772,14 @@ def run() -> None:
     written, synced and moved into OUT, the staging directory removed) the interpreter's
     teardown, which frees numpy's and CasADi's objects one by one (~50 ms, more under load),
     is skipped: stdout and stderr are flushed and the process ends with os._exit. The other
-    commands exit normally (a campaign's worker pools, for one, are shut down at exit)."""
+    commands exit normally (a campaign's worker pools, for one, are shut down at exit), and so
+    does every command under a profiler or tracer (`python -m cProfile -m vsplan`, coverage),
+    which writes its results at exit."""
     argv = sys.argv[1:]
     code = main(argv)
     command = next((a for a in argv if not a.startswith("-")), None)
-    if command in FAST_EXIT_COMMANDS:
+    watched = sys.getprofile() is not None or sys.gettrace() is not None
+    if command in FAST_EXIT_COMMANDS and not watched:
         for stream in (sys.stdout, sys.stderr):
             try:
                 stream.flush()
