@@ -291,12 +291,16 @@ def test_first_non_rotation_agrees_with_check_rotation():
         Rs[k] = Rs[k] + scale * rng.normal(size=(3, 3))  # some inside the tolerance, some not
     Rs[200] = -Rs[200]  # a reflection
     Rs[250, 1, 2] = np.nan
+    # the definition, in plain numpy (independent of geometry's shared defect helper)
+    expected = [k for k, R in enumerate(Rs) if not np.all(np.isfinite(R))
+                or np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or abs(np.linalg.det(R) - 1) > 1e-6]
     refused = []
     for k, R in enumerate(Rs):
         try:
             check_rotation(R)
         except ValueError:
             refused.append(k)
+    assert refused == expected
     assert 0 < len(refused) < 150 and {200, 250} <= set(refused)
     assert first_non_rotation(Rs) == refused[0]
     keep = np.setdiff1d(np.arange(300), refused)

@@ -33,7 +33,8 @@ def test_chained_derivatives_match_finite_differences(record_error):
     point against central differences of nlp_fn (the margins before any differentiation)."""
     _, problem = _problem("paper_sphere_points_obstacle.yaml")
     st = planner._structure(problem)
-    params, nlp_fn, _, jac, hess, *_ = planner._point_functions(replace(st, collocation=1))
+    params, nlp_fn, *_, groups, _ = planner._point_functions(replace(st, collocation=1))
+    (_, _, jac, hess), = groups  # a camera path: one row group
     rng = np.random.default_rng(3)
     p = params.pack(planner._param_values(problem, st))
     n_path, n_sep = st.n_path, planner.n_separators(st)

@@ -117,8 +117,11 @@ def test_turn_about_the_optical_axis_plans_tracks_and_rechecks_clean(turn, recor
     assert res.status == "success", res.reason
     plan = res.plan
     assert plan.success and plan.dense_check.satisfied
+    # the estimate's K (est.K, or the scenario's K_estimated when nothing was refined), not
+    # the planner's own copy: a wrong K handed to the planner must not pass the re-check
+    K_believed = sc.camera.K_estimated if res.estimate.K is None else res.estimate.K
     believed = replace(sc, initial=res.estimate.initial, desired=res.estimate.desired,
-                       camera=replace(sc.camera, K_estimated=plan.problem.K))
+                       camera=replace(sc.camera, K_estimated=np.asarray(K_believed, float)))
     _dense_clean(believed, plan, record_error, "180 deg turn plan")
     turn_deg = np.degrees(np.linalg.norm(Rotation.from_matrix(plan.problem.end.R).as_rotvec()))
     assert turn_deg > 170.0  # the estimate of a 180 deg turn

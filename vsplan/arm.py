@@ -4,12 +4,12 @@ The camera pose in the world is ``base · S(FK(q)) · hand_eye`` where S scales 
 to the scenario's unit (``RobotSpec.scale``; docs/design.md §17). Scenario validation uses
 ``initial_camera_pose`` (F° derived from q_initial, or checked against it) and ``check_reach``
 (F* reachable by inverse kinematics inside the limits less joint_margin); both raise FieldError
-naming the field. ``path_verdict`` follows a camera path with resolved-rate inverse kinematics
+naming the field. ``check_plan`` follows a camera path with resolved-rate inverse kinematics
 from q_initial (the continuous joint motion a robot executing it would make) and checks every
 sample against the position limits less joint_margin, the velocity limits times speed_scale
 (under the servo's timing w = 1 - exp(-lambda2 t)) and the reach; the first violation is named
 like ``joint q3 (elbow_joint) upper: -0.02 rad at w≈0.41``. It reports; it changes no plan
-(``check_plan`` applies the same checks to a joint plan's own q(w)). ``plan_joint_path`` makes
+(for a joint plan it checks the plan's own q(w)). ``plan_joint_path`` makes
 the joint-space plan (vsplan.joint_path in the planner's NLP) from ``joint_problem``, trying
 the end joints q* one at a time.
 """
@@ -21,7 +21,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from .geometry import Pose, compose, invert, rotation_angle
+from .geometry import Pose, rotation_angle
 from .robot import Robot, RobotError, ik_seeds, inverse_kinematics, load_robot
 from .spec import FieldError
 
@@ -151,20 +151,11 @@ def plan_targets(scenario, plan, w: np.ndarray) -> np.ndarray:
     return flange_targets(scenario.robot, F0.R @ R, t @ F0.R.T + F0.t)
 
 
-def path_verdict(spec, poses: list[Pose], w: np.ndarray, lambda2: float,
-                 reach_tol: float = 1e-6) -> dict:
-    """Joint-space check of camera poses (world) at path parameters w (docs/design.md §17).
-
-    Joint speeds assume the servo's timing w(t) = 1 - exp(-lambda2 t), dw/dt = lambda2 (1 - w).
-    """
-    return _follow_verdict(spec, flange_targets(spec, np.array([p.R for p in poses]),
-                                                np.array([p.t for p in poses])), w, lambda2,
-                           reach_tol)
-
-
 def _follow_verdict(spec, targets: list, w: np.ndarray, lambda2: float,
                     reach_tol: float = 1e-6) -> dict:
-    """path_verdict of flange poses (4, 4; root frame, metres) at w."""
+    """Joint-space check of flange poses (4, 4; root frame, metres) at path parameters w
+    (docs/design.md §17). Joint speeds assume the servo's timing w(t) = 1 - exp(-lambda2 t),
+    dw/dt = lambda2 (1 - w)."""
     robot = kinematics(spec)
     Q, ep, er = follow(robot, targets, np.array(spec.q_initial), reach_tol)
     return _verdict(spec, robot, Q, w, lambda2, reach_tol - np.maximum(ep, er), ep, er)
@@ -172,7 +163,7 @@ def _follow_verdict(spec, targets: list, w: np.ndarray, lambda2: float,
 
 def _verdict(spec, robot: Robot, Q: np.ndarray, w: np.ndarray, lambda2: float,
              reach_margin: np.ndarray, ep: np.ndarray, er: np.ndarray) -> dict:
-    """The checks of path_verdict on joints Q (len(w), n) rad; reach_margin (NaN after the
+    """The checks of _follow_verdict on joints Q (len(w), n) rad; reach_margin (NaN after the
     first pose out of reach), ep, er: position (m) and rotation (rad) residuals per sample."""
     lo, hi = limits(spec, robot)
     lost = np.flatnonzero(reach_margin < 0)
@@ -216,7 +207,7 @@ def _verdict(spec, robot: Robot, Q: np.ndarray, w: np.ndarray, lambda2: float,
 
 
 def check_plan(scenario, plan, samples: int = 501) -> dict:
-    """path_verdict of a Plan (in F°) executed from the true F°: poses F°·plan(w); for a joint
+    """The joint-space verdict of a Plan (in F°) executed from the true F°: poses F°·plan(w); for a joint
     plan the same checks on its planned joints q(w) (reach holds by construction)."""
     w = np.linspace(0.0, 1.0, samples)
     if plan.problem.robot is not None:
@@ -280,7 +271,7 @@ def joint_problem(scenario, problem, free=None, samples: int = 41, ends: int | N
 
 
 def verdict_line(v: dict, which: str = "free-camera plan") -> str:
-    """One progress line of a path_verdict."""
+    """One progress line of a check_plan verdict."""
     head = (f"{v['model']}: joint limits, speeds and reach hold along the {which}"
             if v["satisfied"] else f"{v['model']} cannot follow the {which}: "
             f"{v['first_violation']['message']}")

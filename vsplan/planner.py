@@ -487,9 +487,9 @@ _QPOASES_OPTIONS = {"printLevel": "none", "error_on_fail": False, "nWSR": 2000}
 
 
 def _point_derivatives(mm: "MarginModel", n_path: int, full: bool,
-                       rows: tuple[int, int] | None = None) -> tuple[ca.Function, ca.Function]:
-    """Per-collocation-point Jacobian and Lagrangian-Hessian blocks of the NLP margins (of the
-    NLP rows first .. stop - 1 of a point if ``rows``, one of ``MarginModel.groups``).
+                       rows: tuple[int, int]) -> tuple[ca.Function, ca.Function]:
+    """Per-collocation-point Jacobian and Lagrangian-Hessian blocks of the NLP margins rows
+    first .. stop - 1 = ``rows`` of a point (a ``MarginModel.groups`` entry, or one row).
 
     With z = (path coefficients x, separators s) of one point: (g, dg/dx, dg/ds) and
     (H_xx, H_xs, H_ss) of lam^T g, each block upper-triangular unless `full`. The margins
@@ -507,9 +507,7 @@ def _point_derivatives(mm: "MarginModel", n_path: int, full: bool,
     A = ca.Function("pose_jac", [w, p], [ca.jacobian(mm.pose_fn(w, x, p), x)])  # y affine in x
     ny = A.size1_out(0)
     ys, sv = ca.SX.sym("y", ny), ca.vec(s)
-    g = mm.inner_fn(ys, s, w, p)
-    if rows is not None:
-        g = g[rows[0]:rows[1]]
+    g = mm.inner_fn(ys, s, w, p)[rows[0]:rows[1]]
     lam = ca.SX.sym("lam", g.numel())
     H = ca.hessian(ca.dot(lam, g), ca.vertcat(ys, sv))[0]
     jac_y = ca.Function("point_jac_y", [ys, s, w, p], [g, ca.jacobian(g, ys), ca.jacobian(g, sv)])
@@ -603,7 +601,8 @@ def _margin_model(st: Structure) -> MarginModel:
 @lru_cache(maxsize=16)
 def _point_functions(st: Structure) -> tuple:
     """Per-point functions of a structure (any collocation): params, NLP margins, report
-    margins, their derivative blocks, the objective, rows and the NLP-row layout."""
+    margins, the objective, rows, the NLP-row layout, the row groups with their derivative
+    blocks ((first, stop, jac, hess) each) and the NLP rows per point."""
     mm = margin_model(st)
     params, nlp_fn, margins_fn = mm.params, mm.nlp_fn, mm.margins_fn
     shape = st.shape
@@ -612,7 +611,6 @@ def _point_functions(st: Structure) -> tuple:
     P = params.unpack(p)
     full = st.solver == "sqpmethod"  # its QPs take the whole Hessian; IPOPT the upper triangle
     groups = tuple((a, b, *_point_derivatives(mm, n_path, full, (a, b))) for a, b in mm.groups)
-    point_jac, point_hess = groups[0][2:] if len(groups) == 1 else _whole_point(groups, mm.m)
     if st.objective == "length" and isinstance(shape, JointShape):
         obj = joint_path.length_objective(shape, x[:shape.size], P["q_start"], P["q_end"])
     elif st.objective == "length":
@@ -626,20 +624,7 @@ def _point_functions(st: Structure) -> tuple:
     H_obj = ca.hessian(obj, x)[0]
     objective = ca.Function("objective", [x, p], [obj, ca.gradient(obj, x),
                                                   H_obj if full else ca.triu(H_obj)])
-    return (params, nlp_fn, margins_fn, point_jac, point_hess, objective, mm.rows, mm.layout,
-            groups, mm.m)
-
-
-def _whole_point(groups: tuple, m: int) -> tuple[ca.Function, ca.Function]:
-    """The Jacobian and Hessian blocks of all of a point's rows from its row groups' functions
-    ((first, stop, jac, hess) each): rows stacked, Hessians summed (MX, no derivation)."""
-    jac0 = groups[0][2]
-    W, X, S, P = (ca.MX.sym(n, *jac0.sparsity_in(i).shape) for i, n in enumerate("wxsp"))
-    lam = ca.MX.sym("lam", m)
-    outs = [jac(W, X, S, P) for _, _, jac, _ in groups]
-    hs = [hess(W, X, S, P, lam[a:b]) for a, b, _, hess in groups]
-    return (ca.Function("point_jac", [W, X, S, P], [ca.vertcat(*o) for o in zip(*outs)]),
-            ca.Function("point_hess", [W, X, S, P, lam], [sum(h) for h in zip(*hs)]))
+    return params, nlp_fn, margins_fn, objective, mm.rows, mm.layout, groups, mm.m
 
 
 @lru_cache(maxsize=32)
@@ -652,7 +637,7 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
     CasADi expand and differentiate the whole N-point graph: same values, a fraction of the
     build time and memory. The per-point functions are shared by every N and selection."""
     t0 = time.perf_counter()
-    params, nlp_fn, margins_fn, _, _, objective, rows, layout, groups, m = \
+    params, nlp_fn, margins_fn, objective, rows, layout, groups, m = \
         _point_functions(replace(st, collocation=1))
     n_path, n_sep = st.n_path, n_separators(st)
     full = st.solver == "sqpmethod"
@@ -1275,6 +1260,13 @@ def _feature_functions(plan: Plan) -> ca.Function:
     return ca.Function("planned_features", [w], [s, ca.jacobian(s, w), C])
 
 
+def _holds(clock, built: Built, pvec, req_dense, a: Attempt, dense_w) -> bool:
+    """Converged, and the plan's own dense check holds (the required margins, not the NLP's
+    inflated ones; on built's margin functions)."""
+    return _converged(a) and _dense_check(built.rows, req_dense, clock.margins(
+        built, pvec, a.x[:built.structure.shape.size], dense_w), dense_w).satisfied
+
+
 def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required, req_dense,
               dense_w, warm: Plan | None = None, deadline: float = np.inf,
               screened: Attempt | None = None) -> Attempt:
@@ -1289,17 +1281,17 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
     m = None
     current = {}
     solved: list[tuple[Attempt, Selection, int]] = []  # the converged rounds, and their index
-    calls = []
+    calls = 0  # solve_sel calls: a converged round's index
 
     def solve_sel(sel: Selection, previous):
-        nonlocal m
+        nonlocal m, calls
         t0 = time.perf_counter()
         b = clock.built(replace(st, collocation=len(sel.w)), sel)
         build_s = time.perf_counter() - t0
         m = m or _point_functions(replace(st, collocation=1))[-1]
         if previous is None and screened is not None:
             current["built"] = b
-            calls.append(sel)
+            calls += 1
             solved.append((screened, sel, 0))
             return screened, True, build_s
         if previous is None and warm is not None:
@@ -1337,9 +1329,9 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
             a = replace(tries[-1], iterations=sum(t.iterations for t in tries),
                         solve_time_s=sum(t.solve_time_s for t in tries))
         current["built"] = b
-        calls.append(sel)
+        calls += 1
         if _converged(a):
-            solved.append((a, sel, len(calls) - 1))
+            solved.append((a, sel, calls - 1))
         return a, _converged(a), build_s
 
     # Against the NLP's own requirement (inflated, capped near the ends), see transcription.
@@ -1355,9 +1347,7 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
                                             out_of_time=lambda: time.perf_counter() > deadline)
 
     def holds(r: Attempt) -> bool:
-        """The plan's own dense check (the required margins, not the NLP's inflated ones)."""
-        return _converged(r) and _dense_check(built.rows, req_dense, clock.margins(
-            built, pvec, r.x[:n_path], dense_w), dense_w).satisfied
+        return _holds(clock, built, pvec, req_dense, r, dense_w)
 
     kept = len(rounds) - 1
     if not holds(a):
@@ -1697,12 +1687,10 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                 continue
             xc = None if sa is None else sa.x[: st.shape.size]
             first, second = (x0, xc) if problem.obstacles or xc is None else (xc, x0)
-            if seeds_exchange and sa is not None:
-                # The exchange goes on from the screening's own solve, so it keeps the screened
-                # route (from the guess on its 6-point cover, a generated scene's path went round
-                # the box the other way: 0.718 instead of 0.672).
-                first = None
-            attempts.append(polish(k, first) if first is not None else polish(k, x0, screened=sa))
+            # With obstacles (first is x0) the exchange goes on from the screening's own solve,
+            # so it keeps the screened route (from the guess on its 6-point cover, a generated
+            # scene's path went round the box the other way: 0.718 instead of 0.672).
+            attempts.append(polish(k, first, screened=sa if seeds_exchange else None))
             if not _converged(attempts[-1]) and second is not None:
                 attempts[-1] = polish(k, second)
     feasible = [a for a in attempts if _converged(a)]
@@ -1752,9 +1740,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     N = N_best = st.collocation  # N_best: the grid `best` was solved on
 
     def passes(a: Attempt) -> bool:
-        """Converged, and the plan's dense check holds (on the current grid's margin functions)."""
-        return _converged(a) and _dense_check(rows, req_dense, clock.margins(
-            built, pvecs[a.route], a.x[: st.shape.size], dense_w), dense_w).satisfied
+        return _holds(clock, built, pvecs[a.route], req_dense, a, dense_w)
 
     # Adaptive: an exchange that ended unsettled falls back to the uniform grid at the
     # configured N first (one more step), then doubles like the uniform transcription (seen on

@@ -500,7 +500,7 @@ def world_layout(sc) -> tuple[tuple[int, int, int], bool]:
     return (a, b, u), sign < 0
 
 
-def _d(P, order=(0, 2, 1)) -> np.ndarray:
+def _d(P, order) -> np.ndarray:
     """World (x, y, z) -> the 3-D axes' coordinates, in world_layout's order."""
     P = np.asarray(P, dtype=float)
     return P[..., list(order)]

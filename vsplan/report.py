@@ -855,11 +855,6 @@ def _sections(o: Outputs) -> list[str]:
     ]
 
 
-def report_html(o: Outputs) -> str:
-    """The whole page (str); ReportError when plotly is missing."""
-    return report_bytes(o).decode("utf-8")
-
-
 def report_bytes(o: Outputs) -> bytes:
     """The whole page, UTF-8 (plotly.js goes in as the bytes of its bundle, never decoded:
     5 MB less to decode and encode); ReportError when plotly is missing."""

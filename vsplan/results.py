@@ -94,7 +94,7 @@ class Result:
     tracking: object = field(default=None, repr=False)  # servo.Execution
     baseline: object = field(default=None, repr=False)  # servo.Execution
     s_desired: object = field(default=None, repr=False)  # servo.GoalImage: s* used by the servo
-    robot: dict | None = None  # arm.path_verdict of the plan (scenarios with a robot)
+    robot: dict | None = None  # arm.check_plan verdict of the plan (scenarios with a robot)
     errors: dict = field(default_factory=dict)  # stage -> unexpected exception text
     timings: dict = field(default_factory=dict)  # stage -> seconds
     out_dir: str | None = None
@@ -180,10 +180,9 @@ def plan_table(plan, rows: int = PLAN_ROWS) -> Table:
     evaluations over all w, not one call per row)."""
     arm = plan.problem.robot  # a joint plan: its joints q1..qn (rad) too
     ws = np.linspace(0.0, 1.0, int(rows))
-    poses = plan.poses(ws)
+    R, t = plan.pose_arrays(ws)
     Q = plan.joints(ws) if arm is not None else np.zeros((len(ws), 0))
-    M = np.column_stack([ws, np.array([p.t for p in poses]), plan.cayley(ws),
-                         np.array([p.R.reshape(-1) for p in poses]), Q])
+    M = np.column_stack([ws, t, plan.cayley(ws), R.reshape(-1, 9), Q])
     return Table(tuple(PLAN_HEADER + ([f"q{k + 1}" for k in range(arm.shape.n)] if arm else [])), M)
 
 
