@@ -13,9 +13,12 @@ hand_eye)⁻¹), which makes the free plans there real solves. Each run is a fre
 followed by the arm) plus ``plan_path`` of the joint problem, started from that free plan,
 with ``--transcription`` (planner.transcription of the joint plan only; default adaptive, the
 free plan keeps the scene's).
-The table gives the median over repeats, the status, solver iterations, the ratio joint/free
-of wall times and of process CPU times (steadier on shared cores), and the load average
-(1 min) before each case; the goal is joints <= 3x free.
+The table gives the median over repeats, the status, solver iterations (summed over the
+exchange rounds), the ratio joint/free of wall times and of process CPU times (steadier on
+shared cores), the exchange rounds, the joint plan's seconds building (derivatives, NLPs),
+solving and dense-checking (of the plan returned: the last end candidate tried) and the rest
+(inverse kinematics of the end candidates, the follow of the free plan, Python), and the load
+average (1 min) before each case; the goal is joints <= 3x free.
 
 Where either plan is a straight line verified by the dense check alone (no NLP built), the
 ratio compares a solve with none; the columns `NLP` then time both plans again with
@@ -74,6 +77,12 @@ def scene(case: str):
     return scenario_from_dict(data)
 
 
+def iterations(plan) -> int:
+    """Solver iterations of a plan's exchange rounds summed (its own count when uniform)."""
+    log = (plan.transcription or {}).get("round_log") or []
+    return sum(r["iterations"] for r in log) if log else plan.iterations
+
+
 def run_one(case: str, mode: str, transcription: str = "adaptive") -> dict:
     """Time one plan of a case in this process (joint plans with that transcription); mode
     free | joints, with suffix -nlp both plans skip the straight-line shortcut."""
@@ -91,7 +100,7 @@ def run_one(case: str, mode: str, transcription: str = "adaptive") -> dict:
     free = plan_scenario(sc, **opts)
     t1, c1 = time.perf_counter(), time.process_time()
     out = {"free_s": t1 - t0, "free_cpu": c1 - c0, "free_status": free.status,
-           "free_iter": free.iterations}
+           "free_iter": free.iterations, "free_iter_sum": iterations(free)}
     if mode == "joints":
         problem = problem_from_scenario(sc, sc.initial, sc.desired)
         problem = replace(problem, config=replace(problem.config, transcription=transcription))
@@ -99,8 +108,9 @@ def run_one(case: str, mode: str, transcription: str = "adaptive") -> dict:
         jp = arm.plan_joint_path(sc, problem, free, **opts)
         t3, c3 = time.perf_counter(), time.process_time()
         out.update(joints_s=t3 - t2, joints_cpu=c3 - c2, joints_status=jp.status,
-                   joints_iter=jp.iterations,
+                   joints_iter=jp.iterations, joints_iter_sum=iterations(jp),
                    joints_build_s=jp.build_time_s, joints_solve_s=jp.solve_time_s,
+                   joints_check_s=jp.dense_check_time_s,
                    rounds=jp.transcription.get("rounds"),
                    q_end=np.asarray(jp.q_end).round(3).tolist(), message=jp.message[:90])
     return out
@@ -133,6 +143,7 @@ def main(argv=None) -> int:
     print(f"joint plans: planner.transcription = {args.transcription}")
     print(f"{'case':<24}{'load':>6}{'free s':>9}{'it':>5}  {'free status':<12}"
           f"{'joints s':>9}{'it':>5}  {'joints status':<14}{'ratio':>7}{'cpu':>7}{'rounds':>7}"
+          f"{'build':>7}{'solve':>7}{'check':>7}{'rest':>7}"
           f"{'NLP free':>9}{'joints':>9}{'ratio':>7}{'cpu':>7}")
     for case in args.cases:
         runs, load = [], os.getloadavg()[0]
@@ -154,12 +165,14 @@ def main(argv=None) -> int:
         nlp_cpu = med("joints-nlp", "joints_cpu") / med("free-nlp", "free_cpu")
         nlp = (f"{free_nlp:9.2f}{joints_nlp:9.2f}{joints_nlp / free_nlp:7.2f}{nlp_cpu:7.2f}"
                if "free-nlp" in last else f"{'-':>9}{'-':>9}{'-':>7}{'-':>7}")
-        print(f"{case:<24}{load:6.2f}{free_s:9.2f}{last['free'].get('free_iter', -1):5d}  "
+        parts = [med("joints", f"joints_{k}_s") for k in ("build", "solve", "check")]
+        parts.append(joints_s - sum(parts))
+        print(f"{case:<24}{load:6.2f}{free_s:9.2f}{last['free'].get('free_iter_sum', -1):5d}  "
               f"{last['free'].get('free_status', last['free'].get('error')):<12}"
-              f"{joints_s:9.2f}{last['joints'].get('joints_iter', -1):5d}  "
+              f"{joints_s:9.2f}{last['joints'].get('joints_iter_sum', -1):5d}  "
               f"{last['joints'].get('joints_status', last['joints'].get('error')):<14}"
-              f"{joints_s / free_s:7.2f}{cpu:7.2f}{last['joints'].get('rounds') or '-':>7}{nlp}",
-              flush=True)
+              f"{joints_s / free_s:7.2f}{cpu:7.2f}{last['joints'].get('rounds') or '-':>7}"
+              + "".join(f"{v:7.2f}" for v in parts) + nlp, flush=True)
     print(f"load average after: {os.getloadavg()}")
     return 0
 
