@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from robot_oracle import dh_jacobian, panda_dh, ur5_dh
-from vsplan.robot import RobotError, ik_seeds, inverse_kinematics, load_robot, urdf_path
+from vsplan.robot import (RobotError, ik_seeds, inverse_kinematics, load_robot, numeric,
+                          urdf_path)
 
 
 def _rot_angle(R):
@@ -108,6 +109,29 @@ def test_joint_screws_with_fixed_joints_inside_the_chain(tmp_path):
     Q = np.random.default_rng(5).uniform(robot.lower, robot.upper, size=(50, robot.n))
     assert robot.n == 7 and _det_errors(robot, panda_dh, Q) < 1e-7
     assert robot.screws.n_instructions() < robot.jacobian.n_instructions() / 2  # no fallback
+
+
+def test_numeric_evaluation_is_the_dh_model_and_each_result_a_copy(arm):
+    """robot.numeric (IK's FK + Jacobian, the servo's camera kinematics) against the DH model
+    and CasADi's own call bit for bit; a result is not overwritten by later calls (a column
+    output once came back as a view of the reused buffer)."""
+    import casadi as ca
+
+    _, robot, dh = arm
+    q_sym = ca.SX.sym("q", robot.n)
+    column = ca.Function("p", [q_sym], [robot.fk(q_sym)[:3, 3]])  # a (3, 1) output
+    f, g = numeric(robot.fk_jacobian), numeric(column)
+    rng = np.random.default_rng(4)
+    Q = rng.uniform(robot.lower, robot.upper, size=(50, robot.n))
+    (H0, J0), (p0,) = f(Q[0]), g(Q[0])
+    for q in Q[1:]:
+        H, J = f(q)
+        (p,) = g(q)
+        assert np.array_equal(H, np.array(robot.fk(q))) and np.array_equal(J, np.array(robot.jacobian(q)))
+        assert np.array_equal(p, np.array(column(q))) and H.flags.c_contiguous
+        assert np.abs(H - dh(q)).max() < 1e-9
+    assert np.abs(H0 - dh(Q[0])).max() < 1e-9 and np.abs(p0.ravel() - dh(Q[0])[:3, 3]).max() < 1e-9
+    assert np.array_equal(J0, np.array(robot.jacobian(Q[0])))
 
 
 def test_ik_recovers_a_reachable_pose_inside_the_limits(arm):

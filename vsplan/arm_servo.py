@@ -23,6 +23,7 @@ import casadi as ca
 import numpy as np
 
 from . import arm
+from .robot import numeric
 
 #: the damping starts where the smallest singular value of the camera Jacobian falls below this
 #: (m/rad or rad/rad; docs/design.md §17)
@@ -139,7 +140,7 @@ class ArmDrive:
     def __init__(self, scenario):
         spec = scenario.robot
         self.robot = arm.kinematics(spec)
-        self.fn = camera_kinematics(spec, self.robot)
+        self.fn = numeric(camera_kinematics(spec, self.robot))  # one call per servo step
         self.lower, self.upper = arm.limits(spec, self.robot)
         self.vmax = spec.speed_scale * np.array(self.robot.velocity, float)
         self.scale, self.margin = float(spec.scale), float(spec.joint_margin)
@@ -147,8 +148,8 @@ class ArmDrive:
         self._eval()
 
     def _eval(self) -> None:
-        R, t, J = self.fn(self.q)
-        self.R, self.t, self.J = np.array(R), np.array(t).reshape(3), np.array(J)
+        self.R, t, self.J = self.fn(self.q)
+        self.t = t.reshape(3)
         self.svd = np.linalg.svd(self.J, full_matrices=False)
         self.sigma = float(self.svd[1][-1])
 

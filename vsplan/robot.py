@@ -225,6 +225,28 @@ class IKResult:
     converged: bool
 
 
+def numeric(f: ca.Function):
+    """q -> the outputs of a casadi.Function of one input with dense outputs, as C-ordered numpy
+    arrays (as ``np.array`` of its DM outputs, so that products with them round alike),
+    evaluated through CasADi's FunctionBuffer without DM conversions (the Panda's fk_jacobian:
+    4-8 us a call against 46-69 us, docs/design.md §17)."""
+    buf, run = f.buffer()
+    arg, outs = np.zeros(f.nnz_in(0)), [np.zeros(f.numel_out(i)) for i in range(f.n_out())]
+    buf.set_arg(0, memoryview(arg))
+    for i, o in enumerate(outs):
+        if not f.sparsity_out(i).is_dense():
+            raise ValueError(f"{f.name()}: output {i} is sparse")
+        buf.set_res(i, memoryview(o))
+    views = [o.reshape(f.size_out(i), order="F") for i, o in enumerate(outs)]
+
+    def call(q, buf=buf):  # buf: the buffer run() writes through must outlive it
+        arg[:] = np.asarray(q, float).ravel()
+        run()
+        return [np.array(v, order="C") for v in views]  # copies: the buffer is reused
+
+    return call
+
+
 def _pose_error(H: np.ndarray, target: np.ndarray) -> np.ndarray:
     """6-vector [target - p; rotvec(R_target R^T)], root frame (m, rad)."""
     rot = rotvec_from_matrix(target[:3, :3] @ H[:3, :3].T, check=False)  # FK: a rotation
@@ -241,11 +263,12 @@ def inverse_kinematics(robot: Robot, target: np.ndarray, seeds: list[np.ndarray]
     would push further out is held there and the step re-solved without it (``_step``).
     """
     best = None
+    fk_jacobian = numeric(robot.fk_jacobian)
     for seed in seeds:
         q = np.clip(np.asarray(seed, float), lower, upper)
         errors = []
         for _ in range(iterations):
-            H, J = (np.array(v) for v in robot.fk_jacobian(q))
+            H, J = fk_jacobian(q)
             e = _pose_error(H, target)
             err = float(np.linalg.norm(e))
             if err < tol or (len(errors) >= STALL_WINDOW
@@ -254,7 +277,7 @@ def inverse_kinematics(robot: Robot, target: np.ndarray, seeds: list[np.ndarray]
             errors.append(err)
             lam2 = damping**2 * min(1.0, err)  # less damping close to the goal
             q = np.clip(q + _step(J, e, lam2, q, lower, upper), lower, upper)
-        e = _pose_error(np.array(robot.fk(q)), target)
+        e = _pose_error(fk_jacobian(q)[0], target)
         cand = IKResult(q, float(np.linalg.norm(e[:3])), float(np.linalg.norm(e[3:])),
                         bool(np.linalg.norm(e) < 1e-6))
         if best is None or (cand.position_error + cand.rotation_error
