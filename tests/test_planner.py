@@ -603,3 +603,59 @@ def test_warm_started_replan_reaches_the_cold_optimum_in_fewer_iterations(three)
     assert warm.iterations < cold.iterations
     for w in np.linspace(0, 1, 11):
         assert np.allclose(warm.pose(w).t, cold.pose(w).t, atol=1e-3)
+
+
+# --- route search: the order of the starts and when the screening stops -------------------------
+
+@pytest.mark.parametrize("n", range(1, 13))
+def test_detour_directions_spread_round_the_circle(n):
+    """spread_order: a permutation of the n directions 2 pi k / n starting at 0, the second
+    opposite the first, and every first m of them leave no gap wider than 2 ceil(n / m) steps
+    (counted here on the circle, not by the planner's own rule)."""
+    order = planner.spread_order(n)
+    assert sorted(order) == list(range(n)) and order[0] == 0
+    if n > 1:
+        assert abs(order[1] - n / 2) <= 0.5
+    for m in range(2, n + 1):
+        ks = sorted(order[:m])
+        gaps = np.diff(ks + [ks[0] + n])
+        assert gaps.max() <= 2 * -(-n // m), (order, m, gaps)
+
+
+def test_detour_guesses_follow_the_spread_order(obstacle):
+    """The second detour guess bulges to the other side of the first (§4.1, 8 starts)."""
+    st = planner._structure(obstacle.problem)
+    values = planner._param_values(obstacle.problem, st)
+    guesses = planner.initial_guesses(st, values, 8)
+    k = 3 * st.shape.n_rot
+    b = [g[k:k + 3] for g in guesses[1:]]  # b_0 of each detour, perpendicular to t_f
+    cos = [float(np.dot(b[0], v) / np.linalg.norm(b[0]) / np.linalg.norm(v)) for v in b]
+    assert np.isclose(cos[1], np.cos(2 * np.pi * 3 / 7)) and cos[1] == min(cos)
+    assert np.allclose(guesses[0], 0)  # the straight line first
+
+
+def test_settled_screening_finds_the_full_search_optimum(obstacle, monkeypatch):
+    """§4.1: the screening stops once SCREEN_AGREE starts reached its best coarse optimum, and
+    the plan is the one of the screening that solves every start."""
+    plan = obstacle.plan
+    assert plan.success and plan.starts["candidates"] == obstacle.scenario.planner.starts
+    assert planner.SCREEN_AGREE <= plan.starts["tried"] < plan.starts["candidates"]
+    monkeypatch.setattr(planner, "SCREEN_AGREE", 10**6)
+    full = planner.plan_path(obstacle.problem)
+    assert full.success and full.starts["tried"] == full.starts["candidates"]
+    assert abs(plan.objective - full.objective) <= 1e-6 * full.objective
+    assert plan.starts["objective_min"] == full.starts["objective_min"]
+
+
+def test_screening_left_early_resumes_when_its_routes_fail(obstacle, monkeypatch):
+    """When every polish of a settled screening fails, the starts it left are screened too
+    (here every exchange is made to fail: the plan fails, having screened every start)."""
+    exchange = planner._exchange
+
+    def failing(*args, **kwargs):
+        return replace(exchange(*args, **kwargs), solver_success=False, solver_status="forced")
+
+    monkeypatch.setattr(planner, "_exchange", failing)
+    plan = planner.plan_path(obstacle.problem)
+    assert not plan.success and plan.status == "plan_failed"
+    assert plan.starts["tried"] == plan.starts["candidates"] == obstacle.scenario.planner.starts

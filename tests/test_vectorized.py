@@ -80,7 +80,7 @@ def test_planner_margins_match_casadi(name):
     problem = pl.problem_from_scenario(scene, scene.initial, scene.desired)
     st = pl._structure(problem)
     mm = pl.margin_model(st)
-    assert mm.margins_vec is not None
+    assert pl._pose_margins_vectorized(pl._margin_structure(st)) is not None
     pvec = mm.params.pack(pl._param_values(problem, st))
     rng = np.random.default_rng(1)
     x = 0.4 * rng.normal(size=st.shape.size)
@@ -90,9 +90,9 @@ def test_planner_margins_match_casadi(name):
     poses = [Pose(matrix_from_rotvec(rng.normal(size=3) * 0.5), rng.normal(size=3))
              for _ in range(pl.VECTORIZE_FROM)]
     rows, _, M = pl.pose_margins(problem, poses)
-    fn, _, params, _ = pl._pose_margins_function(pl._margin_structure(st))
+    fn, _, params = pl._pose_margins_function(pl._margin_structure(st))
     pv = params.pack(pl._param_values(problem, pl._margin_structure(st)))
-    ref = np.array(fn.map(len(poses))(np.hstack([p.R for p in poses]),
+    ref = np.array(fn.map(len(poses))(np.array([p.R.ravel(order="F") for p in poses]).T,
                                       np.array([p.t for p in poses]).T, pv))
     assert M.shape == (len(rows), len(poses))
     np.testing.assert_allclose(M, ref, rtol=1e-12, atol=1e-10)

@@ -431,7 +431,6 @@ class Built:
     selection: Selection | None = None  # adaptive: the (w, row) pairs held
     fixed: np.ndarray | None = None  # variables fixed at their start value (unused separators)
     rows_index: np.ndarray | None = None  # adaptive: NLP rows held, into the point-major vec(G)
-    margins_vec: Vectorized | None = None  # margins_fn evaluated by numpy (``evaluate_margins``)
 
     def solver(self, warm: bool = False, wall_s: float | None = None,
                push: float | None = None) -> ca.Function:
@@ -538,12 +537,16 @@ class MarginModel:
     rows: tuple
     layout: tuple  # (first, stop, separator column or -1) of each report row's NLP rows
     m: int  # NLP rows per point
-    margins_vec: Vectorized | None = None  # margins_fn evaluated by numpy (``evaluate_margins``)
+    # margins_fn evaluated by numpy (``evaluate_margins``): a joint path's, whose joint rows
+    # are not margins of the pose alone (a camera path's margins are those of its poses)
+    margins_vec: Vectorized | None = None
     # (first, stop) NLP rows of each row group: each group's derivatives are a per-point
     # function of their own, evaluated only at the points that hold one of its rows (a joint
     # path's joint rows apart from the camera's: docs/design.md §17)
     groups: tuple = ()
     centre_fn: ca.Function | None = None  # (w, x, p) -> camera centre t(w) in F° (3,)
+    frame_fn: ca.Function | None = None  # camera path: (w, x, p) -> (vec R(w), t(w)) (12,)
+    frame_vec: Vectorized | None = None  # frame_fn by numpy (CasADi's map: 19 ms at 2001 w)
 
 
 def margin_model(st: Structure) -> MarginModel:
@@ -580,6 +583,7 @@ def _margin_model(st: Structure) -> MarginModel:
         y = ca.SX.sym("y", y_of_x.numel())
         R, t = ca.mtimes(P["pivot"], matrix_from_cayley(y[:3])), y[3:6]
         extra = ()
+        frame_y = ca.Function("frame_y", [y, w, p], [ca.vertcat(ca.vec(R), t)])
     low = y[-1] * P["relax"] if st.elastic else 0  # e, the last pose number
     req = ramped_requirement(P["req"] - low, P["req_start"] - low, P["req_end"] - low, w)
     layout: list = []
@@ -591,11 +595,14 @@ def _margin_model(st: Structure) -> MarginModel:
     cut = layout[len(rows) - len(extra)][0] if extra else m  # the added rows' NLP rows come last
     centre_y = ca.Function("centre_y", [y, w, p], [t])
     centre = ca.Function("centre", [w, x, p], [centre_y(y_of_x, w, p)])
+    joint = isinstance(shape, JointShape)
+    frame = None if joint else ca.Function("frame", [w, x, p], [frame_y(y_of_x, w, p)])
     return MarginModel(st, params, margins,
                        ca.Function("nlp_margins", [w, x, s, p], [inner(y_of_x, s, w, p)]),
                        ca.Function("pose_y", [w, x, p], [y_of_x]), inner,
-                       tuple(rows), tuple(layout), m, vectorize(margins),
-                       ((0, cut), (cut, m)) if 0 < cut < m else ((0, m),), centre)
+                       tuple(rows), tuple(layout), m, vectorize(margins) if joint else None,
+                       ((0, cut), (cut, m)) if 0 < cut < m else ((0, m),), centre,
+                       frame, None if joint else vectorize(frame))
 
 
 @lru_cache(maxsize=16)
@@ -743,7 +750,7 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
     else:
         raise ValueError(f"planner.solver: unknown solver {st.solver!r} (ipopt | sqpmethod)")
     built = Built(st, params, st.solver, nlp, opts, margins_fn, nlp_fn, X.numel(), n_g, grid,
-                  0.0, rows, sel, fixed, idx, margin_model(st).margins_vec)
+                  0.0, rows, sel, fixed, idx)
     built.solver()  # fail here, not in the first solve, if CasADi rejects the problem
     return replace(built, build_time_s=time.perf_counter() - t0)
 
@@ -896,12 +903,24 @@ def initial_guesses(st: Structure, values: dict, n_starts: int, orbit: bool = Fa
     e1 = np.cross(axis, helper)
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(axis, e1)
-    for k in range(n_starts - 1):
+    for k in spread_order(n_starts - 1):
         phi = 2 * np.pi * k / (n_starts - 1)
         x = np.zeros(shape.size)
         x[3 * shape.n_rot:3 * shape.n_rot + 3] = 1.6 * (np.cos(phi) * e1 + np.sin(phi) * e2)
         guesses.append(x)
     return guesses
+
+
+def spread_order(n: int) -> list[int]:
+    """0 .. n - 1 as directions 2 pi k / n round a circle, each next one farthest from those
+    before it (ties: the smaller k): any first few spread round the circle, so a screening that
+    stops early has looked to both sides (0, then the opposite side, then between)."""
+    order = [0] if n else []
+    while len(order) < n:
+        gap = [min(min(abs(k - j), n - abs(k - j)) for j in order) if k not in order else -1
+               for k in range(n)]
+        order.append(int(np.argmax(gap)))
+    return order
 
 
 def _solve_once(built: Built, pvec: np.ndarray, values: dict, xpath0: np.ndarray,
@@ -956,6 +975,10 @@ SCREEN_MAX_ITER = 80
 SCREEN_SHARE = 0.5  # of the plan's time left that the screening may spend
 DIAGNOSIS_SHARE = 0.15  # of the time limit that the polish leaves to phase 1
 POLISHED_ROUTES = 2  # best screened routes re-solved on the full grid
+# The screening whose solves start the exchange stops once its best coarse optimum has been
+# reached from this many starts (``_settled``); the starts it left are screened only if every
+# polish fails.
+SCREEN_AGREE = 3
 
 
 def _screen_points(st: Structure, exchange: bool = False) -> int:
@@ -964,22 +987,35 @@ def _screen_points(st: Structure, exchange: bool = False) -> int:
     return min(EXCHANGE_SCREEN_COLLOCATION if exchange else SCREEN_COLLOCATION, st.collocation)
 
 
+def _same_optimum(a: "Attempt", b: "Attempt", n_path: int) -> bool:
+    """Two converged attempts of one route at one local optimum: objectives within rel 1e-6
+    and path coefficients within 1e-4 of their scale (reached from different guesses)."""
+    return (_converged(a) and _converged(b) and a.route == b.route
+            and abs(a.objective - b.objective) <= 1e-6 * max(abs(b.objective), 1.0)
+            and np.max(np.abs(a.x[:n_path] - b.x[:n_path]))
+            <= 1e-4 * max(1.0, float(np.max(np.abs(b.x[:n_path])))))
+
+
 def _distinct_optima(screen: list, n_path: int) -> list[int]:
     """Indices of the screened attempts, converged ones first by objective, one per local
-    optimum: an attempt of the same route whose objective (rel 1e-6) and path coefficients
-    (1e-4 of their scale) match a better one's is the same optimum, reached from another guess."""
+    optimum (``_same_optimum``: the first in that order stands for it)."""
     order = sorted(range(len(screen)), key=lambda i: (not _converged(screen[i]), screen[i].objective))
     kept: list[int] = []
     for i in order:
-        a = screen[i]
-        same = [b for b in (screen[j] for j in kept) if _converged(a) and _converged(b)
-                and a.route == b.route
-                and abs(a.objective - b.objective) <= 1e-6 * max(abs(b.objective), 1.0)
-                and np.max(np.abs(a.x[:n_path] - b.x[:n_path]))
-                <= 1e-4 * max(1.0, float(np.max(np.abs(b.x[:n_path]))))]
-        if not same:
+        if not any(_same_optimum(screen[i], screen[j], n_path) for j in kept):
             kept.append(i)
     return kept
+
+
+def _settled(screen: list, n_path: int) -> bool:
+    """Whether the best converged optimum of the screening so far has been reached from at
+    least SCREEN_AGREE of its starts: the route search has found the dominant basin, and the
+    starts left (spread round the straight line, ``spread_order``) would mostly find it again."""
+    done = [a for a in screen if _converged(a)]
+    if len(done) < SCREEN_AGREE:
+        return False
+    best = min(done, key=lambda a: a.objective)
+    return sum(_same_optimum(a, best, n_path) for a in done) >= SCREEN_AGREE
 
 
 def relax_scales(rows, required, length: float) -> np.ndarray:
@@ -1058,13 +1094,27 @@ class DenseCheck:
 VECTORIZE_FROM = 200
 
 
+def _evaluated(fn: ca.Function, vec, args: tuple, n: int) -> np.ndarray:
+    """fn's output (rows, n) at n points: by numpy from VECTORIZE_FROM points on (vec(): its
+    Vectorized, or None), else by CasADi's map; each of args is shared or has n columns."""
+    v = vec() if n >= VECTORIZE_FROM else None
+    if v is not None:
+        return v(*args)[0]
+    return np.array(fn.map(n)(*args)).reshape(-1, n)
+
+
 def evaluate_margins(built: Built | MarginModel, pvec: np.ndarray, xpath: np.ndarray,
                      w: np.ndarray) -> np.ndarray:
     """Report margins (n_rows, len(w)) of a path at path parameters w."""
     w = np.asarray(w, float).reshape(1, -1)
-    if built.margins_vec is not None and w.shape[1] >= VECTORIZE_FROM:
-        return built.margins_vec(w, xpath, pvec)[0]
-    return np.array(built.margins_fn.map(w.shape[1])(w, xpath, pvec))
+    n = w.shape[1]
+    mm = built if isinstance(built, MarginModel) else margin_model(built.structure)
+    if mm.frame_fn is not None and n >= VECTORIZE_FROM:
+        # The margins of the path's poses, by the numpy evaluator that pose_margins uses (the
+        # scenario's validation has built it already): one evaluator per set of margins.
+        frames = _evaluated(mm.frame_fn, lambda: mm.frame_vec, (w, xpath, pvec), n)
+        return _pose_report(_margin_structure(mm.structure), frames[:9], frames[9:], pvec)
+    return _evaluated(mm.margins_fn, lambda: mm.margins_vec, (w, xpath, pvec), n)
 
 
 def _slack(M: np.ndarray, required: np.ndarray) -> np.ndarray:
@@ -1616,8 +1666,11 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     # Large turns also start from an orbit round the target (the straight line of a fly-around
     # passes through or beside the target with the target out of view, issue #16).
     orbit = pivots[0].turn_deg >= ORBIT_GUESS_DEG
-    routes = [(k, x0) for k in range(len(pivots))
-              for x0 in initial_guesses(st, values[k], n_starts, orbit)]
+    # The starts of the route search, the routes' first guesses first (both ways of a large turn).
+    guesses = [initial_guesses(st, values[k], n_starts, orbit) for k in range(len(pivots))]
+    candidates = [(k, g[j]) for j in range(max(map(len, guesses))) for k, g in enumerate(guesses)
+                  if j < len(g)]
+    routes: list = []  # (route, guess) of each attempt, aligned with attempts
     screen = []
     warm = None
     # With obstacles the adaptive polish goes on from the route's screening solve (below).
@@ -1639,28 +1692,63 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     if warm is not None and _converged(warm):
         attempts, routes = [warm], [(warm.route, xw[: st.shape.size])]
     else:
-        if len(routes) > 1:
-            # Route search, coarse to fine: every start is solved on a coarse grid (cheap), and
-            # only the best coarse routes are polished on the full grid (docs/design.md §7, issue #10).
+        n_path = st.shape.size
+
+        def polish_all(items: list):
+            """Polish (route, guess, screening solve or None) items, best first: with obstacles
+            from the route's original guess (from the coarse optimum, §4.1 without the
+            visibility constraint polished to 1.817 instead of 1.503: the coarse path cuts a
+            corner of the box between its points), without obstacles from the coarse optimum
+            (the fly-around took 284-295 iterations from the guesses on the full grid)."""
+            for k, x0, sa in items:
+                if attempts and time.perf_counter() > deadline:
+                    break
+                done = [a for a in attempts if _converged(a)]
+                # The coarse grid holds the margins at fewer points, so a coarse optimum is
+                # about a lower bound of its route's polished objective: a route whose coarse
+                # optimum is already worse than a polished plan is not polished. A route whose
+                # screening did not converge is (from its guess): on a generated 143 deg scene
+                # that found 3.638 where the one converged route polished to 4.407.
+                if done and sa is not None and sa.objective >= min(a.objective for a in done):
+                    continue
+                xc = None if sa is None else sa.x[:n_path]
+                first, second = (x0, xc) if problem.obstacles or xc is None else (xc, x0)
+                # With obstacles (first is x0) the exchange goes on from the screening's own
+                # solve, so it keeps the screened route (from the guess on its 6-point cover, a
+                # generated scene's path went round the box the other way: 0.718 vs 0.672).
+                attempts.append(polish(k, first, screened=sa if seeds_exchange else None))
+                routes.append((k, x0))
+                if not _converged(attempts[-1]) and second is not None:
+                    attempts[-1] = polish(k, second)
+
+        if len(candidates) > 1:
+            # Route search, coarse to fine: the starts are solved on a coarse grid (cheap), and
+            # only the best coarse routes are polished on the full grid (docs/design.md §7,
+            # issue #10). The screening stops early once it has settled (``_settled``).
             coarse = clock.built(replace(st, collocation=_screen_points(st, seeds_exchange),
                                          max_iter=min(SCREEN_MAX_ITER, st.max_iter)))
-            # The screening may spend half of the time limit, so that the polish has its turn.
-            until = time.perf_counter() + SCREEN_SHARE * max(deadline - time.perf_counter(), 0.0)
-            for k, x0 in routes:
-                if screen and time.perf_counter() > until:
-                    break
-                screen.append(solve(coarse, k, x0, until=until))
-            # Polish the distinct coarse optima, best first: with obstacles from the route's
-            # original guess (from the coarse optimum, §4.1 without the visibility constraint
-            # polished to 1.817 instead of 1.503: the coarse path cuts a corner of the box
-            # between its points), without obstacles from the coarse optimum (the fly-around
-            # took 284-295 iterations from the guesses on the full grid).
-            ranked = _distinct_optima(screen, st.shape.size)[:POLISHED_ROUTES]
             # A screening solve holds every row at the coarse grid's points (its selection).
             cover = transcription.cover(len(rows), len(coarse.grid))
-            screened = [replace(screen[i], selection=cover) if _converged(screen[i]) else None
-                        for i in ranked]
-            routes = [routes[i] for i in ranked]
+
+            def screen_more(early: bool) -> None:
+                """Screen the starts not screened yet, in order, until settled (early) or out
+                of the time share: the screening may spend half of the time left, so that the
+                polish has its turn."""
+                until = time.perf_counter() + SCREEN_SHARE * max(deadline - time.perf_counter(), 0.0)
+                for k, x0 in candidates[len(screen):]:
+                    if screen and (time.perf_counter() > until or early and _settled(screen, n_path)):
+                        break
+                    screen.append(solve(coarse, k, x0, until=until))
+
+            def from_screen(indices) -> list:
+                return [(*candidates[i], replace(screen[i], selection=cover)
+                         if _converged(screen[i]) else None) for i in indices]
+
+            # Only where the polish goes on from the screening's own solve (adaptive, with
+            # obstacles) does its optimum decide the route; a polish from the route's guess
+            # (uniform) can land elsewhere (§4.1 uniform at N = 25: from the guesses of the
+            # first 5 starts 1.5027, from those of all 8 1.4993), so that screening runs all.
+            screen_more(early=seeds_exchange)
             if not any(map(_converged, screen)):
                 # No start converged on the coarse grid: phase 1 from the least violated one
                 # either finds a path that holds (the polish starts there) or names what blocks.
@@ -1671,31 +1759,24 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                 if verdict is not None:
                     return verdict
                 if start is not None:
-                    routes, screened = [start], [None]
+                    polish_all([(*start, None)])
+            else:
+                polish_all(from_screen(_distinct_optima(screen, n_path)[:POLISHED_ROUTES]))
+                n_first = len(screen)
+                if n_first < len(candidates) and not any(map(_converged, attempts)) \
+                        and time.perf_counter() < deadline:
+                    # The screening settled early and its routes failed to polish: the starts
+                    # it left, with their optima that were not tried.
+                    screen_more(early=False)
+                    polish_all(from_screen([i for i in _distinct_optima(screen, n_path)
+                                         if i >= n_first and not any(
+                                             _same_optimum(screen[i], screen[j], n_path)
+                                             for j in range(n_first))][:POLISHED_ROUTES]))
         else:
-            screened = [None] * len(routes)
-        for (k, x0), sa in zip(routes, screened):
-            if attempts and time.perf_counter() > deadline:
-                break
-            done = [a for a in attempts if _converged(a)]
-            # The coarse grid holds the margins at fewer points, so a coarse optimum is about
-            # a lower bound of its route's polished objective: a route whose coarse optimum is
-            # already worse than a polished plan is not polished. A route whose screening did
-            # not converge is (from its guess): on a generated 143 deg scene that found 3.638
-            # where the one converged route polished to 4.407.
-            if done and sa is not None and sa.objective >= min(a.objective for a in done):
-                continue
-            xc = None if sa is None else sa.x[: st.shape.size]
-            first, second = (x0, xc) if problem.obstacles or xc is None else (xc, x0)
-            # With obstacles (first is x0) the exchange goes on from the screening's own solve,
-            # so it keeps the screened route (from the guess on its 6-point cover, a generated
-            # scene's path went round the box the other way: 0.718 instead of 0.672).
-            attempts.append(polish(k, first, screened=sa if seeds_exchange else None))
-            if not _converged(attempts[-1]) and second is not None:
-                attempts[-1] = polish(k, second)
+            polish_all([(k, x0, None) for k, x0 in candidates])
     feasible = [a for a in attempts if _converged(a)]
     objectives = [a.objective for a in screen if _converged(a)] or [a.objective for a in feasible]
-    starts = {"tried": max(len(screen), len(attempts)),
+    starts = {"tried": max(len(screen), len(attempts)), "candidates": len(candidates),
               "converged": sum(map(_converged, screen)) if screen else len(feasible),
               "polished": len(attempts),
               "objective_min": min(objectives) if objectives else None,
@@ -1796,35 +1877,43 @@ def straight_line_margins(problem: Problem, samples: int = 2001) -> tuple[list[d
 
 
 def _margin_structure(st: Structure) -> Structure:
-    """Only the entities, obstacles and constraint options shape the margins."""
+    """Only the entities, obstacles and constraint options shape the margins of a pose (and,
+    for a camera path, the parameter layout: the same vector serves both)."""
     return replace(st, shape=PathShape(1, 1), collocation=1, objective="none",
-                   solver="ipopt", max_iter=0, max_cpu_time=0.0)
+                   solver="ipopt", max_iter=0, max_cpu_time=0.0, elastic=False)
 
 
 @lru_cache(maxsize=32)
-def _pose_margins_function(st: Structure) -> tuple[ca.Function, tuple, _Params, Vectorized | None]:
-    """(R, t, p) -> report margins, without building a solver (checks of executed paths),
-    and its numpy evaluator."""
+def _pose_margins_function(st: Structure) -> tuple[ca.Function, tuple, _Params]:
+    """(vec R (9,), t, p) -> report margins, without building a solver (checks of executed
+    paths, end poses, a camera path's dense checks)."""
     params = _Params(st)
-    R, t, p = ca.SX.sym("R", 3, 3), ca.SX.sym("t", 3), ca.SX.sym("p", params.size)
-    _, rep, rows = _margins(st, R, t, params.unpack(p))
-    fn = ca.Function("pose_margins", [R, t, p], [rep])
-    return fn, tuple(rows), params, vectorize(fn)
+    R, t, p = ca.SX.sym("R", 9), ca.SX.sym("t", 3), ca.SX.sym("p", params.size)
+    _, rep, rows = _margins(st, ca.reshape(R, 3, 3), t, params.unpack(p))
+    return ca.Function("pose_margins", [R, t, p], [rep]), tuple(rows), params
+
+
+@lru_cache(maxsize=32)
+def _pose_margins_vectorized(st: Structure) -> Vectorized | None:
+    """The numpy evaluator of ``_pose_margins_function`` (built on first use: ~20 ms on §4.1,
+    which validation's few end poses do not need)."""
+    return vectorize(_pose_margins_function(st)[0])
+
+
+def _pose_report(st: Structure, R: np.ndarray, t: np.ndarray, pvec: np.ndarray) -> np.ndarray:
+    """Report margins (n_rows, n) of n poses: R (9, n) column-major rotations, t (3, n)."""
+    fn = _pose_margins_function(st)[0]
+    return _evaluated(fn, lambda: _pose_margins_vectorized(st), (R, t, pvec), t.shape[1])
 
 
 def pose_margins(problem: Problem, poses) -> tuple[tuple, np.ndarray, np.ndarray]:
     """(rows, required (n_rows,), margins (n_rows, len(poses))) of camera poses in the
     problem's frame, e.g. an executed trajectory checked against the true scene."""
     st = _margin_structure(_structure(problem))
-    fn, rows, params, vec = _pose_margins_function(st)
+    _, rows, params = _pose_margins_function(st)
     # its rows: a margin_model of the structure just for them would build the margins twice
     pvec = params.pack(_param_values(problem, st, rows=rows))
     n = len(poses)
-    t = np.array([p.t for p in poses]).T.reshape(3, n)
-    if vec is not None and n >= VECTORIZE_FROM:
-        R = np.array([np.asarray(p.R, float).ravel(order="F") for p in poses]).T  # (9, n)
-        M = vec(R, t, pvec)[0]
-    else:
-        R = np.hstack([p.R for p in poses]) if n else np.zeros((3, 0))
-        M = np.array(fn.map(n)(R, t, pvec)).reshape(len(rows), n)
-    return rows, required_margins(rows, problem.config.margins), M
+    t = np.array([p.t for p in poses], float).T.reshape(3, n)
+    R = np.array([np.asarray(p.R, float).ravel(order="F") for p in poses]).T.reshape(9, n)
+    return rows, required_margins(rows, problem.config.margins), _pose_report(st, R, t, pvec)
