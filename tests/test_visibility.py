@@ -258,10 +258,12 @@ def plane_programs():
 
 @pytest.fixture(scope="module")
 def sight_fns():
-    """sight_clearance as casadi Functions of (apex, centre, radius, obstacle numbers)."""
+    """sight_clearance as casadi Functions of (apex, centre, radius, obstacle numbers); for a
+    box its form in the box frame (box_sight_clearance, the planner's report; the generic one
+    is held against brute force in tests/test_constraints.py)."""
     a, c, r = ca.SX.sym("a", 3), ca.SX.sym("c", 3), ca.SX.sym("r")
     o, half, Rm, rb = ca.SX.sym("o", 3), ca.SX.sym("h", 3), ca.SX.sym("R", 3, 3), ca.SX.sym("rb")
-    box = cons.sight_clearance(a, c, r, lambda x: cons.box_distance(x, o, half, Rm))
+    box = cons.box_sight_clearance(a, c, r, o, half, Rm)
     ball = cons.sight_clearance(a, c, r, lambda x: cons.ball_distance(x, o, rb))
     return {"box": ca.Function("sb", [a, c, r, o, half, Rm], [box]),
             "ball": ca.Function("sl", [a, c, r, o, rb], [ball])}

@@ -101,7 +101,12 @@ def ball_distance(p, center, radius):
 
 def box_distance(p, center, half, R):
     """Exact signed distance (length) from p to a box (centre, half sizes, axes R in columns)."""
-    q = ca.fabs(ca.mtimes(R.T, p - center)) - half
+    return box_distance_local(ca.mtimes(R.T, p - center), half)
+
+
+def box_distance_local(q, half):
+    """box_distance of the point q given in the box's own frame (centre 0, axes x, y, z)."""
+    q = ca.fabs(q) - half
     return ca.norm_2(ca.fmax(q, 0)) + ca.fmin(ca.mmax(q), 0)
 
 
@@ -155,20 +160,29 @@ def sight_clearance(apex, center, radius, distance, iterations: int = 40):
     so phi is convex and golden-section search finds its minimum (to 0.618^iterations in s;
     the ends s = 0, 1 are evaluated exactly). radius = 0 gives the line of sight to a point.
     """
-    def phi(s):
-        return distance(apex + s * (center - apex)) - s * radius
+    return _convex_minimum(lambda s: distance(apex + s * (center - apex)) - s * radius, iterations)
 
+
+def box_sight_clearance(apex, center, radius, box_center, half, R, iterations: int = 40):
+    """sight_clearance to a box (centre, half sizes, axes R in columns), with the segment
+    apex + s (center - apex) moved into the box frame once (q(s) = q(0) + s dq, affine): the
+    same phi(s) as through box_distance, in 44 instead of 83 instructions a golden step."""
+    q0, dq = ca.mtimes(R.T, apex - box_center), ca.mtimes(R.T, center - apex)
+    return _convex_minimum(lambda s: box_distance_local(q0 + s * dq, half) - s * radius,
+                           iterations)
+
+
+def _convex_minimum(phi, iterations: int):
+    """min of a convex phi on [0, 1] by golden-section search (its ends evaluated exactly)."""
     g = (5**0.5 - 1) / 2
     a, b = 0.0, 1.0
-    x1, x2 = 1 - g, g
-    f1, f2 = phi(x1), phi(x2)
+    f1, f2 = phi(b - g * (b - a)), phi(a + g * (b - a))  # at x1 < x2, golden points of [a, b]
     for _ in range(iterations):
-        left = f1 < f2  # the minimum lies in [a, x2]
+        left = f1 < f2  # the minimum lies in [a, x2]: x2 becomes b, x1 becomes x2
+        x1, x2 = b - g * (b - a), a + g * (b - a)
         a, b = ca.if_else(left, a, x1), ca.if_else(left, x2, b)
-        xn = ca.if_else(left, b - g * (b - a), a + g * (b - a))
-        fn = phi(xn)
-        x1, f1, x2, f2 = (ca.if_else(left, xn, x2), ca.if_else(left, fn, f2),
-                          ca.if_else(left, x1, xn), ca.if_else(left, f1, fn))
+        fn = phi(ca.if_else(left, b - g * (b - a), a + g * (b - a)))  # the new golden point
+        f1, f2 = ca.if_else(left, fn, f2), ca.if_else(left, f1, fn)
     return ca.fmin(ca.fmin(f1, f2), ca.fmin(phi(0.0), phi(1.0)))
 
 

@@ -376,7 +376,8 @@ def _frame_distance(frame):
 
 def box_sight_clearance(apex, center, radius, frame):
     """cons.sight_clearance of a viewing cone to the box of this frame (length)."""
-    return cons.sight_clearance(apex, center, radius, _frame_distance(frame))
+    return cons.box_sight_clearance(apex, center, radius, frame[:3], frame[3:6],
+                                    ca.reshape(frame[6:], 3, 3))
 
 
 def ball_sight_clearance(apex, center, radius, ball):
