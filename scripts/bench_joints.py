@@ -4,10 +4,14 @@
     python scripts/bench_joints.py               # every case, each in its own subprocess
     python scripts/bench_joints.py --cases ur5-three-spheres --repeats 3
     python scripts/bench_joints.py --transcription uniform   # the joint plans' transcription
+    python scripts/bench_joints.py --cases paper-4.2+panda --mounts 6   # + 6 perturbed mounts
 
 Cases: the two shipped robot scenes, and the paper's two scenes (§4.1, §4.2) with a UR5 or a
 Panda mounted so that the camera at F° is the arm at a nominal pose (base = F°·(FK(q_nom)·
-hand_eye)⁻¹), which makes the free plans there real solves. Each run is a fresh interpreter
+hand_eye)⁻¹), which makes the free plans there real solves; with ``--mounts K`` also K more
+cases of each such scene, ``CASE@k``, whose nominal joints are moved by uniform draws in
+±MOUNT_RAD (seed k): the same F° and free plan, another arm pose (how typical the nominal mount
+is; docs/performance.md, issue #15 session 7). Each run is a fresh interpreter
 (imports excluded, NLP builds included): `free` is ``plan_scenario`` with the true poses,
 `joints` is ``arm.plan_joint_path`` (inverse kinematics of the end candidates, the free plan
 followed by the arm) plus ``plan_path`` of the joint problem, started from that free plan,
@@ -46,6 +50,8 @@ ARMS = {"ur5": ([0.3, -1.7, 1.7, -1.57, -1.57, 0.0], [0, 0, 0.05]),
         "panda": ([0.0558272, 0.755322, 0.2545442, -1.308447, -0.1947326, 2.0397057, 2.4263311],
                   [0.05, 0, 0])}
 CASES = list(SHIPPED) + [f"{p}+{a}" for p in PAPER for a in ARMS]
+#: half-width (rad) of the uniform draws that move a perturbed mount's nominal joints
+MOUNT_RAD = 0.05
 
 
 def scene(case: str):
@@ -59,9 +65,13 @@ def scene(case: str):
 
     if case in SHIPPED:
         return load_scenario(ROOT / "scenarios" / SHIPPED[case])
+    case, _, mount = case.partition("@")
     paper, model = case.split("+")
     data = load_yaml((ROOT / "scenarios" / PAPER[paper]).read_text())
     q, he = ARMS[model]
+    if mount:
+        q = (np.array(q) + np.random.default_rng(int(mount)).uniform(-MOUNT_RAD, MOUNT_RAD,
+                                                                     len(q))).tolist()
     scale = {"m": 1.0, "cm": 100.0, "mm": 1000.0}[data.get("units", "mm")]
     H = np.array(load_robot(model).fk(np.array(q)))
     flange = Pose(H[:3, :3], H[:3, 3] * scale)
@@ -131,6 +141,8 @@ def _run(case: str, mode: str, args) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--cases", nargs="*", default=CASES, choices=CASES)
+    ap.add_argument("--mounts", type=int, default=0,
+                    help="also this many perturbed mounts of each paper case (CASE@1 ..)")
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--timeout", type=float, default=600.0, help="seconds per run")
     ap.add_argument("--transcription", choices=("adaptive", "uniform"), default="adaptive",
@@ -140,12 +152,14 @@ def main(argv=None) -> int:
     if args.one:
         print(json.dumps(run_one(*args.one, args.transcription)))
         return 0
+    cases = [c for c in args.cases for c in
+             [c] + ([f"{c}@{k}" for k in range(1, args.mounts + 1)] if c not in SHIPPED else [])]
     print(f"joint plans: planner.transcription = {args.transcription}")
     print(f"{'case':<24}{'load':>6}{'free s':>9}{'it':>5}  {'free status':<12}"
           f"{'joints s':>9}{'it':>5}  {'joints status':<14}{'ratio':>7}{'cpu':>7}{'rounds':>7}"
           f"{'build':>7}{'solve':>7}{'check':>7}{'rest':>7}"
           f"{'NLP free':>9}{'joints':>9}{'ratio':>7}{'cpu':>7}")
-    for case in args.cases:
+    for case in cases:
         runs, load = [], os.getloadavg()[0]
         for _ in range(args.repeats):
             # free and joint plans in separate interpreters: each pays its own NLP builds
