@@ -7,7 +7,9 @@ Two parts:
   projection of points, exact pixel extremes (``oracles.sphere_pixel_extremes``), segment/ball
   distances, dense sampling of box surfaces, a slab test for segments against boxes, and the
   separating-plane clearance solved by SciPy's SLSQP. A plan is judged by these alone, so a
-  test built on them does not compare ``vsplan.constraints`` with itself.
+  test built on them does not compare ``vsplan.constraints`` with itself. The dense re-check
+  of a planned path (``dense_shortfall``) covers every margin kind of the planner, obstacles
+  included (``visibility_oracle``'s signed distances, ``hull_distance`` for viewing cones).
 * **Scenes** (``vsplan`` dataclasses, no formulas): the paper's two scenes of docs/design.md §6 and
   seeded random scenes. The YAML files in ``scenarios/`` are used when they and
   ``vsplan.scenario.load_scenario`` exist, else the scenes are built here.
@@ -31,6 +33,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from oracles import project_point_pixel, raycast_sphere_mask, sphere_pixel_extremes
+from visibility_oracle import ball_signed_distance, box_signed_distance
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -421,13 +424,56 @@ def polynomial_path(R_p, q_0, q_f, t_f, length, degree, x, w) -> tuple[np.ndarra
     return np.asarray(R_p, float) @ cayley_matrix(q), t
 
 
+def obstacle_signed_distance(obstacle):
+    """The exact signed distance function points (..., 3) -> (...) of a box or ball obstacle
+    (``visibility_oracle``'s formulas)."""
+    if obstacle.kind == "box":
+        def f(P):
+            return box_signed_distance(P.reshape(-1, 3), obstacle.center, obstacle.size,
+                                       obstacle.R).reshape(P.shape[:-1])
+    else:
+        def f(P):
+            return ball_signed_distance(P.reshape(-1, 3), obstacle.center,
+                                        obstacle.radius).reshape(P.shape[:-1])
+    return f
+
+
+def hull_distance(distance, apex, center, radius: float, coarse: int = 33,
+                  iterations: int = 70) -> np.ndarray:
+    """Distance (m,) between a convex obstacle (its signed distance function) and the convex
+    hull of each camera centre apex (m, 3) and the ball (center, radius) (a segment for
+    radius 0). The hull is the union over s in [0, 1] of B(apex + s (center - apex), s radius),
+    so the distance is min_s phi(s), phi(s) = distance(apex + s (center - apex)) - s radius,
+    a convex function: a grid of `coarse` s, then golden-section search in the two cells
+    around the grid's minimum (to ~1e-14 in s)."""
+    apex = np.atleast_2d(np.asarray(apex, float))
+    d = np.asarray(center, float) - apex  # (m, 3)
+
+    def phi(s):  # s (m, k) -> (m, k)
+        return distance(apex[:, None, :] + s[..., None] * d[:, None, :]) - s * radius
+
+    grid = np.linspace(0.0, 1.0, coarse)
+    F = phi(np.broadcast_to(grid, (len(apex), coarse)))
+    k = F.argmin(axis=1)
+    a, b = grid[np.maximum(k - 1, 0)], grid[np.minimum(k + 1, coarse - 1)]
+    g = (np.sqrt(5.0) - 1.0) / 2.0
+    for _ in range(iterations):
+        x1, x2 = b - g * (b - a), a + g * (b - a)
+        left = phi(x1[:, None])[:, 0] < phi(x2[:, None])[:, 0]  # the minimum is in [a, x2]
+        a, b = np.where(left, a, x1), np.where(left, x2, b)
+    return np.minimum(F.min(axis=1), phi((0.5 * (a + b))[:, None])[:, 0])
+
+
 def dense_shortfall(scenario, R, t, samples_w, ramp_w: float, spheres: int) -> dict:
-    """Worst (margin - requirement) per kind (depth, fov, occlusion, collision; units of
-    docs/design.md §5) of camera poses (R (m, 3, 3), t (m, 3)) in F° at samples_w (m,),
-    against the scenario's margins with K_estimated: exact pixel extremes by tangent rays,
-    cone angles, depths, camera-sphere distances (spheres: how many entities are spheres, they
-    come first). Near an end whose own margin is below the requirement, the requirement ramps
-    linearly from that margin to the full one over ramp_w of w (planner.end_margins: ramp)."""
+    """Worst (margin - requirement) per kind (depth, fov, occlusion, collision, and with
+    obstacles and planner.visibility on, visibility; units of docs/design.md §5) of camera
+    poses (R (m, 3, 3), t (m, 3)) in F° at samples_w (m,), against the scenario's margins
+    with K_estimated: exact pixel extremes by tangent rays, cone angles, depths, the camera
+    centre's distance to each target sphere (spheres: how many entities are spheres, they come
+    first) and to each obstacle (exact signed distances), and each obstacle's distance to every
+    entity's viewing cone (``hull_distance``). Near an end whose own margin is below the
+    requirement, the requirement ramps linearly from that margin to the full one over ramp_w
+    of w (planner.end_margins: ramp)."""
     sc, w = scenario, np.asarray(samples_w, float)
     m, K = sc.planner.margins, sc.camera.K_estimated
     R_w = np.einsum("ij,mjk->mik", sc.initial.R, R)  # F° -> world (``compose``, vectorised)
@@ -445,9 +491,16 @@ def dense_shortfall(scenario, R, t, samples_w, ramp_w: float, spheres: int) -> d
     e = tangent_pixel_extremes(K, C, r)
     px = np.concatenate([e[..., 0], sc.camera.width - e[..., 1], e[..., 2],
                          sc.camera.height - e[..., 3]], axis=1)
-    return {"depth": worst(C[:, :, 2] - r, m.depth), "fov": worst(px, m.image_px),
-            "occlusion": worst(cone_gaps_deg(C, r), m.occlusion_deg),
-            "collision": worst(np.linalg.norm(C[:, :spheres], axis=2) - r[:spheres], m.clearance)}
+    dist = [obstacle_signed_distance(ob) for ob in sc.obstacles]
+    collision = np.column_stack([np.linalg.norm(C[:, :spheres], axis=2) - r[:spheres],
+                                 *(f(t_w) for f in dist)])
+    out = {"depth": worst(C[:, :, 2] - r, m.depth), "fov": worst(px, m.image_px),
+           "occlusion": worst(cone_gaps_deg(C, r), m.occlusion_deg),
+           "collision": worst(collision, m.clearance)}
+    if dist and sc.planner.visibility:
+        sight = np.column_stack([hull_distance(f, t_w, c, ri) for f in dist for c, ri in zip(C_w, r)])
+        out["visibility"] = worst(sight, m.visibility)
+    return out
 
 
 def plan_shortfall(scenario, plan, ramp_w: float, samples: int = 10_001, x=None) -> dict:

@@ -14,14 +14,17 @@ from oracles import moved_point, se3_exp
 from vsplan.geometry import (
     Pose,
     camera_from_parent,
+    camera_from_parent_arrays,
     cayley_from_matrix,
     check_rotation,
     compose,
+    compose_arrays,
     integrate_twist,
     invert,
     matrix_from_cayley,
     matrix_from_rotvec,
     motion_from_twist,
+    parent_from_camera_arrays,
     pose_error,
     relative,
     rotation_angle,
@@ -212,6 +215,39 @@ def test_compose_invert_relative_identities():
         # The camera centre is t: it is the origin of camera coordinates.
         assert np.allclose(camera_from_parent(a, a.t), 0.0, atol=1e-12)
     assert pose_error(Pose.identity(), Pose.from_rotvec([0, 0, np.radians(10)], [0, 3, 4])) == pytest.approx((10.0, 5.0))
+
+
+def test_stacked_pose_arrays_agree_with_one_pose_at_a_time():
+    """compose_arrays, camera_from_parent_arrays and parent_from_camera_arrays on k poses at
+    once equal compose / camera_from_parent pose by pose and the 4x4 homogeneous products,
+    with either side of compose one pose or k; parent_from_camera undoes camera_from_parent."""
+    rng = np.random.default_rng(31)
+    k = 40
+    poses = [random_pose(rng) for _ in range(k)]
+    others = [random_pose(rng) for _ in range(k)]
+    one = random_pose(rng)
+    R, t = np.array([p.R for p in poses]), np.array([p.t for p in poses])
+    Ro, to = np.array([p.R for p in others]), np.array([p.t for p in others])
+    P = rng.uniform(-10, 10, (6, 3))
+    cases = {"k with k": (compose_arrays(R, t, Ro, to), list(zip(poses, others))),
+             "one with k": (compose_arrays(one.R, one.t, Ro, to), [(one, b) for b in others]),
+             "k with one": (compose_arrays(R, t, one.R, one.t), [(a, one) for a in poses])}
+    for name, ((Rc, tc), pairs) in cases.items():
+        assert Rc.shape == (k, 3, 3) and tc.shape == (k, 3), name
+        for i, (a, b) in enumerate(pairs):
+            c = compose(a, b)
+            assert np.allclose(Rc[i], c.R, rtol=0, atol=1e-14), name
+            assert np.allclose(tc[i], c.t, rtol=0, atol=1e-12), name
+            H = a.matrix() @ b.matrix()
+            assert np.allclose(Rc[i], H[:3, :3], atol=1e-14) and np.allclose(tc[i], H[:3, 3], atol=1e-12)
+    C = camera_from_parent_arrays(R, t, P)
+    assert C.shape == (k, 6, 3)
+    for i, a in enumerate(poses):
+        assert np.allclose(C[i], camera_from_parent(a, P), rtol=0, atol=1e-12)
+        ref = (a.matrix() @ np.column_stack([P, np.ones(6)]).T).T[:, :3]  # camera -> parent
+        assert np.allclose(parent_from_camera_arrays(R, t, P)[i], ref, rtol=0, atol=1e-12)
+    back = np.array([parent_from_camera_arrays(R[i:i + 1], t[i:i + 1], C[i])[0] for i in range(k)])
+    assert np.allclose(back, P[None], rtol=0, atol=1e-12)
 
 
 TWISTS = (

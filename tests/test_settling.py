@@ -204,3 +204,70 @@ def test_a_one_image_goal_settles_when_the_camera_is_at_rest_there(record_error)
     assert counts["settled"] >= 12, counts
     for k, v in counts.items():
         record_error(f"settling, one-image goal: runs {k} (of 14)", v)
+
+
+def _oracle_image(sc, R, t) -> np.ndarray:
+    """Normalized features of sc.target seen from the world pose (R, t): quadrature moments of
+    each sphere's silhouette (tests/oracles.py), perspective division for points."""
+    from oracles import silhouette_moments
+
+    C = (sc.target.centers - t) @ R
+    return np.concatenate([silhouette_moments(c, e.radius).feature() if e.radius > 0
+                           else c[:2] / c[2] for c, e in zip(C, sc.target.entities)])
+
+
+def _pixel_units(sc, s) -> np.ndarray:
+    """(m, m) feature errors -> pixels, from the definition (docs/design.md §9): K[:2, :2] of
+    K_estimated on centroids and points, f d(sqrt s3) = f ds3 / (2 sqrt s3) on a sphere's size,
+    f = sqrt(fx fy)."""
+    K = sc.camera.K_estimated
+    W, i = np.zeros((s.size, s.size)), 0
+    for e in sc.target.entities:
+        W[i:i + 2, i:i + 2] = K[:2, :2]
+        if e.radius > 0:
+            W[i + 2, i + 2] = np.sqrt(K[0, 0] * K[1, 1]) / (2.0 * np.sqrt(s[i + 2]))
+        i += 3 if e.radius > 0 else 2
+    return W
+
+
+@pytest.mark.parametrize("file", ["paper_sphere_points_obstacle.yaml", "paper_three_spheres.yaml"])
+def test_goal_pose_std_is_the_spread_of_a_one_image_pose_fit(file, record_error):
+    """servo.goal_pose_std (the weighted least-squares covariance of the pose from one image)
+    against a Monte Carlo of that estimator, independent of servo and of the interaction
+    matrix: 2000 images at a pose (the scene's F°) with Gaussian pixel noise of a different
+    std on every row, each fitted by Gauss-Newton on the oracle image model (its Jacobian over
+    the 6 pose parameters by central differences at the true pose, rows weighted by 1 / std);
+    the mean squared translation and rotation errors of the fits match the predicted 1-sigma
+    squared within 5 standard errors (2.4-2.7 % each here; the prediction with one std, their
+    RMS, on every row is 12-44 standard errors off)."""
+    from pathlib import Path
+
+    from vsplan.scenario import load_scenario
+
+    sc = load_scenario(Path(__file__).resolve().parent.parent / "scenarios" / file)
+    pose = sc.initial
+    s0 = _oracle_image(sc, pose.R, pose.t)
+    rng = np.random.default_rng(11)
+    std = rng.uniform(0.2, 0.9, s0.size)  # px, per row: the weights matter
+    W = _pixel_units(sc, s0)
+    G = W / std[:, None]  # whitened residual rows
+    sd_t, sd_r = servo.goal_pose_std(sc, pose, s0, std)
+
+    def image(x):  # at the pose moved by x: translation (world), rotation vector (camera frame)
+        return _oracle_image(sc, pose.R @ Rotation.from_rotvec(x[3:]).as_matrix(), pose.t + x[:3])
+
+    h = 1e-6 * np.linalg.norm(pose.t - sc.target.centers.mean(0)) * np.array([1, 1, 1, 1e-2, 1e-2, 1e-2])
+    J = np.column_stack([G @ (image(e) - image(-e)) / (2 * e[j]) for j, e in enumerate(np.diag(h))])
+    t_err, r_err = [], []
+    for _ in range(2000):
+        s_img = s0 + np.linalg.solve(W, std * rng.normal(size=s0.size))
+        x = np.zeros(6)
+        for _ in range(4):  # the exact residual, the Jacobian of the true pose: converges to the fit
+            x = x - np.linalg.lstsq(J, G @ (image(x) - s_img), rcond=None)[0]
+        t_err.append(np.sum(x[:3] ** 2))
+        r_err.append(np.degrees(np.linalg.norm(x[3:])) ** 2)
+    for name, sq, pred in (("translation", np.array(t_err), sd_t), ("rotation", np.array(r_err), sd_r)):
+        se = sq.std(ddof=1) / np.sqrt(sq.size)  # standard error of the mean square
+        record_error(f"goal_pose_std vs Monte Carlo {name}, {file} (standard errors)",
+                     abs(sq.mean() - pred ** 2) / se)
+        assert abs(sq.mean() - pred ** 2) < 5 * se, (name, np.sqrt(sq.mean()), pred)

@@ -19,12 +19,14 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 from pathlib import Path
+from types import SimpleNamespace
 
 import casadi as ca
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+import plan_oracle as po
 import visibility_oracle as vo
 from vsplan import constraints as cons
 from vsplan import planner
@@ -324,6 +326,46 @@ def test_sight_clearance_is_the_exact_distance(configs, sight_fns, record_error)
             assert value == pytest.approx(dist, abs=1e-6), (ob[0], value, dist)
             worst = max(worst, abs(value - dist))
     record_error("visibility: sight_clearance vs exact cone distance (length)", worst)
+
+
+def test_dense_oracle_cone_distance_is_the_exact_distance(configs, record_error):
+    """plan_oracle.hull_distance (the vectorised cone/obstacle distance of its dense check of
+    planned paths) against the convex program of visibility_oracle, on the same configurations;
+    negative or zero exactly where the cone meets the obstacle."""
+    worst = 0.0
+    for apex, centre, radius, ob, dist, meets in configs:
+        obstacle = (SimpleNamespace(kind="box", center=ob[1], size=ob[2], R=ob[3]) if ob[0] == "box"
+                    else SimpleNamespace(kind="sphere", center=ob[1], radius=ob[2]))
+        value = float(po.hull_distance(po.obstacle_signed_distance(obstacle), apex, centre, radius)[0])
+        if meets or dist < 1e-6:
+            assert value <= 1e-6, value
+        else:
+            assert value == pytest.approx(dist, abs=1e-6), (ob[0], value, dist)
+            worst = max(worst, abs(value - dist))
+    record_error("visibility: plan_oracle.hull_distance vs exact cone distance (length)", worst)
+
+
+def test_dense_oracle_of_planned_paths_covers_the_obstacle(plans, scene, record_error):
+    """plan_oracle.plan_shortfall on §4.1 (10,001 w): the plan keeps every margin, collision
+    and visibility against the box included, and its cone clearance is at most the clearance
+    of this file's sight lines to sampled cap points (the cone holds those segments); the
+    straight line through the box does not keep them, nor does the straight-line-start plan
+    made without the visibility constraint (blocked by the slab test above)."""
+    plan = plans["on"][0]
+    got = po.plan_shortfall(scene, plan, planner.END_RAMP)
+    assert set(got) == {"depth", "fov", "occlusion", "collision", "visibility"}
+    for kind, v in got.items():
+        record_error(f"plan_oracle on §4.1: {kind} below its requirement", max(-v, 0.0))
+        assert v >= -1e-6, (kind, v)
+    need = scene.planner.margins.visibility
+    assert got["visibility"] + need <= _plan_report(plan)["clearance"].min() + 1e-9
+    line = po.plan_shortfall(scene, plan, planner.END_RAMP, x=np.zeros_like(plan.x))
+    assert line["visibility"] < -1.0 and line["collision"] < -1.0, line
+    off = plans["off_1"][0]
+    assert po.plan_shortfall(scene, off, planner.END_RAMP)["visibility"] + need <= \
+        _plan_report(off)["clearance"].min() + 1e-9 < 0
+    assert "visibility" not in po.plan_shortfall(_with(scene, visibility=False), off,
+                                                 planner.END_RAMP)
 
 
 # --- route search ---------------------------------------------------------------------------------

@@ -40,7 +40,7 @@ LIMIT_SHARE = 0.25  # a plan taking this share of max_cpu_time may have met a ti
 SAMPLES = 10_001
 OBJECTIVE_REL = 1e-4
 # Oracle against planner floats (units of docs/design.md §5: px, deg, length).
-TOL = {"fov": 1e-6, "occlusion": 1e-6, "depth": 1e-9, "collision": 1e-9}
+TOL = {"fov": 1e-6, "occlusion": 1e-6, "depth": 1e-9, "collision": 1e-9, "visibility": 1e-9}
 MODES = ("adaptive", "uniform")
 
 

@@ -21,7 +21,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from .geometry import Pose, rotation_angle
+from .geometry import Pose, compose_arrays, invert, rotation_angle
 from .robot import Robot, RobotError, ik_seeds, inverse_kinematics, load_robot
 from .spec import FieldError
 
@@ -66,11 +66,10 @@ def flange_target(spec, camera: Pose) -> np.ndarray:
 def flange_targets(spec, R: np.ndarray, t: np.ndarray) -> np.ndarray:
     """(k, 4, 4) flange poses (root frame, metres) of camera poses R (k, 3, 3), t (k, 3) in the
     world: inv(base) · camera · inv(hand_eye), translation divided by the scale."""
-    Rb, tb, Rh, th = spec.base.R, spec.base.t, spec.hand_eye.R, spec.hand_eye.t
+    base, eye = invert(spec.base), invert(spec.hand_eye)
+    Rf, tf = compose_arrays(*compose_arrays(base.R, base.t, R, t), eye.R, eye.t)
     H = np.zeros((len(t), 4, 4))
-    H[:, :3, :3] = Rb.T @ R @ Rh.T
-    H[:, :3, 3] = ((t - tb) @ Rb - H[:, :3, :3] @ th) / spec.scale
-    H[:, 3, 3] = 1.0
+    H[:, :3, :3], H[:, :3, 3], H[:, 3, 3] = Rf, tf / spec.scale, 1.0
     return H
 
 
@@ -148,7 +147,7 @@ def plan_targets(scenario, plan, w: np.ndarray) -> np.ndarray:
     executed from the true F°, at path parameters w: flange_targets of F°·plan(w)."""
     R, t = plan.pose_arrays(w)
     F0 = scenario.initial
-    return flange_targets(scenario.robot, F0.R @ R, t @ F0.R.T + F0.t)
+    return flange_targets(scenario.robot, *compose_arrays(F0.R, F0.t, R, t))
 
 
 def _follow_verdict(spec, targets: list, w: np.ndarray, lambda2: float,

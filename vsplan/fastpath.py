@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -108,14 +109,52 @@ class _Layout:
     counts: tuple  # (k) boundary vertices of each sphere
     cos: np.ndarray  # (T,) cos(theta) of every sphere's boundary, concatenated
     sin: np.ndarray
-    boundary: np.ndarray  # (end,) bool: the draws that are boundary offsets (x, y per vertex)
-    end: int  # draws of the spheres (centroid offsets and boundaries); the points' follow
+    boundary: np.ndarray  # (2, T) int: the draws that are the (x, y) offsets of each vertex
     nxt: np.ndarray  # (T,) index of the next vertex of the same polygon
     starts: np.ndarray  # (k,) first vertex of each polygon
     offsets: list  # (k) positions of the centroid offsets in the draw vector
     points: list  # (n_points) positions of the point offsets
     factor: list  # (k) regular polygon factor (2 + cos(2 pi / n)) / 3
     total: int  # number of draws
+
+
+@lru_cache(maxsize=4096)
+def _ring(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """cos, sin of the n boundary parameters, as imaging.ellipse_boundary draws them."""
+    theta = 2.0 * np.pi * np.arange(n) / n
+    ring = np.cos(theta), np.sin(theta)
+    for a in ring:
+        a.flags.writeable = False  # shared by every run (the cache)
+    return ring
+
+
+@lru_cache(maxsize=4096)
+def _layout(counts: tuple, n_points: int) -> _Layout:
+    """The draw layout of imaging.measure: per sphere a centroid offset (2) and its boundary
+    (n, 2), then per point (2). Cached across runs: the sizes recur (a few hundred per run)."""
+    starts, offsets, draws, vertices = [], [], 0, 0
+    for n in counts:
+        starts.append(vertices)
+        offsets.append(draws)
+        draws += 2 + 2 * n
+        vertices += n
+    boundary = np.concatenate([np.arange(o + 2, o + 2 + 2 * n).reshape(n, 2)
+                               for o, n in zip(offsets, counts)]).T if counts else np.zeros((2, 0), int)
+    nxt = np.arange(1, vertices + 1)
+    nxt[[s + n - 1 for s, n in zip(starts, counts)]] = starts  # the last vertex closes its polygon
+    rings = [_ring(n) for n in counts]
+    one = len(rings) == 1
+    for a in (boundary, nxt):
+        a.flags.writeable = False  # shared by every run (the cache)
+    return _Layout(
+        counts=tuple(counts),
+        cos=rings[0][0] if one else np.concatenate([c for c, _ in rings]) if rings else np.zeros(0),
+        sin=rings[0][1] if one else np.concatenate([s for _, s in rings]) if rings else np.zeros(0),
+        boundary=boundary, nxt=nxt, starts=np.array(starts, dtype=int), offsets=offsets,
+        points=[draws + 2 * j for j in range(n_points)],
+        factor=((2.0 + np.cos(2.0 * np.pi / np.array(counts, dtype=int))) / 3.0).tolist(),
+        total=draws + 2 * n_points,
+    )
 
 
 @dataclass(frozen=True)
@@ -135,7 +174,6 @@ class AnalyticMeasurer:
     std_px: float = 0.0
     clip_px: float = 1.0
     boundary_spacing_px: float = 1.0
-    _layouts: dict = field(default_factory=dict, repr=False, compare=False)
     _k: tuple = field(default=(), init=False, repr=False, compare=False)  # K, K_est as floats
 
     def __post_init__(self):
@@ -152,45 +190,6 @@ class AnalyticMeasurer:
     @property
     def noisy(self) -> bool:
         return self.std_px > 0
-
-    def _ring(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """cos, sin of the n boundary parameters, as imaging.ellipse_boundary draws them."""
-        key = ("ring", n)
-        ring = self._layouts.get(key)
-        if ring is None:
-            theta = 2.0 * np.pi * np.arange(n) / n
-            ring = self._layouts[key] = (np.cos(theta), np.sin(theta))
-        return ring
-
-    def _layout(self, counts: tuple) -> _Layout:
-        lay = self._layouts.get(counts)
-        if lay is not None:
-            return lay
-        n = np.array(counts, dtype=int)
-        T = int(n.sum())
-        starts = np.cumsum(n) - n
-        pos = starts * 2 + 2 * np.arange(len(n))  # draw index of each sphere's centroid offset
-        end = int(pos[-1] + 2 + 2 * n[-1]) if len(n) else 0
-        boundary = np.ones(end, dtype=bool)  # draws: per sphere (x, y) offset, then (x, y) per vertex
-        boundary[pos] = False
-        boundary[pos + 1] = False
-        nxt = np.arange(1, T + 1)
-        nxt[starts + n - 1] = starts  # the last vertex closes its polygon
-        rings = [self._ring(c) for c in counts]
-        n_points = len(self.target.points)
-        lay = _Layout(
-            counts=tuple(counts),
-            cos=np.concatenate([c for c, _ in rings]) if rings else np.zeros(0),
-            sin=np.concatenate([s for _, s in rings]) if rings else np.zeros(0),
-            boundary=boundary, end=end, nxt=nxt, starts=starts, offsets=pos.tolist(),
-            points=(end + 2 * np.arange(n_points)).tolist(),
-            factor=((2.0 + np.cos(2.0 * np.pi / n)) / 3.0).tolist(),
-            total=end + 2 * n_points,
-        )
-        if len(self._layouts) > 512:  # sizes drift as the camera moves: keep it bounded
-            self._layouts.clear()
-        self._layouts[counts] = lay
-        return lay
 
     def measure(self, C: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
         """Stacked measured features (normalized with K_estimated) for camera-frame centres C (n, 3).
@@ -221,9 +220,10 @@ class AnalyticMeasurer:
                 raise ValueError("rng is required when noise.std_px > 0")
             spacing = self.boundary_spacing_px
             # n boundary samples ~1 px apart along the RMS semi-axis (imaging._analytic_sphere)
-            lay = self._layout(tuple(max(16, math.ceil(2.0 * math.pi * math.sqrt(2.0 * (e[2] + e[4]))
-                                                        / spacing)) for e in ell))
-            z = rng.normal(0.0, self.std_px, lay.total).clip(-self.clip_px, self.clip_px)
+            lay = _layout(tuple(max(16, math.ceil(2.0 * math.pi * math.sqrt(2.0 * (e[2] + e[4]))
+                                                  / spacing)) for e in ell), len(rows) - ns)
+            z = rng.normal(0.0, self.std_px, lay.total)
+            np.clip(z, -self.clip_px, self.clip_px, out=z)
             if ns:
                 # Boundary points relative to the centre (central moments do not depend on
                 # it): (cos, sin) L^T with L L^T = 4 N (Cholesky), plus the edge noise.
@@ -232,17 +232,20 @@ class AnalyticMeasurer:
                     l11 = math.sqrt(4.0 * e[2])
                     l21 = 4.0 * e[3] / l11
                     Ls.append((l11, l21, math.sqrt(4.0 * e[4] - l21 * l21)))
-                Lr = np.repeat(np.array(Ls).T, lay.counts, axis=1)  # each sphere's L per vertex
-                P = z[:lay.end][lay.boundary].reshape(-1, 2).T + Lr[:2] * lay.cos
+                # each sphere's L per vertex (one sphere: its three numbers)
+                Lr = np.repeat(np.array(Ls).T, lay.counts, axis=1) if ns > 1 else Ls[0]
+                P = z[lay.boundary]  # (2, T) edge noise, then + (cos, sin) L^T
+                P[0] += Lr[0] * lay.cos
+                P[1] += Lr[1] * lay.cos
                 P[1] += Lr[2] * lay.sin
                 P1 = np.take(P, lay.nxt, axis=1)
                 S = P + P1
                 cr = P[0] * P1[1] - P1[0] * P[1]
                 F = np.empty((6, P.shape[1]))
                 F[0] = cr
-                F[1:3] = S * cr
-                F[3:5] = (P * S + P1 * P1) * cr
-                F[5] = (S[0] * S[1] + P[0] * P[1] + P1[0] * P1[1]) * cr
+                np.multiply(S, cr, out=F[1:3])
+                np.multiply(P * S + P1 * P1, cr, out=F[3:5])
+                np.multiply(S[0] * S[1] + P[0] * P[1] + P1[0] * P1[1], cr, out=F[5])
                 # Green's theorem sums of imaging.polygon_moments, one polygon per sphere.
                 sums = np.add.reduceat(F, lay.starts, axis=1).T.tolist()
                 for i, (e, q, f, o) in enumerate(zip(ell, sums, lay.factor, lay.offsets)):

@@ -171,6 +171,15 @@ class Pose:
         return T
 
 
+@dataclass(frozen=True)
+class PoseView:
+    """(R, t) of a pose already known to be one (a row of checked arrays, a recorded step),
+    read like a Pose without validating it again (R (3, 3), t (3,))."""
+
+    R: np.ndarray
+    t: np.ndarray
+
+
 def compose(a: Pose, b: Pose) -> Pose:
     """a ∘ b: the pose b, given in frame a, expressed in a's parent frame."""
     return Pose(a.R @ b.R, a.t + a.R @ b.t)
@@ -190,6 +199,29 @@ def camera_from_parent(pose: Pose, P) -> np.ndarray:
     """Camera coordinates R^T (P - t) of parent-frame points P, shape (3,) or (n, 3)."""
     P = np.asarray(P, dtype=float)
     return (P - pose.t) @ pose.R
+
+
+# --- many poses at once: R (k, 3, 3), t (k, 3) arrays instead of k Pose objects -------------------
+
+def compose_arrays(Ra, ta, Rb, tb) -> tuple[np.ndarray, np.ndarray]:
+    """``compose`` of poses given as arrays, R (k, 3, 3) and t (k, 3); either side may be one
+    pose, R (3, 3) and t (3,). Returns (R (k, 3, 3), t (k, 3))."""
+    Ra, ta, Rb, tb = (np.asarray(x, dtype=float) for x in (Ra, ta, Rb, tb))
+    if Ra.ndim == 2:  # one pose a: a single matrix product for every t_b (row vectors)
+        return Ra @ Rb, tb @ Ra.T + ta
+    return Ra @ Rb, (Ra @ tb[..., None])[..., 0] + ta
+
+
+def camera_from_parent_arrays(R, t, P) -> np.ndarray:
+    """``camera_from_parent`` at k poses R (k, 3, 3), t (k, 3) of the parent-frame points
+    P (n, 3): (k, n, 3), row k = (P - t_k) R_k."""
+    return (np.asarray(P, dtype=float)[None] - np.asarray(t, dtype=float)[:, None]) @ R
+
+
+def parent_from_camera_arrays(R, t, P) -> np.ndarray:
+    """Camera-frame points P (n, 3) in the parent frame at k poses R (k, 3, 3), t (k, 3):
+    (k, n, 3), row k = P R_k^T + t_k (the inverse of ``camera_from_parent_arrays``)."""
+    return np.asarray(P, dtype=float) @ np.swapaxes(R, -1, -2) + np.asarray(t, dtype=float)[:, None]
 
 
 def motion_from_twist(twist, dt: float) -> Pose:

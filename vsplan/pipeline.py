@@ -361,9 +361,7 @@ def _joint_stage(sc: Scenario, down: Scenario, est, free, stage, parts: dict, er
     if plan.success:
         return plan, "success", plan.message
     # What the arm could not do along the camera path that exists: the joint, where, by how much.
-    first = verdict.get("first_violation")
-    why = f"; the free-camera plan found cannot be followed by the arm: {first['message']}" \
-        if first else ""
+    why = f"; {verdict_line(verdict)}" if verdict.get("first_violation") else ""
     return plan, plan.status, plan.message + why
 
 

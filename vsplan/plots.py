@@ -27,7 +27,8 @@ import numpy as np
 from .camera import normalized_from_pixel, pixel_from_normalized
 from .constraints import box_vertices
 from .features import sphere_ellipse
-from .geometry import Pose, camera_from_parent, compose, first_non_rotation
+from .geometry import (Pose, PoseView, camera_from_parent, camera_from_parent_arrays,
+                       compose_arrays, first_non_rotation)
 from .imaging import ellipse_boundary, pixel_ellipse_from_normalized, pixel_error_matrix
 from . import FIGURE_FORMATS as FORMATS
 from .results import Table, replace_dir
@@ -122,7 +123,8 @@ class Outputs:
     est_desired: Pose | None
     s_star: np.ndarray | None  # the servo's desired features (normalized)
     plan_w: np.ndarray | None  # (k,) from plan.csv
-    plan_poses: tuple | None  # planned camera poses in F° at plan_w
+    plan_R: np.ndarray | None  # (k, 3, 3) planned camera orientations in F° at plan_w
+    plan_t: np.ndarray | None  # (k, 3) planned camera centres in F°
     tracking: Run | None
     baseline: Run | None
     #: with a robot: 'plan' -> (w, q) of plan_joints.csv, 'tracking' / 'baseline' -> (t, q, dq)
@@ -134,33 +136,31 @@ class Outputs:
         return self.scenario.units
 
     @cached_property
-    def plan_world(self) -> list[Pose] | None:
-        """Planned camera poses in the world: estimated F° composed with the plan."""
-        if self.plan_poses is None or self.est_initial is None:
+    def plan_world(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(R (k, 3, 3), t (k, 3)): the planned camera poses in the world, estimated F°
+        composed with the plan."""
+        if self.plan_R is None or self.est_initial is None:
             return None
-        return [compose(self.est_initial, p) for p in self.plan_poses]
+        return compose_arrays(self.est_initial.R, self.est_initial.t, self.plan_R, self.plan_t)
 
     @cached_property
     def plan_features(self) -> np.ndarray | None:
         """(k, m) planned features s_p(w) (the planning model: targets seen from est. F°)."""
-        if self.plan_poses is None or self.est_initial is None:
+        if self.plan_R is None or self.est_initial is None:
             return None
         tgt = self.scenario.target
         C0 = camera_from_parent(self.est_initial, tgt.centers)  # entity centres in F°
-        R = np.array([p.R for p in self.plan_poses])
-        t = np.array([p.t for p in self.plan_poses])
-        # camera_from_parent at every planned pose: C[k] = (C0 - t_k) R_k, (k, n, 3)
-        return features_from_centers(tgt, (C0[None] - t[:, None]) @ R)
+        return features_from_centers(tgt, camera_from_parent_arrays(self.plan_R, self.plan_t, C0))
 
     @cached_property
     def plan_margins(self):
         """(rows, required, M (n_rows, k)) of the plan's poses, planning model (K_estimated)."""
-        if self.plan_poses is None or self.est_initial is None or self.est_desired is None:
+        if self.plan_R is None or self.est_initial is None or self.est_desired is None:
             return None
         from .planner import pose_margins, problem_from_scenario
 
         problem = problem_from_scenario(self.scenario, self.est_initial, self.est_desired)
-        rows, required, M = pose_margins(problem, list(self.plan_poses))
+        rows, required, M = pose_margins(problem, list(map(PoseView, self.plan_R, self.plan_t)))
         return ([r.name for r in rows], [r.kind for r in rows], required, M)
 
     @cached_property
@@ -171,7 +171,7 @@ class Outputs:
         out = {}
         for run in (self.tracking, self.baseline):
             if run is not None and len(run.t):
-                chk = check_execution(self.scenario, run.t, run.poses)
+                chk = check_execution(self.scenario, run.t, list(map(PoseView, run.R, run.tvec)))
                 out[run.name] = (list(chk.names), list(chk.kinds), chk.required, chk.margins)
         return out
 
@@ -302,7 +302,7 @@ def _load_parts(out: Path, js: dict, scenario, files: list, tables: dict | None)
     est_initial, est_desired = _pose(views.get("initial")), _pose(views.get("desired"))
     goal = js.get("desired_features") or {}
     s_star = np.array(goal["s"], float) if goal.get("s") is not None else None
-    plan_w = plan_poses = None
+    plan_w = plan_R = plan_t = None
     joints = {name: _load_joints(out / file, tables) for name, file in JOINT_FILES.items()
               if file in files and scenario.robot is not None}
     if "plan.csv" in files:
@@ -311,14 +311,23 @@ def _load_parts(out: Path, js: dict, scenario, files: list, tables: dict | None)
         P = _columns(path, header, rows, ["w", "tx", "ty", "tz"]
                      + [f"r{i}{j}" for i in (1, 2, 3) for j in (1, 2, 3)])
         plan_w = P[:, 0]
-        plan_poses = tuple(Pose(r[4:].reshape(3, 3), r[1:4]) for r in P)
+        plan_t, plan_R = P[:, 1:4], P[:, 4:].reshape(-1, 3, 3)
+        # one pass over all rows; Pose says what is wrong with the first bad one
+        bad = [k for k in (first_non_rotation(plan_R),
+                           next(iter(np.flatnonzero(~np.isfinite(plan_t).all(axis=1))), None))
+               if k is not None]
+        if bad:
+            try:
+                Pose(plan_R[min(bad)], plan_t[min(bad)])
+            except ValueError as exc:
+                raise OutputsError(f"{path}: data row {min(bad) + 1}: {exc}") from None
         if scenario.robot is not None and "q1" in header:  # a joint plan's own q1..qn
             joints["plan"] = _load_joints(path, tables)[:2]
     runs = {}
     for name, file in (("tracking", "tracking.csv"), ("baseline", "baseline.csv")):
         if file in files:
             runs[name] = _load_run(out / file, name, m, js.get(name) or {}, tables)
-    return Outputs(out, js, scenario, est_initial, est_desired, s_star, plan_w, plan_poses,
+    return Outputs(out, js, scenario, est_initial, est_desired, s_star, plan_w, plan_R, plan_t,
                    runs.get("tracking"), runs.get("baseline"), joints)
 
 
@@ -568,7 +577,7 @@ def figure_scene(o: Outputs, runs=("plan", "tracking", "baseline"), *, title: st
 
     paths = {}
     if "plan" in runs and o.plan_world is not None:
-        paths["plan"] = np.array([p.t for p in o.plan_world])
+        paths["plan"] = o.plan_world[1]
     for name in ("tracking", "baseline"):
         run = getattr(o, name)
         if name in runs and run is not None and len(run.t):
@@ -590,12 +599,14 @@ def figure_scene(o: Outputs, runs=("plan", "tracking", "baseline"), *, title: st
     size = 0.07 * span
     segs, ends, marks = [], [], []
     if frustums_along and frustums_along in paths:
-        poses = (o.plan_world if frustums_along == "plan" else getattr(o, frustums_along).poses)
+        R, t = (o.plan_world if frustums_along == "plan" else
+                (getattr(o, frustums_along).R, getattr(o, frustums_along).tvec))
         # evenly spaced along the path's length, not its time (the camera slows down at the end)
         P = paths[frustums_along]
         arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
         for a in np.linspace(0.0, arc[-1], 8)[1:-1]:
-            segs += _frustum_segments(o, poses[int(np.searchsorted(arc, a))], 0.7 * size)
+            k = int(np.searchsorted(arc, a))
+            segs += _frustum_segments(o, Pose(R[k], t[k]), 0.7 * size)
         ax.add_collection3d(Line3DCollection([d(s_) for s_ in segs], colors="0.5",
                                              linewidths=0.8))
     for pose, name in ((sc.initial, "F°"), (sc.desired, "F*")):
@@ -928,10 +939,10 @@ def figure_image_trajectories(o: Outputs, show=("plan", "tracking"), *, title: s
         _draw_image(ax, o, first, sc.camera.K, fill=0.12, lw=0.8, labels=False, zorder=2)
         _draw_image(ax, o, last, sc.camera.K, fill=0.12, lw=0.8, labels=False, zorder=2)
     elif "plan" in show and o.plan_world is not None:
-        _draw_image(ax, o, o.plan_world[0], sc.camera.K_estimated, fill=0.12, lw=0.8,
-                    labels=False, zorder=2)
-        _draw_image(ax, o, o.plan_world[-1], sc.camera.K_estimated, fill=0.12, lw=0.8,
-                    labels=False, zorder=2)
+        R, t = o.plan_world
+        for k in (0, -1):
+            _draw_image(ax, o, Pose(R[k], t[k]), sc.camera.K_estimated, fill=0.12, lw=0.8,
+                        labels=False, zorder=2)
     if "plan" in show and o.plan_features is not None:
         UV = _track_pixels(o, o.plan_features)
         both = "tracking" in show and o.tracking is not None  # then the executed ends only
@@ -1482,7 +1493,7 @@ def figure_names(o: Outputs) -> list[str]:
         names.append("image_trajectories")
     if o.baseline is not None and len(o.baseline.t):
         names.append("image_baseline")
-    if o.plan_poses is not None and o.est_initial is not None and o.est_desired is not None:
+    if o.plan_R is not None and o.est_initial is not None and o.est_desired is not None:
         names.append("margins_plan")
     if any(r is not None and len(r.t) for r in (o.tracking, o.baseline)):
         names += ["margins_execution", "errors_velocities"]

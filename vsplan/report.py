@@ -25,7 +25,7 @@ import numpy as np
 from . import features
 from .camera import intrinsics_vector, pixel_from_normalized, pixel_function
 from .constraints import box_vertices
-from .geometry import Pose
+from .geometry import Pose, camera_from_parent_arrays, parent_from_camera_arrays
 from .plots import (ARM, KIND_ORDER, KIND_TITLES, VIOLATION, Outputs, frustum_corners,
                     _frustum_segments, _kind_unit, _MARGIN_KEYS, _track_pixels,
                     _violation_steps, _zoom_limits, arm_points, arm_poses, entity_color,
@@ -134,7 +134,7 @@ def _paths(o: Outputs) -> dict:
     """run -> (n, 3) camera centres in the world (planned: estimated F° composed with plan)."""
     out = {}
     if o.plan_world is not None:
-        out["plan"] = np.array([p.t for p in o.plan_world])
+        out["plan"] = o.plan_world[1]
     for name in ("tracking", "baseline"):
         run = getattr(o, name)
         if run is not None and len(run.t):
@@ -324,7 +324,7 @@ def _images(o: Outputs, R: np.ndarray, t: np.ndarray) -> list[list]:
     tgt = sc.target
     K = sc.camera.K
     R, t = np.asarray(R, float).reshape(-1, 3, 3), np.asarray(t, float).reshape(-1, 3)
-    C = (tgt.centers[None] - t[:, None]) @ R  # camera_from_parent at each pose, (k, n, 3)
+    C = camera_from_parent_arrays(R, t, tgt.centers)  # (k, n, 3)
     radii = np.array([e.radius for e in tgt.entities])
     out = [[None] * len(radii) for _ in range(len(t))]
     ball = (radii > 0)[None, :] & (C[..., 2] > radii[None, :])
@@ -438,8 +438,8 @@ def frames(o: Outputs, paths: dict | None = None) -> dict | None:
     span = _scene_span(o, paths)
     nd = _digits(span)
     R, t = run.R[keep], run.tvec[keep]
-    # the frustum's far corners at every instant: corners R_k^T + t_k (as _frustum_segments)
-    corners = frustum_corners(o, 0.07 * span) @ np.swapaxes(R, 1, 2) + t[:, None]
+    # the frustum's far corners at every instant (as _frustum_segments)
+    corners = parent_from_camera_arrays(R, t, frustum_corners(o, 0.07 * span))
     w = run.w[keep]
     out = {"run": run.name, "t": run.t[keep].tolist(),
            "w": [float(v) if np.isfinite(v) else None for v in w],

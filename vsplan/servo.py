@@ -27,7 +27,7 @@ import numpy as np
 from . import fastpath
 from .camera import check_intrinsics, frustum_planes
 from .constraints import image_margins_px
-from .geometry import Pose, camera_from_parent, integrate_twist, pose_error
+from .geometry import Pose, PoseView, camera_from_parent, integrate_twist, pose_error
 from .imaging import clipped_normal_std, measure_scenario, pixel_error_matrix
 from .scenario import ControlConfig, Scenario
 from .target import Target, interaction_at, interaction_from_centers
@@ -487,7 +487,9 @@ class _FastStep(_FormulaStep):
         Ke = check_intrinsics(cam.K_estimated)
         self.f = float(np.sqrt(Ke[0, 0] * Ke[1, 1]))
         self.x_rows = np.array([sl.start for sl in tgt.feature_slices()], dtype=int)
+        self.y_rows = self.x_rows + 1
         self.is_sphere = self.radii > 0
+        self.radii2 = self.radii**2
         self._G = (None, None)  # (s_ref, G) of the last call: s_ref is often constant
 
     def observe(self, R, t, rng):
@@ -501,9 +503,12 @@ class _FastStep(_FormulaStep):
 
     def centers_from_depths(self, s, depths):
         z = np.asarray(depths, dtype=float)
-        x, y = s[self.x_rows], s[self.x_rows + 1]
-        scale = np.where(self.is_sphere, (z * z - self.radii**2) / z, z)
-        return np.column_stack([x * scale, y * scale, z])
+        scale = np.where(self.is_sphere, (z * z - self.radii2) / z, z)
+        C = np.empty((z.size, 3))
+        np.multiply(s[self.x_rows], scale, out=C[:, 0])
+        np.multiply(s[self.y_rows], scale, out=C[:, 1])
+        C[:, 2] = z
+        return C
 
     def twist(self, s, s_ref, C, gain, ds_dt, row_weight=None):
         last, G = self._G
@@ -517,14 +522,6 @@ class _FastStep(_FormulaStep):
 
     def step(self, R, t, twist, dt):
         return fastpath.se3_step(R, t, twist, dt)
-
-
-@dataclass(frozen=True)
-class _PoseView:
-    """A recorded (R, t) for pose_margins, without re-validating each step's rotation."""
-
-    R: np.ndarray
-    t: np.ndarray
 
 
 def _simulate(scenario: Scenario, phases: list, goal: GoalImage, rng, cfg: ControlConfig,
@@ -658,7 +655,7 @@ def _simulate(scenario: Scenario, phases: list, goal: GoalImage, rng, cfg: Contr
                                                   arr["ratio"], stop)
     final = Pose(arr["R"][-1], arr["tvec"][-1])
     rot_err, trans_err = pose_error(scenario.desired, final)
-    check = check_execution(scenario, arr["t"], [_PoseView(Ri, ti) for Ri, ti in zip(arr["R"], arr["tvec"])])
+    check = check_execution(scenario, arr["t"], list(map(PoseView, arr["R"], arr["tvec"])))
     return Execution(
         kind=kind, success=success, reason=reason, settled=settled,
         t=arr["t"], w=arr["w"], R=arr["R"], tvec=arr["tvec"], twist=arr["twist"],
