@@ -311,38 +311,44 @@ def test_separating_plane_rows_give_the_exact_distance(configs, plane_programs, 
         record_error(f"visibility: separating-plane max vs exact cone/{kind} distance (length)", err)
 
 
-def test_sight_clearance_is_the_exact_distance(configs, sight_fns, record_error):
+def _worst_against_exact(configs, value_of) -> float:
+    """value_of(apex, centre, radius, obstacle) on every configuration against the exact
+    distance: at most 1e-6 where the cone meets the obstacle, equal (1e-6) elsewhere; returns
+    the largest gap."""
     worst = 0.0
     for apex, centre, radius, ob, dist, meets in configs:
-        if ob[0] == "box":
-            _, c, size, R = ob
-            value = float(sight_fns["box"](apex, centre, radius, c, 0.5 * size, R))
-        else:
-            _, c, rb = ob
-            value = float(sight_fns["ball"](apex, centre, radius, c, rb))
+        value = value_of(apex, centre, radius, ob)
         if meets or dist < 1e-6:
             assert value <= 1e-6, value
         else:
             assert value == pytest.approx(dist, abs=1e-6), (ob[0], value, dist)
             worst = max(worst, abs(value - dist))
-    record_error("visibility: sight_clearance vs exact cone distance (length)", worst)
+    return worst
+
+
+def test_sight_clearance_is_the_exact_distance(configs, sight_fns, record_error):
+    def value(apex, centre, radius, ob):
+        if ob[0] == "box":
+            _, c, size, R = ob
+            return float(sight_fns["box"](apex, centre, radius, c, 0.5 * size, R))
+        _, c, rb = ob
+        return float(sight_fns["ball"](apex, centre, radius, c, rb))
+
+    record_error("visibility: sight_clearance vs exact cone distance (length)",
+                 _worst_against_exact(configs, value))
 
 
 def test_dense_oracle_cone_distance_is_the_exact_distance(configs, record_error):
     """plan_oracle.hull_distance (the vectorised cone/obstacle distance of its dense check of
     planned paths) against the convex program of visibility_oracle, on the same configurations;
     negative or zero exactly where the cone meets the obstacle."""
-    worst = 0.0
-    for apex, centre, radius, ob, dist, meets in configs:
+    def value(apex, centre, radius, ob):
         obstacle = (SimpleNamespace(kind="box", center=ob[1], size=ob[2], R=ob[3]) if ob[0] == "box"
                     else SimpleNamespace(kind="sphere", center=ob[1], radius=ob[2]))
-        value = float(po.hull_distance(po.obstacle_signed_distance(obstacle), apex, centre, radius)[0])
-        if meets or dist < 1e-6:
-            assert value <= 1e-6, value
-        else:
-            assert value == pytest.approx(dist, abs=1e-6), (ob[0], value, dist)
-            worst = max(worst, abs(value - dist))
-    record_error("visibility: plan_oracle.hull_distance vs exact cone distance (length)", worst)
+        return float(po.hull_distance(po.obstacle_signed_distance(obstacle), apex, centre, radius)[0])
+
+    record_error("visibility: plan_oracle.hull_distance vs exact cone distance (length)",
+                 _worst_against_exact(configs, value))
 
 
 def test_dense_oracle_of_planned_paths_covers_the_obstacle(plans, scene, record_error):

@@ -6,7 +6,9 @@ R's columns are the camera axes and t is the camera centre in the parent frame. 
 
 ``skew`` and ``matrix_from_cayley`` accept CasADi symbols as well as numbers, because the
 planner builds the camera pose symbolically from the Cayley path (docs/math.md §6); everything
-else is numeric (numpy).
+else is numeric (numpy). Many poses at once (a sampled plan, a recorded run) are arrays R
+(k, 3, 3), t (k, 3): ``compose_arrays``, ``camera_from_parent_arrays`` and
+``parent_from_camera_arrays`` are the stacked forms, ``PoseView`` reads one row as a pose.
 """
 
 from __future__ import annotations
