@@ -310,3 +310,24 @@ def test_joint_nlp_derivatives_by_row_group_match_finite_differences(record_erro
     record_error("joint NLP Jacobian by row group vs central FD (rel)", err_j)
     record_error("joint NLP Hessian by row group vs central FD of the Jacobian (rel)", err_h)
     assert err_j < 1e-6 and err_h < 1e-5
+
+
+def test_joint_length_objective_is_the_exact_integral_of_the_squared_joint_rates():
+    """joint_path.length_objective against ∫ |q'(w)|² dw of numpy polynomials (exact), degrees
+    1-5 (degree 1: the straight line, |q* - q°|²)."""
+    from vsplan.joint_path import JointShape, length_objective
+
+    rng = np.random.default_rng(7)
+    for degree in (1, 2, 3, 4, 5):
+        shape = JointShape("panda", None, 7, degree)
+        x, q0, q1 = rng.normal(size=shape.size), rng.normal(size=7), rng.normal(size=7)
+        a = x.reshape(7, max(degree - 1, 0), order="F")
+        exact = 0.0
+        for k in range(7):
+            q = (np.polynomial.Polynomial([q0[k], q1[k] - q0[k]])
+                 + np.polynomial.Polynomial([0, 1, -1]) * np.polynomial.Polynomial(
+                     a[k] if degree > 1 else [0.0]))
+            r = (q.deriv() ** 2).integ()
+            exact += r(1.0) - r(0.0)
+        got = float(length_objective(shape, x, q0, q1))
+        assert abs(got - exact) <= 1e-12 * max(1.0, exact), (degree, got, exact)

@@ -215,11 +215,7 @@ def rows(shape: JointShape, w, q, dq_dw, P: dict) -> list:
 def length_objective(shape: JointShape, x, q_start, q_end):
     """Integral over [0, 1] of |q'(w)|^2 (rad^2), exact by Gauss-Legendre."""
     nodes, weights = np.polynomial.legendre.leggauss(max(1, shape.degree))
-    w, xs = ca.SX.sym("w"), ca.SX.sym("x", shape.size)
-    q0, q1 = ca.SX.sym("q0", shape.n), ca.SX.sym("q1", shape.n)
-    dq = ca.jacobian(joints_at(shape, w, xs, q0, q1), w)
-    f = ca.Function("integrand", [w, xs, q0, q1], [ca.sumsqr(dq)])
-    return sum(float(b) * f(float(a), x, q_start, q_end)
+    return sum(float(b) * ca.sumsqr(joints_and_rates(shape, float(a), x, q_start, q_end)[1])
                for a, b in zip(0.5 * (np.asarray(nodes) + 1), 0.5 * np.asarray(weights)))
 
 
