@@ -14,7 +14,7 @@ a wall-clock limit, so one slow or stuck case costs at most its limit and the pe
   ``plan_path(problem, solver, n_starts=1)``; the solver's own time and the whole call with
   the dense check), iterations, for IPOPT and sqpmethod; the same NLP solved by SciPy SLSQP
   with finite differences (the NLP's objective and constraints evaluated numerically through
-  ``built.solver.oracle()``, no derivatives), and the SciPy / vsplan ratio from the same
+  ``bench._unlifted_nlp``, no derivatives), and the SciPy / vsplan ratio from the same
   process.
 * scaling: collocation N and number of spheres; time and peak memory; fitted exponents.
 * sim: closed-loop steps per second of ``servo.track_plan`` (fast path and formula path).
@@ -199,6 +199,24 @@ class _Silenced:
         os.close(self.saved)
 
 
+def _unlifted_nlp(built) -> dict:
+    """The planner's NLP in the path coefficients and separators alone (x, p, f, g: every
+    margin row at every point, as nlp_fn gives them): what IPOPT solves, before the lifting of
+    the pose numbers that planner.build does for it."""
+    import casadi as ca
+    from dataclasses import replace
+
+    from vsplan import planner as pl
+
+    st = built.structure
+    n_path, n_sep, N = st.n_path, pl.n_separators(st), len(built.grid)
+    X, P = ca.MX.sym("x", built.n_x), ca.MX.sym("p", built.params.size)
+    g = ca.vec(built.nlp_fn.map(N)(ca.DM(built.grid).T, X[:n_path],
+                                   ca.reshape(X[n_path:], 4, n_sep * N), P))
+    f = pl._point_functions(replace(st, collocation=1))[3](X[:n_path], P)[0]
+    return {"x": X, "p": P, "f": f, "g": g}
+
+
 def _x0(built, problem, st):
     """The planner's own start: straight line plus its initial separating planes."""
     import numpy as np
@@ -285,6 +303,7 @@ def case_scipy(spec: dict) -> dict:
 
 def scipy_slsqp(problem, spec: dict) -> dict:
     """SciPy SLSQP with finite differences on the IPOPT structure's NLP (same x0, same p)."""
+    import casadi as ca
     import numpy as np
     from scipy.optimize import minimize
 
@@ -295,9 +314,9 @@ def scipy_slsqp(problem, spec: dict) -> dict:
     x0, pvec = _x0(built, problem, st)
     # The NLP's own objective and constraints as two numeric functions (x, p) -> f, (x, p) -> g;
     # no derivative is used: SLSQP takes forward differences of both.
-    oracle = built.solver().oracle().expand()  # SX: the fastest evaluation SciPy can get
-    f_fn = oracle.factory("f_only", ["x", "p"], ["f"])
-    g_fn = oracle.factory("g_only", ["x", "p"], ["g"])
+    nlp = _unlifted_nlp(built)  # SX below: the fastest evaluation SciPy can get
+    f_fn = ca.Function("f_only", [nlp["x"], nlp["p"]], [nlp["f"]]).expand()
+    g_fn = ca.Function("g_only", [nlp["x"], nlp["p"]], [nlp["g"]]).expand()
 
     def f(x):
         return float(f_fn(x, pvec))
@@ -435,7 +454,7 @@ def case_options(spec: dict) -> dict:
     st = pl._structure(problem, solver="ipopt")
     built = pl.build(st)
     x0, pvec = _x0(built, problem, st)
-    oracle = built.solver().oracle()  # the MX graph over the mapped per-point function
+    oracle = _unlifted_nlp(built)  # the MX graph over the mapped per-point function
     base = {"print_level": 0, "sb": "yes", "max_iter": st.max_iter, "max_cpu_time": 30.0,
             "tol": 1e-8, "mu_strategy": "adaptive"}
     out = {"scene": scene.name, "n_x": int(built.n_x), "n_g": int(built.n_g), "rows": []}
@@ -447,7 +466,8 @@ def case_options(spec: dict) -> dict:
         walls, cpus = [], []
         for _ in range(reps):
             with Timer() as t:
-                sol = S(x0=x0 if x_start is None else x_start, p=pvec, lbg=0.0, ubg=np.inf, **(kw or {}))
+                sol = S(**{"x0": x0 if x_start is None else x_start, "p": pvec, "lbg": 0.0,
+                           "ubg": np.inf, **(kw or {})})
             walls.append(t.wall)
             cpus.append(t.cpu)
         s = S.stats()
@@ -478,9 +498,13 @@ def case_options(spec: dict) -> dict:
     run("mumps_pivot_order 0 (AMD)", {"mumps_pivot_order": 0})
     # The planner's own build: per-point Jacobian/Hessian blocks assembled (no expansion).
     derivs = {k: built.options[k] for k in ("jac_g", "grad_f", "hess_lag")}
+    # (lifted: its variables end with the pose numbers of every point, its rows with as many
+    # equality rows)
+    lifted = {"ubg": np.concatenate([np.full(built.n_g, np.inf), np.zeros(built.n_lift)])}
     run("per-point derivative blocks (the planner's build)", top={"expand": False, **derivs},
-        nlp=built.nlp)
-    run("MX map graph, expand False (CasADi's MX AD)", top={"expand": False}, nlp=built.nlp)
+        nlp=built.nlp, kw=lifted, x_start=np.concatenate(
+            [x0, np.asarray(built.lift_fn(x0[:st.n_path], pvec)).ravel()]))
+    run("MX map graph, expand False (CasADi's MX AD)", top={"expand": False}, nlp=oracle)
     run("hessian_approximation limited-memory", {"hessian_approximation": "limited-memory"},
         reps=1)
     # Re-solving (a control loop, a campaign, a refinement): the same NLP with the goal moved

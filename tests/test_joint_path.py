@@ -293,6 +293,9 @@ def test_joint_nlp_derivatives_by_row_group_match_finite_differences(record_erro
     rng = np.random.default_rng(7)
     x = np.concatenate([0.1 * rng.standard_normal(st.n_path),
                         rng.standard_normal(built.n_x - st.n_path)])
+    # IPOPT's NLP is lifted: the pose numbers of every point (joints, rates) near the path's
+    x = np.concatenate([x, np.array(built.lift_fn(x[:st.n_path], p)).ravel()
+                        + 0.05 * rng.standard_normal(built.n_lift)])
     g = ca.Function("g", [built.nlp["x"], built.nlp["p"]], [built.nlp["g"]])
     jac, hess = built.options["jac_g"], built.options["hess_lag"]
     gx, J = (np.array(v) for v in jac(x, p))
@@ -300,7 +303,7 @@ def test_joint_nlp_derivatives_by_row_group_match_finite_differences(record_erro
     h, eye = 1e-6, np.eye(len(x))
     J_fd = np.column_stack([np.array(g(x + h * e, p) - g(x - h * e, p)).ravel() / (2 * h)
                             for e in eye])
-    lam = rng.standard_normal(built.n_g)
+    lam = rng.standard_normal(built.n_g + built.n_lift)
     grad = lambda z: np.array(jac(z, p)[1]).T @ lam  # noqa: E731
     H_fd = np.column_stack([(grad(x + h * e) - grad(x - h * e)) / (2 * h) for e in eye])
     H = np.array(hess(x, p, 0.0, lam))

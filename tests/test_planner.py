@@ -39,6 +39,7 @@ from vsplan.constraints import obstacle_distance
 from vsplan.geometry import Pose
 from vsplan.scenario import SphereObstacle
 from vsplan.target import Sphere, Target
+from vsplan.transcription import Selection
 
 THREE, OBSTACLE = "paper_three_spheres", "paper_sphere_points_obstacle"
 W_ORACLE = np.linspace(0.0, 1.0, 64)  # >= 50 path parameters for the oracle re-check
@@ -489,7 +490,9 @@ def test_feasible_straight_line_is_returned_without_a_solve_and_is_optimal():
 # --- the assembled NLP derivatives and solver state -----------------------------------------------
 
 def _reference_derivatives(built, n_path: int):
-    """g, dg/dX and the Hessian of lam_f f + lam^T g by CasADi AD of the whole N-point graph."""
+    """f, grad f, g, dg/dX and the Hessian of lam_f f + lam^T g of the unlifted NLP (X: path
+    and separators, g the margins of nlp_fn at every point) by CasADi AD of the whole N-point
+    graph."""
     import casadi as ca
 
     st, N = built.structure, built.structure.collocation
@@ -498,8 +501,7 @@ def _reference_derivatives(built, n_path: int):
     Pm = ca.MX.sym("P", built.params.size)
     G = ca.vec(built.nlp_fn.map(N)(ca.DM(built.grid).T, X[:n_path],
                                    ca.reshape(X[n_path:], 4, n_sep * N), Pm))
-    f = built.nlp["f"]
-    f = ca.substitute([f], [built.nlp["x"], built.nlp["p"]], [X, Pm])[0]
+    f = planner._point_functions(replace(st, collocation=1))[3](X[:n_path], Pm)[0]
     lam_f, lam = ca.MX.sym("lf"), ca.MX.sym("lam", G.numel())
     L = lam_f * f + ca.dot(lam, G)
     return ca.Function("ref", [X, Pm, lam_f, lam],
@@ -507,45 +509,94 @@ def _reference_derivatives(built, n_path: int):
 
 
 @pytest.mark.parametrize("solver", ["ipopt", "sqpmethod"])
-@pytest.mark.parametrize("scene, objective", [("obstacle_course", "length"),
-                                              (THREE, "none")])
+@pytest.mark.parametrize("scene, objective, selected", [("obstacle_course", "length", False),
+                                                        ("obstacle_course", "length", True),
+                                                        (THREE, "none", False),
+                                                        (THREE, "length", True)])
 def test_assembled_jacobian_and_hessian_match_ad_of_the_whole_graph(solver, scene, objective,
-                                                                    record_error):
+                                                                    selected, record_error):
     """The per-point blocks put together by planner.build equal AD of the full NLP (the
     obstacle course has boxes, a ball and visibility planes, so every separator block is
-    exercised; three spheres without objective has none), and the gradient is dense as
-    IPOPT reads it."""
+    exercised; three spheres has none; `selected`: an exchange selection whose points hold
+    every row, one row, or two), and the gradient is dense
+    as IPOPT reads it. IPOPT's NLP of a selection is lifted (pose numbers Y of every point as
+    variables, with equality rows Y = Y(x)): its derivatives equal AD of its own whole graph, and on the
+    manifold Y = Y(x) its margins, gradient, Jacobian and Hessian reduced by dY/dx (differences
+    of Y(x), which is affine) equal the unlifted NLP's, so both are the same problem."""
+    import casadi as ca
+
     sc = yaml_scene(scene)
     problem = planner.problem_from_scenario(sc, sc.initial, sc.desired)
     st = replace(planner._structure(problem), collocation=4, solver=solver, objective=objective)
-    built = planner.build(st)
+    sel = None
+    if selected:
+        kinds = [r.kind for r in planner.margin_model(st).rows]
+        n = len(kinds)
+        two = ((kinds.index("collision"), kinds.index("visibility")) if "visibility" in kinds
+               else (n - 2, n - 1))  # a box's and a visibility row (their separators)
+        sel = Selection((0.2, 0.4, 0.6, 0.8), (tuple(range(n)), (0,), two, (two[1],)))
+    built = planner.build(st, sel)
     assert (planner.n_separators(st) > 0) == (scene == "obstacle_course")
+    assert (built.n_lift > 0) == (solver == "ipopt" and selected)
     values = planner._param_values(problem, st)
     pvec = built.params.pack(values)
-    n_path = st.shape.size
+    n_path, n_x, n_g, n_l = st.shape.size, built.n_x, built.n_g, built.n_lift
     ref = _reference_derivatives(built, n_path)
+    nlp = built.nlp
+    Xl, lam_l = nlp["x"], ca.MX.sym("lam", n_g + n_l)
+    whole = ca.Function("whole", [Xl, nlp["p"], lam_l], [
+        ca.gradient(nlp["f"], Xl), nlp["g"], ca.jacobian(nlp["g"], Xl),
+        ca.hessian(0.7 * nlp["f"] + ca.dot(lam_l, nlp["g"]), Xl)[0]])
     solver_fn = built.solver()
     names = ("nlp_grad_f", "nlp_jac_g") if solver == "ipopt" else ("nlp_jac_fg",)
     rng = np.random.default_rng(5)
-    worst = 0.0
+    worst, worst_lifted = 0.0, 0.0
     for _ in range(3):
-        x = 0.3 * rng.normal(size=built.n_x)
-        lam = rng.normal(size=built.n_g)
-        f0, gf0, g0, J0, H0 = (np.array(v) for v in ref(x, pvec, 0.7, lam))
-        if solver == "ipopt":
-            f1, gf1 = solver_fn.get_function(names[0])(x, pvec)
-            g1, J1 = solver_fn.get_function(names[1])(x, pvec)
+        x = 0.3 * rng.normal(size=n_x)
+        lam = rng.normal(size=n_g)
+        rows = np.arange(n_g) if sel is None else built.rows_index  # the NLP's among all
+        lam_all = np.zeros(len(built.grid) * built.nlp_fn.size1_out(0))
+        lam_all[rows] = lam
+        f0, gf0, g0, J0, H0 = (np.array(v) for v in ref(x, pvec, 0.7, lam_all))
+        g0, J0 = g0.ravel()[rows], J0[rows]
+        if n_l:  # the lifted point on the manifold, and dX_lifted/dx = [I; dY/dx]
+            y = lambda v: np.array(built.lift_fn(v[:n_path], pvec)).ravel()  # noqa: E731
+            xl = np.concatenate([x, y(x)])
+            # Y(x) is affine: a difference with a unit step is its derivative, exactly
+            Z = np.vstack([np.eye(n_x), np.column_stack([y(x + e) - y(x) for e in np.eye(n_x)])])
+            lam_full = np.concatenate([lam, rng.normal(size=n_l)])  # any equality multipliers
         else:
-            f1, gf1, g1, J1 = solver_fn.get_function(names[0])(x, pvec)
+            xl, Z, lam_full = x, np.eye(n_x), lam
+        if solver == "ipopt":
+            f1, gf1 = solver_fn.get_function(names[0])(xl, pvec)
+            g1, J1 = solver_fn.get_function(names[1])(xl, pvec)
+        else:
+            f1, gf1, g1, J1 = solver_fn.get_function(names[0])(xl, pvec)
         assert solver_fn.get_function(names[0]).sparsity_out(1).is_dense()
-        H1 = np.array(solver_fn.get_function("nlp_hess_l")(x, pvec, 0.7, lam))
-        H0 = np.triu(H0) if solver == "ipopt" else H0
+        H1 = np.array(solver_fn.get_function("nlp_hess_l")(xl, pvec, 0.7, lam_full))
+        gf1, g1, J1 = np.array(gf1).ravel(), np.array(g1).ravel(), np.array(J1)
+        # the lifted NLP against AD of its own whole graph
+        gfw, gw, Jw, Hw = (np.array(v) for v in whole(xl, pvec, lam_full))
+        Hw = np.triu(Hw) if solver == "ipopt" else Hw
+        for a, b in ((gfw.ravel(), gf1), (gw.ravel(), g1), (Jw, J1)):
+            worst_lifted = max(worst_lifted, float(np.abs(a - b).max()))
+        worst_lifted = max(worst_lifted, float(np.abs(Hw - H1).max()) / max(1.0, np.abs(Hw).max()))
+        # reduced to the unlifted variables, against the unlifted NLP
+        if solver == "ipopt":
+            H1 = H1 + np.triu(H1, 1).T
+            H0 = np.triu(H0)
+        H1 = np.triu(Z.T @ H1 @ Z) if solver == "ipopt" else Z.T @ H1 @ Z
         scale = max(1.0, np.abs(H0).max())
-        for a, b in ((f0, f1), (gf0, gf1), (g0, g1), (J0, J1)):
+        assert np.abs(g1[n_g:]).max(initial=0.0) < 1e-12  # on the manifold
+        assert np.abs(J1[n_g:] @ Z).max(initial=0.0) < 1e-8  # the equality rows hold along it
+        for a, b in ((f0, f1), (gf0.ravel(), Z.T @ gf1), (g0.ravel(), g1[:n_g]), (J0, J1[:n_g] @ Z)):
             worst = max(worst, float(np.abs(np.array(a) - np.array(b)).max()))
         worst = max(worst, float(np.abs(H0 - H1).max()) / scale)
     record_error(f"assembled NLP derivatives vs whole-graph AD ({solver}, {scene})", worst)
-    assert worst < 1e-10
+    kind = "lifted" if n_l else "unlifted"
+    record_error(f"{kind} NLP derivatives vs AD of its own whole graph ({solver}, {scene})",
+                 worst_lifted)
+    assert worst < 1e-10 and worst_lifted < 1e-10
 
 
 @pytest.mark.parametrize("solver", ["ipopt", "sqpmethod"])

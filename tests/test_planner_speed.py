@@ -1,10 +1,11 @@
 """The planner's speed-ups keep it exact and its verdicts honest (issue #16).
 
-* Derivatives taken in the point's pose numbers and chained (planner._point_derivatives)
-  against central finite differences of the NLP margins themselves.
+* Derivatives taken in the point's pose numbers (planner._point_derivatives), as IPOPT's
+  lifted NLP holds them and chained into the path coefficients (sqpmethod), against central
+  finite differences of the NLP margins themselves.
 * The exchange's coarse-to-fine search of the dense grid finds the full grid's local minima.
-* A phase-1 verdict on an infeasible scene names constraints that the independent cone formula
-  (plan_oracle.cone_gap_deg) finds violated on the returned path.
+* A phase-1 verdict on an infeasible scene names constraints that the independent formulas
+  (plan_oracle.cone_gap_deg, tangent_pixel_extremes) find violated on the returned path.
 * A solve stopped by a limit is plan_failed, never infeasible.
 """
 
@@ -14,8 +15,9 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 
-from plan_oracle import cone_gap_deg, in_frame
+from plan_oracle import cone_gap_deg, in_frame, tangent_pixel_extremes
 from vsplan import planner, transcription
 from vsplan.scenario import load_scenario
 
@@ -28,40 +30,52 @@ def _problem(name: str, **planner_cfg):
     return s, planner.problem_from_scenario(s, s.initial, s.desired)
 
 
-def test_chained_derivatives_match_finite_differences(record_error):
-    """§4.1 (separating planes): dg/dx, dg/ds and the Lagrangian Hessian blocks at a random
-    point against central differences of nlp_fn (the margins before any differentiation)."""
+@pytest.mark.parametrize("solver, lifted", [("ipopt", True), ("ipopt", False),
+                                            ("sqpmethod", False)])
+def test_point_derivatives_match_finite_differences(solver, lifted, record_error):
+    """§4.1 (separating planes): a point's Jacobian and Lagrangian Hessian blocks at a random
+    point against central differences of the margins before any differentiation: in the pose
+    numbers y and separators (IPOPT's lifted NLP, margins inner_fn(y, s)) and, chained through
+    y(x), in the path coefficients (margins nlp_fn(x, s))."""
     _, problem = _problem("paper_sphere_points_obstacle.yaml")
-    st = planner._structure(problem)
-    params, nlp_fn, *_, groups, _ = planner._point_functions(replace(st, collocation=1))
+    st = replace(planner._structure(problem), solver=solver)
+    params, nlp_fn, *_, groups, _ = planner._point_functions(replace(st, collocation=1), lifted)
+    mm = planner.margin_model(st)
     (_, _, jac, hess), = groups  # a camera path: one row group
     rng = np.random.default_rng(3)
     p = params.pack(planner._param_values(problem, st))
-    n_path, n_sep = st.n_path, planner.n_separators(st)
-    x = 0.2 * rng.standard_normal(n_path)
-    s = rng.standard_normal((4, n_sep))
+    n_sep = planner.n_separators(st)
     w = 0.37
-    g = lambda x_, s_: np.array(nlp_fn(w, x_, s_, p)).ravel()  # noqa: E731
-    lam = rng.standard_normal(g(x, s).size)
-    _, Jx, Js = (np.array(ca_m) for ca_m in jac(w, x, s, p))
-    Hxx, Hxs, Hss = (np.array(ca_m) for ca_m in hess(w, x, s, p, lam))
+    x = 0.2 * rng.standard_normal(st.n_path)
+    if lifted:
+        z0 = np.array(mm.pose_fn(w, x, p)).ravel()
+        g = lambda z_, s_: np.array(mm.inner_fn(z_, s_, w, p)).ravel()  # noqa: E731
+    else:
+        z0 = x
+        g = lambda z_, s_: np.array(nlp_fn(w, z_, s_, p)).ravel()  # noqa: E731
+    n_z = z0.size
+    s = rng.standard_normal((4, n_sep))
+    lam = rng.standard_normal(g(z0, s).size)
+    _, Jz, Js = (np.array(ca_m) for ca_m in jac(w, z0, s, p))
+    Hzz, Hzs, Hss = (np.array(ca_m) for ca_m in hess(w, z0, s, p, lam))
     h = 1e-6
-    z = np.concatenate([x, s.ravel(order="F")])
+    v = np.concatenate([z0, s.ravel(order="F")])
 
-    def split(z_):
-        return z_[:n_path], z_[n_path:].reshape(4, n_sep, order="F")
+    def split(v_):
+        return v_[:n_z], v_[n_z:].reshape(4, n_sep, order="F")
 
-    J_fd = np.column_stack([(g(*split(z + h * e)) - g(*split(z - h * e))) / (2 * h)
-                            for e in np.eye(z.size)])
-    J = np.hstack([Jx, Js])
+    J_fd = np.column_stack([(g(*split(v + h * e)) - g(*split(v - h * e))) / (2 * h)
+                            for e in np.eye(v.size)])
+    J = np.hstack([Jz, Js])
     err_j = np.max(np.abs(J - J_fd)) / max(1.0, np.max(np.abs(J_fd)))
-    grad = lambda z_: np.hstack([np.array(m) for m in jac(w, *split(z_), p)[1:]]).T @ lam  # noqa: E731
-    H_fd = np.column_stack([(grad(z + h * e) - grad(z - h * e)) / (2 * h) for e in np.eye(z.size)])
-    H = np.block([[Hxx, Hxs], [Hxs.T, Hss]])
-    iu = np.triu_indices(z.size)
+    grad = lambda v_: np.hstack([np.array(m) for m in jac(w, *split(v_), p)[1:]]).T @ lam  # noqa: E731
+    H_fd = np.column_stack([(grad(v + h * e) - grad(v - h * e)) / (2 * h) for e in np.eye(v.size)])
+    H = np.block([[Hzz, Hzs], [Hzs.T, Hss]])
+    iu = np.triu_indices(v.size)
     err_h = np.max(np.abs(H[iu] - H_fd[iu])) / max(1.0, np.max(np.abs(H_fd)))
-    record_error("chained point Jacobian vs central FD (rel)", err_j)
-    record_error("chained point Hessian vs central FD of the Jacobian (rel)", err_h)
+    name = f"{solver}, {'in y' if lifted else 'chained to x'}"
+    record_error(f"point Jacobian vs central FD ({name}, rel)", err_j)
+    record_error(f"point Hessian vs central FD of the Jacobian ({name}, rel)", err_h)
     assert err_j < 1e-6 and err_h < 1e-5
 
 
@@ -81,21 +95,29 @@ def test_coarse_to_fine_finds_the_full_grid_minima():
 
 def test_infeasible_ring_names_constraints_that_fail_on_its_path():
     """The ring (no path exists, scenarios/infeasible_ring.yaml): the verdict is infeasible and
-    every occlusion it names is violated by that much on the plan's own path, per the cone
-    formula of the oracle."""
+    every occlusion or image-border row it names is violated by that much on the plan's own
+    path, per the oracle's formulas (cone angles; tangent-ray pixel extremes). Which rows block
+    depends on the local optimum phase 1 reaches (occlusion rows, or image borders where the
+    path keeps the spheres apart)."""
     _, problem = _problem("infeasible_ring.yaml", max_cpu_time=300.0)
     plan = planner.plan_path(problem)
     assert plan.status == "infeasible" and not plan.success and plan.violations
     assert plan.starts["phase_one"]["worst_scaled_shortfall"] > 0
     named = [v for v in plan.violations if v["constraint"] in plan.message]
-    assert named and all(v["kind"] == "occlusion" for v in named)
+    assert named and all(v["kind"] in ("occlusion", "fov") for v in named)
     C, r = problem.target.centers, problem.target.radii
     for v in named:
-        i, j = (int(a.split("[")[1].rstrip("]")) for a in v["constraint"].split()[1].split("/"))
         pose = plan.pose(v["w"])
         o = in_frame(pose.R, pose.t, C)
-        gap = cone_gap_deg(o[i], r[i], o[j], r[j])
-        assert abs(gap - v["margin"]) < 1e-6 and gap < v["required"]
+        if v["kind"] == "occlusion":
+            i, j = (int(a.split("[")[1].rstrip("]")) for a in v["constraint"].split()[1].split("/"))
+            value = cone_gap_deg(o[i], r[i], o[j], r[j])
+        else:  # "fov sphere[i] <border>"
+            i = int(v["constraint"].split("[")[1].split("]")[0])
+            u0, u1, v0, v1 = tangent_pixel_extremes(problem.K, o[i], r[i])
+            value = dict(zip(planner.BORDERS, (u0, problem.width - u1, v0,
+                                               problem.height - v1)))[v["constraint"].split()[-1]]
+        assert abs(value - v["margin"]) < 1e-6 and value < v["required"]
 
 
 def test_a_solve_stopped_by_its_limit_is_not_called_infeasible():

@@ -432,6 +432,12 @@ class Built:
     fixed: np.ndarray | None = None  # variables fixed at their start value (unused separators)
     rows_index: np.ndarray | None = None  # adaptive: NLP rows held, into the point-major vec(G)
     margins_vec: Vectorized | None = None  # margins_fn evaluated by numpy (``evaluate_margins``)
+    # The lifted NLP (IPOPT, ``build``): its x and g end with n_lift pose numbers and as many
+    # equality rows; lift_fn (x path, p) -> those pose numbers, eq_duals_fn (x, p, lam_g of
+    # the margin rows) -> the equality rows' multipliers that make the Lagrangian stationary.
+    n_lift: int = 0
+    lift_fn: ca.Function | None = None
+    eq_duals_fn: ca.Function | None = None
 
     def solver(self, warm: bool = False, wall_s: float | None = None,
                push: float | None = None) -> ca.Function:
@@ -486,30 +492,36 @@ _NO_NLP_GRAD = {"no_nlp_grad": True, "calc_lam_p": False, "calc_lam_x": False,
 _QPOASES_OPTIONS = {"printLevel": "none", "error_on_fail": False, "nWSR": 2000}
 
 
-def _point_derivatives(mm: "MarginModel", n_path: int, full: bool,
-                       rows: tuple[int, int]) -> tuple[ca.Function, ca.Function]:
+def _point_derivatives(mm: "MarginModel", n_path: int, full: bool, rows: tuple[int, int],
+                       lifted: bool = False) -> tuple[ca.Function, ca.Function]:
     """Per-collocation-point Jacobian and Lagrangian-Hessian blocks of the NLP margins rows
     first .. stop - 1 = ``rows`` of a point (a ``MarginModel.groups`` entry, or one row).
 
-    With z = (path coefficients x, separators s) of one point: (g, dg/dx, dg/ds) and
-    (H_xx, H_xs, H_ss) of lam^T g, each block upper-triangular unless `full`. The margins
-    depend on x only through the point's pose numbers y (Cayley vector and camera centre,
-    ``MarginModel.pose_fn``), which are affine in x: so g is differentiated in y (6 numbers
-    instead of 18 coefficients) and dg/dx = dg/dy A, H_xx = A^T H_yy A with A = dy/dx, exactly.
-    Derived on the small per-point SX graph, so building costs do not grow with N
-    (docs/design.md §7). The chaining is an MX composition of the derivatives in y with A:
-    substituting y(x) into them symbolically cost 0.29 of 0.52 s on 24 spheres, for the same
-    numbers and the same evaluation time."""
+    The margins depend on the path coefficients x only through the point's pose numbers y
+    (Cayley vector and camera centre, ``MarginModel.pose_fn``), which are affine in x, so they
+    are differentiated in y. `lifted` (``build``'s lifted NLP holds y as variables of its own):
+    the blocks are in z = (y, separators s). Otherwise in z = (x, s), chained exactly:
+    dg/dx = dg/dy A, H_xx = A^T H_yy A with A = dy/dx (an MX composition; substituting y(x)
+    symbolically cost 0.29 of 0.52 s on 24 spheres for the same numbers). Either way
+    jac(w, z, s, p) -> (g, dg/dz, dg/ds) and hess(w, z, s, p, lam) -> (H_zz, H_zs, H_ss) of
+    lam^T g, the diagonal blocks upper-triangular unless `full` (sqpmethod's QPs take the
+    whole Hessian). Derived on the small per-point SX graph, so building costs do not grow
+    with N (docs/design.md §7)."""
     st = mm.structure
     n_sep = n_separators(st)
     w, x = ca.SX.sym("w"), ca.SX.sym("x", n_path)
     s, p = ca.SX.sym("s", 4, n_sep), ca.SX.sym("p", mm.params.size)
-    A = ca.Function("pose_jac", [w, p], [ca.jacobian(mm.pose_fn(w, x, p), x)])  # y affine in x
-    ny = A.size1_out(0)
+    ny = mm.pose_fn.size1_out(0)
     ys, sv = ca.SX.sym("y", ny), ca.vec(s)
     g = mm.inner_fn(ys, s, w, p)[rows[0]:rows[1]]
     lam = ca.SX.sym("lam", g.numel())
     H = ca.hessian(ca.dot(lam, g), ca.vertcat(ys, sv))[0]
+    tri = (lambda M: M) if full else ca.triu
+    if lifted:
+        return (ca.Function("point_jac_y", [w, ys, s, p], [g, ca.jacobian(g, ys), ca.jacobian(g, sv)]),
+                ca.Function("point_hess_y", [w, ys, s, p, lam],
+                            [tri(H[:ny, :ny]), H[:ny, ny:], tri(H[ny:, ny:])]))
+    A = mm.pose_jac_fn
     jac_y = ca.Function("point_jac_y", [ys, s, w, p], [g, ca.jacobian(g, ys), ca.jacobian(g, sv)])
     hess_y = ca.Function("point_hess_y", [ys, s, w, p, lam], [H[:ny, :ny], H[:ny, ny:], H[ny:, ny:]])
     W, X, S = ca.MX.sym("w"), ca.MX.sym("x", n_path), ca.MX.sym("s", 4, n_sep)
@@ -517,7 +529,6 @@ def _point_derivatives(mm: "MarginModel", n_path: int, full: bool,
     Y, Am = mm.pose_fn(W, X, Pm), A(W, Pm)
     G, Jy, Js = jac_y(Y, S, W, Pm)
     Hyy, Hys, Hss = hess_y(Y, S, W, Pm, Lam)
-    tri = (lambda M: M) if full else ca.triu
     jac = ca.Function("point_jac", [W, X, S, Pm], [G, ca.mtimes(Jy, Am), Js])
     hess = ca.Function("point_hess", [W, X, S, Pm, Lam],
                        [tri(ca.mtimes([Am.T, Hyy, Am])), ca.mtimes(Am.T, Hys), tri(Hss)])
@@ -544,6 +555,7 @@ class MarginModel:
     # path's joint rows apart from the camera's: docs/design.md §17)
     groups: tuple = ()
     centre_fn: ca.Function | None = None  # (w, x, p) -> camera centre t(w) in F° (3,)
+    pose_jac_fn: ca.Function | None = None  # (w, p) -> d pose_fn / dx (constant in x)
 
 
 def margin_model(st: Structure) -> MarginModel:
@@ -595,14 +607,16 @@ def _margin_model(st: Structure) -> MarginModel:
                        ca.Function("nlp_margins", [w, x, s, p], [inner(y_of_x, s, w, p)]),
                        ca.Function("pose_y", [w, x, p], [y_of_x]), inner,
                        tuple(rows), tuple(layout), m, vectorize(margins),
-                       ((0, cut), (cut, m)) if 0 < cut < m else ((0, m),), centre)
+                       ((0, cut), (cut, m)) if 0 < cut < m else ((0, m),), centre,
+                       ca.Function("pose_jac", [w, p], [ca.jacobian(y_of_x, x)]))  # y affine in x
 
 
 @lru_cache(maxsize=16)
-def _point_functions(st: Structure) -> tuple:
+def _point_functions(st: Structure, lifted: bool = False) -> tuple:
     """Per-point functions of a structure (any collocation): params, NLP margins, report
     margins, the objective, rows, the NLP-row layout, the row groups with their derivative
-    blocks ((first, stop, jac, hess) each) and the NLP rows per point."""
+    blocks ((first, stop, jac, hess) each; in the pose numbers if `lifted`, see
+    ``_point_derivatives``) and the NLP rows per point."""
     mm = margin_model(st)
     params, nlp_fn, margins_fn = mm.params, mm.nlp_fn, mm.margins_fn
     shape = st.shape
@@ -610,7 +624,8 @@ def _point_functions(st: Structure) -> tuple:
     x, p = ca.SX.sym("x", n_path), ca.SX.sym("p", params.size)
     P = params.unpack(p)
     full = st.solver == "sqpmethod"  # its QPs take the whole Hessian; IPOPT the upper triangle
-    groups = tuple((a, b, *_point_derivatives(mm, n_path, full, (a, b))) for a, b in mm.groups)
+    groups = tuple((a, b, *_point_derivatives(mm, n_path, full, (a, b), lifted))
+                   for a, b in mm.groups)
     if st.objective == "length" and isinstance(shape, JointShape):
         obj = joint_path.length_objective(shape, x[:shape.size], P["q_start"], P["q_end"])
     elif st.objective == "length":
@@ -633,14 +648,24 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
     spaced interior points, or (sel) the (w, row) pairs of a transcription.Selection.
 
     The constraint Jacobian and the Lagrangian Hessian are assembled from per-point blocks
-    (dense in the path coefficients, block-diagonal in the separators) instead of letting
-    CasADi expand and differentiate the whole N-point graph: same values, a fraction of the
-    build time and memory. The per-point functions are shared by every N and selection."""
+    instead of letting CasADi expand and differentiate the whole N-point graph: same values, a
+    fraction of the build time and memory. The per-point functions are shared by every N and
+    selection. IPOPT's NLP of a selection (the exchange's rounds) is lifted: its variables are
+    (path x, separators, the pose numbers y_j of every point), with the linear equality rows
+    y_j = y(w_j, x) after the margin rows, so a margin row's Jacobian is dense in its point's
+    y_j only, not in all of x. The same problem; the KKT system that MUMPS factors then has
+    small per-point fronts instead of one dense front over every row (docs/performance.md,
+    session 7). Uniform grids (the route screening, the uniform transcription) stay in x: the
+    screening's cold solves, lifted, ended at other local optima from the same guesses (§4.1
+    without the visibility constraint: a start 1.446 -> 1.482, the plan 1.504 -> 1.529). The
+    lifting is hidden in ``_solve_once``: attempts hold x and multipliers of the unlifted NLP."""
     t0 = time.perf_counter()
-    params, nlp_fn, margins_fn, objective, rows, layout, groups, m = \
-        _point_functions(replace(st, collocation=1))
-    n_path, n_sep = st.n_path, n_separators(st)
     full = st.solver == "sqpmethod"
+    lifted = not full and sel is not None
+    params, nlp_fn, margins_fn, objective, rows, layout, groups, m = \
+        _point_functions(replace(st, collocation=1), lifted)
+    mm = margin_model(st)
+    n_path, n_sep = st.n_path, n_separators(st)
     if sel is None:
         grid = np.arange(1, st.collocation + 1) / (st.collocation + 1)  # ends checked apart
         idx, fixed = None, None
@@ -648,13 +673,16 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
         grid = np.asarray(sel.w, float)
         idx, fixed = _selected(sel, layout, m, n_path, n_sep)
     N = len(grid)
+    ny = mm.pose_fn.size1_out(0) if lifted else 0  # pose numbers per point held as variables
+    n_pub = n_path + 4 * n_sep * N
     W = ca.DM(grid).T
-    X = ca.MX.sym("x", n_path + 4 * n_sep * N)
+    X = ca.MX.sym("x", n_pub + ny * N)
     Pm = ca.MX.sym("p", params.size)
     n_g = m * N if idx is None else len(idx)
-    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", n_g)
+    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", n_g + ny * N)
     Xpath = X[:n_path]
-    Svars = ca.reshape(X[n_path:], 4, n_sep * N)  # point j: columns j n_sep .. (j+1) n_sep
+    Svars = ca.reshape(X[n_path:n_pub], 4, n_sep * N)  # point j: columns j n_sep .. (j+1) n_sep
+    Yvars = ca.reshape(X[n_pub:], ny, N)
     f, grad_f, hess_f = objective(Xpath, Pm)
     # Per unit (a row group, or one row held alone: ``_row_units``) its per-point blocks at its
     # points, stacked unit by unit (v); `where` maps the NLP's rows (point-major, as in
@@ -662,7 +690,7 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
     flat = np.arange(m * N) if idx is None else idx
     point, row = flat // m, flat % m
     where, parts, n_v = np.empty(len(flat), int), [], 0
-    for a, b, jac, hess, pts in _row_units(st, sel, layout, groups, N):
+    for a, b, jac, hess, pts in _row_units(st, sel, layout, groups, N, lifted):
         inside = (row >= a) & (row < b) & np.isin(point, pts)
         where[inside] = n_v + np.searchsorted(pts, point[inside]) * (b - a) + row[inside] - a
         parts.append((b - a, jac, hess, pts, n_v))
@@ -670,46 +698,84 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
     stacked = n_v == n_g and np.array_equal(where, np.arange(n_g))  # v is the NLP's g
     pick = None if stacked else ca.DM(ca.Sparsity.triplet(n_g, n_v, list(range(n_g)),
                                                           where.tolist()), 1.0)
-    lam_v = lam_g if stacked else ca.mtimes(pick.T, lam_g)  # unselected rows: multiplier 0
-    g_v, jac_v, Hxx, Hxs, Hss_diag = [], [], 0, 0, 0
+    lam_m = lam_g[:n_g]  # the margin rows' (the equality rows are linear)
+    lam_v = lam_m if stacked else ca.mtimes(pick.T, lam_m)  # unselected rows: multiplier 0
+
+    def spread(n: int, pts: np.ndarray, every: bool):
+        """M (rows, n per point of pts) -> M placed among all N points' columns."""
+        if every:
+            return lambda M: M
+        cols = (n * pts[:, None] + np.arange(n)).ravel()
+        E = ca.DM(ca.Sparsity.triplet(len(cols), n * N, list(range(len(cols))), cols.tolist()), 1.0)
+        return lambda M: ca.mtimes(M, E)
+
+    g_v, jac_v, Hxx, Hxs, Hss_diag, Hyy, Hsy = [], [], 0, 0, 0, 0, 0
     for nk, jac, hess, pts, offset in parts:
         Nk, every = len(pts), len(pts) == N
         Wk = W if every else ca.DM(grid[pts]).T
         Sk = Svars if every or not n_sep else ca.horzcat(
             *(Svars[:, j * n_sep:(j + 1) * n_sep] for j in pts))
-        G, Jx, Js = jac.map(Nk, "serial")(Wk, Xpath, Sk, Pm)
-        Hxx_k, Hxs_k, Hss_k = hess.map("point_hess_map", "serial", Nk, [1, 3], [0])(
-            Wk, Xpath, Sk, Pm, ca.reshape(lam_v[offset:offset + nk * Nk], nk, Nk))
-        Hxx = Hxx + Hxx_k
+        lam_k = ca.reshape(lam_v[offset:offset + nk * Nk], nk, Nk)
+        if ny:  # lifted: the blocks are per point in its own y_j
+            Yk = Yvars if every else ca.horzcat(*(Yvars[:, j] for j in pts))
+            G, Jz, Js = jac.map(Nk, "serial")(Wk, Yk, Sk, Pm)
+            Hyy_k, Hys_k, Hss_k = hess.map("point_hess_map", "serial", Nk, [3], [])(
+                Wk, Yk, Sk, Pm, lam_k)
+            on_y = spread(ny, pts, every)
+            Hyy = Hyy + on_y(on_y(ca.diagcat(*ca.horzsplit(Hyy_k, ny))).T).T
+            J = ca.horzcat(ca.MX(nk * Nk, n_path), on_y(ca.diagcat(*ca.horzsplit(Jz, ny))))
+        else:
+            G, Jz, Js = jac.map(Nk, "serial")(Wk, Xpath, Sk, Pm)
+            Hxx_k, Hys_k, Hss_k = hess.map("point_hess_map", "serial", Nk, [1, 3], [0])(
+                Wk, Xpath, Sk, Pm, lam_k)
+            Hxx = Hxx + Hxx_k
+            J = ca.vertcat(*ca.horzsplit(Jz, n_path)) if n_path else ca.MX(nk * Nk, 0)  # degree 1/1
         g_v.append(ca.vec(G))
-        J = ca.vertcat(*ca.horzsplit(Jx, n_path)) if n_path else ca.MX(nk * Nk, 0)  # degree 1/1
         if n_sep:
-            # the group's separator columns among all points' (identity when it has them all)
-            cols = (4 * n_sep * pts[:, None] + np.arange(4 * n_sep)).ravel()
-            E = None if every else ca.DM(ca.Sparsity.triplet(
-                len(cols), 4 * n_sep * N, list(range(len(cols))), cols.tolist()), 1.0)
-            place = (lambda M: M) if every else (lambda M, E=E: ca.mtimes(M, E))
+            # the unit's separator columns among all points' (identity when it has them all)
+            on_s = spread(4 * n_sep, pts, every)
             D = ca.diagcat(*ca.horzsplit(Hss_k, 4 * n_sep))
-            J = ca.horzcat(J, place(ca.diagcat(*ca.horzsplit(Js, 4 * n_sep))))
-            Hxs = Hxs + place(Hxs_k)
-            Hss_diag = Hss_diag + (D if every else ca.mtimes([E.T, D, E]))
+            Hss_diag = Hss_diag + on_s(on_s(D).T).T
+            if ny:  # (separator, y) block of the upper triangle
+                Hsy = Hsy + on_y(on_s(ca.diagcat(*ca.horzsplit(Hys_k, 4 * n_sep))).T)
+            else:
+                Hxs = Hxs + on_s(Hys_k)
+            Js = on_s(ca.diagcat(*ca.horzsplit(Js, 4 * n_sep)))
+            J = ca.horzcat(J[:, :n_path], Js, J[:, n_path:])
         jac_v.append(J)
     H_top = lam_f * hess_f + Hxx
     jac_g = ca.vertcat(*jac_v)
-    if n_sep:
-        lower = Hxs.T if full else ca.MX(Hxs.shape[1], n_path)
-        H = ca.blockcat([[H_top, Hxs], [lower, Hss_diag]])
-        grad_f = ca.vertcat(grad_f, ca.MX(4 * n_sep * N, 1))
-    else:
-        H = H_top
+    # Blocks of (x, separators, y); IPOPT reads the upper triangle, sqpmethod the whole.
+    sizes = (n_path, 4 * n_sep * N, ny * N)
+    given = {(0, 0): H_top, (0, 1): Hxs, (1, 1): Hss_diag, (1, 2): Hsy, (2, 2): Hyy,
+             (1, 0): Hxs.T if full and n_sep else 0}
+    on = [k for k in range(3) if sizes[k]]
+    H = ca.blockcat([[given.get((i, j)) if isinstance(given.get((i, j)), ca.MX)
+                      else ca.MX(sizes[i], sizes[j]) for j in on] for i in on])
+    grad_f = ca.vertcat(grad_f, ca.MX(4 * n_sep * N + ny * N, 1))
     g_all = ca.vertcat(*g_v)
     # IPOPT evaluates g alone at every trial point: from the margins, not from the Jacobian
     # function, whose SX evaluation computes the derivatives too (§4.2 + Panda: 4x the work).
-    g_nlp = ca.vec(nlp_fn.map(N, "serial")(W, Xpath, Svars, Pm))
+    g_nlp = ca.vec(mm.inner_fn.map(N, "serial")(Yvars, Svars, W, Pm) if ny
+                   else nlp_fn.map(N, "serial")(W, Xpath, Svars, Pm))
     if idx is not None:
         g_nlp = g_nlp[idx.tolist()]
     if not stacked:
         g_all, jac_g = ca.mtimes(pick, g_all), ca.mtimes(pick, jac_g)
+    lift = eq_duals = None
+    if ny:
+        # y_j - y(w_j, x) = 0, y affine in x: the Jacobian is (-dy/dx, 0, I), constant.
+        pose = ca.vec(mm.pose_fn.map(N, "serial")(W, Xpath, Pm))
+        A = (ca.vertcat(*ca.horzsplit(mm.pose_jac_fn.map(N, "serial")(W, Pm), n_path)) if n_path
+             else ca.MX(ny * N, 0))  # degree 1/1: no free coefficient
+        eq = ca.vec(Yvars) - pose
+        J_eq = ca.horzcat(-A, ca.MX(ny * N, 4 * n_sep * N), ca.MX.eye(ny * N))
+        # At a point where the margin rows have multipliers lam (lam_g's first n_g), the
+        # equality rows' that make the Lagrangian stationary in y: -(dg/dy)^T lam (a warm start's).
+        eq_duals = ca.Function("eq_duals", [X, Pm, lam_g], [-ca.mtimes(jac_g[:, n_pub:].T, lam_m)])
+        xs = ca.MX.sym("x", n_path)
+        lift = ca.Function("lift", [xs, Pm], [ca.vec(mm.pose_fn.map(N, "serial")(W, xs, Pm))])
+        g_nlp, g_all, jac_g = ca.vertcat(g_nlp, eq), ca.vertcat(g_all, eq), ca.vertcat(jac_g, J_eq)
     # Dense, for any structure: IPOPT's interface reads the gradient as a dense vector
     # (structural zeros for the separators made it diverge on §4.1: 374 iterations, infeasible).
     grad_f = ca.densify(grad_f)
@@ -742,8 +808,8 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
         }
     else:
         raise ValueError(f"planner.solver: unknown solver {st.solver!r} (ipopt | sqpmethod)")
-    built = Built(st, params, st.solver, nlp, opts, margins_fn, nlp_fn, X.numel(), n_g, grid,
-                  0.0, rows, sel, fixed, idx, margin_model(st).margins_vec)
+    built = Built(st, params, st.solver, nlp, opts, margins_fn, nlp_fn, n_pub, n_g, grid,
+                  0.0, rows, sel, fixed, idx, mm.margins_vec, ny * N, lift, eq_duals)
     built.solver()  # fail here, not in the first solve, if CasADi rejects the problem
     return replace(built, build_time_s=time.perf_counter() - t0)
 
@@ -756,7 +822,8 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
 ROW_FUNCTIONS_FROM = 2
 
 
-def _row_units(st: Structure, sel: Selection | None, layout, groups, N: int) -> list:
+def _row_units(st: Structure, sel: Selection | None, layout, groups, N: int,
+               lifted: bool = False) -> list:
     """(first, stop, jac, hess, points) of the per-point functions that evaluate a build's
     rows: each row held alone at enough points (joint paths), then each row group at the
     points holding its other rows; points index the build's grid."""
@@ -769,7 +836,8 @@ def _row_units(st: Structure, sel: Selection | None, layout, groups, N: int) -> 
     units, single = [], np.zeros(N, bool)
     for r, pts in sorted(alone.items()):
         a, b, _ = layout[r]
-        units.append((a, b, *_row_derivatives(replace(st, collocation=1), a, b), np.array(pts)))
+        units.append((a, b, *_row_derivatives(replace(st, collocation=1), a, b, lifted),
+                      np.array(pts)))
         single[pts] = True
     for a, b, jac, hess in groups:
         held = [j for j in range(N) if not single[j] and (
@@ -780,9 +848,11 @@ def _row_units(st: Structure, sel: Selection | None, layout, groups, N: int) -> 
 
 
 @lru_cache(maxsize=256)
-def _row_derivatives(st: Structure, first: int, stop: int) -> tuple[ca.Function, ca.Function]:
+def _row_derivatives(st: Structure, first: int, stop: int,
+                     lifted: bool = False) -> tuple[ca.Function, ca.Function]:
     """_point_derivatives of NLP rows first .. stop - 1 of a structure (one report row)."""
-    return _point_derivatives(margin_model(st), st.n_path, st.solver == "sqpmethod", (first, stop))
+    return _point_derivatives(margin_model(st), st.n_path, st.solver == "sqpmethod",
+                              (first, stop), lifted)
 
 
 def _selected(sel: Selection, layout, m: int, n_path: int, n_sep: int):
@@ -915,11 +985,21 @@ def _solve_once(built: Built, pvec: np.ndarray, values: dict, xpath0: np.ndarray
     x0 = np.concatenate([xpath0, _initial_separators(built, values, xpath0) if s0 is None else s0])
     solver = built.solver(warm=bool(duals), push=push,
                           wall_s=None if deadline is None else deadline - time.perf_counter())
+    n_x, n_g, n_lift = built.n_x, built.n_g, built.n_lift
     start = {"x0": x0, "p": pvec, "lbg": 0.0, "ubg": np.inf}
+    if n_lift:  # the lifted NLP: its pose numbers start on the path, its equality rows hold
+        x0 = np.concatenate([x0, np.asarray(built.lift_fn(xpath0[:st.n_path], pvec)).ravel()])
+        start.update(x0=x0, ubg=np.concatenate([np.full(n_g, np.inf), np.zeros(n_lift)]))
     if built.fixed is not None and built.fixed.any():
-        start.update(lbx=np.where(built.fixed, x0, -np.inf), ubx=np.where(built.fixed, x0, np.inf))
+        free = np.concatenate([built.fixed, np.zeros(n_lift, bool)])
+        start.update(lbx=np.where(free, x0, -np.inf), ubx=np.where(free, x0, np.inf))
     if duals:
-        start.update(lam_g0=duals[0], lam_x0=duals[1])
+        lam_g0, lam_x0 = duals
+        if n_lift:
+            padded = np.concatenate([lam_g0, np.zeros(n_lift)])
+            lam_g0 = np.concatenate([lam_g0, np.asarray(built.eq_duals_fn(x0, pvec, padded)).ravel()])
+            lam_x0 = np.concatenate([lam_x0, np.zeros(n_lift)])
+        start.update(lam_g0=lam_g0, lam_x0=lam_x0)
     # qpOASES prints its licence banner from C, ignoring printLevel.
     quiet = _c_stdout_silenced() if st.solver == "sqpmethod" else nullcontext()
     t0 = time.perf_counter()
@@ -928,17 +1008,17 @@ def _solve_once(built: Built, pvec: np.ndarray, values: dict, xpath0: np.ndarray
     stopping.reraise()  # CasADi ends the solve at Ctrl-C / the time limit and drops the exception
     elapsed = time.perf_counter() - t0
     stats = solver.stats()
-    g = np.array(sol["g"]).reshape(-1)
+    g = np.array(sol["g"]).reshape(-1)[:n_g]
     status = str(stats.get("return_status", "unknown"))
     return Attempt(
-        x=np.array(sol["x"]).reshape(-1),
+        x=np.array(sol["x"]).reshape(-1)[:n_x],
         objective=float(sol["f"]),
         solver_status=status,
         solver_success=bool(stats.get("success", False)),
         iterations=int(stats.get("iter_count", -1)),
         solve_time_s=elapsed,
         min_slack=float(g.min()) if g.size else 0.0,
-        duals=(np.array(sol["lam_g"]).reshape(-1), np.array(sol["lam_x"]).reshape(-1)),
+        duals=(np.array(sol["lam_g"]).reshape(-1)[:n_g], np.array(sol["lam_x"]).reshape(-1)[:n_x]),
     )
 
 
