@@ -538,7 +538,7 @@ def case_transcription(spec: dict) -> dict:
     walls, cpus, plans = [], [], []
     for _ in range(spec["repeats"]):
         pl.build.cache_clear()
-        pl._point_functions.cache_clear()
+        pl._derived.cache_clear()
         pl._margin_model.cache_clear()
         with Timer() as t:
             plan = pl.plan_path(problem)
@@ -715,7 +715,7 @@ def case_goal_scale(spec: dict) -> dict:
     guesses = pl.initial_guesses
     pl.initial_guesses = lambda st, values, n, orbit=False: [guesses(st, values, 2)[-1]]
     pl.build.cache_clear()
-    pl._point_functions.cache_clear()
+    pl._derived.cache_clear()
     pl._margin_model.cache_clear()
     with _Silenced(), Timer() as t:
         plan = pl.plan_path(problem, n_starts=1, straight_line=False)

@@ -606,11 +606,22 @@ def _margin_model(st: Structure) -> MarginModel:
                        frame, None if joint else vectorize(frame))
 
 
-@lru_cache(maxsize=16)
+def _derivation_structure(st: Structure) -> Structure:
+    """What the per-point functions depend on: not the collocation nor the solver's limits
+    (the screening's iteration cap made its coarse build derive them again: 25-30 ms on §4.1)."""
+    return replace(st, collocation=1, max_iter=0, max_cpu_time=0.0)
+
+
 def _point_functions(st: Structure) -> tuple:
-    """Per-point functions of a structure (any collocation): params, NLP margins, report
-    margins, the objective, rows, the NLP-row layout, the row groups with their derivative
-    blocks ((first, stop, jac, hess) each) and the NLP rows per point."""
+    """Per-point functions of a structure (any collocation, iteration or time limit): params,
+    NLP margins, report margins, the objective, rows, the NLP-row layout, the row groups with
+    their derivative blocks ((first, stop, jac, hess) each) and the NLP rows per point."""
+    return _derived(_derivation_structure(st))
+
+
+@lru_cache(maxsize=16)
+def _derived(st: Structure) -> tuple:
+    """``_point_functions`` of a derivation structure."""
     mm = margin_model(st)
     params, nlp_fn, margins_fn = mm.params, mm.nlp_fn, mm.margins_fn
     shape = st.shape
@@ -777,7 +788,7 @@ def _row_units(st: Structure, sel: Selection | None, layout, groups, N: int) -> 
     units, single = [], np.zeros(N, bool)
     for r, pts in sorted(alone.items()):
         a, b, _ = layout[r]
-        units.append((a, b, *_row_derivatives(replace(st, collocation=1), a, b), np.array(pts)))
+        units.append((a, b, *_row_derivatives(_derivation_structure(st), a, b), np.array(pts)))
         single[pts] = True
     for a, b, jac, hess in groups:
         held = [j for j in range(N) if not single[j] and (
