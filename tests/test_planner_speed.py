@@ -121,3 +121,18 @@ def test_a_failed_polish_where_a_coarse_path_holds_is_not_called_infeasible(monk
     plan = planner.plan_path(problem)
     assert plan.status == "plan_failed" and not plan.success, plan.message
     assert "Infeasible_Problem_Detected" in plan.message and "coarse grid" in plan.message
+
+
+def test_screening_build_reuses_the_per_point_derivatives():
+    """The screening's coarse NLP (another N and iteration cap) and the exchange's NLPs use
+    the per-point derivatives of the plan's own structure: derived once, not per cap."""
+    _, problem = _problem("paper_sphere_points_obstacle.yaml")
+    st = planner._structure(problem)
+    planner._derived.cache_clear()
+    planner.build(replace(st, collocation=7))
+    planner.build(replace(st, collocation=4, max_iter=planner.SCREEN_MAX_ITER, max_cpu_time=1.0))
+    planner.build(replace(st, collocation=3), transcription.cover(st.n_rows, 3))
+    assert planner._derived.cache_info().misses == 1
+    # what the derivatives do depend on still tells them apart
+    planner.build(replace(st, collocation=4, objective="none"))
+    assert planner._derived.cache_info().misses == 2
