@@ -60,7 +60,7 @@ def se3_step(R: np.ndarray, t: np.ndarray, twist: np.ndarray, dt: float) -> tupl
     Twin of ``geometry.integrate_twist`` (Rodrigues and the SE(3) left Jacobian V, with the
     same series below |w dt| = 1e-6); R camera->parent, t camera centre (length).
     """
-    v0, v1, v2, w0, w1, w2 = (float(a) * dt for a in twist)
+    v0, v1, v2, w0, w1, w2 = [a * dt for a in np.asarray(twist, dtype=float).tolist()]
     th2 = w0 * w0 + w1 * w1 + w2 * w2
     theta = math.sqrt(th2)
     W = np.array([[0.0, -w2, w1], [w2, 0.0, -w0], [-w1, w0, 0.0]])
