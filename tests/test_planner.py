@@ -495,7 +495,7 @@ def _reference_derivatives(built, n_path: int):
     graph."""
     import casadi as ca
 
-    st, N = built.structure, built.structure.collocation
+    st, N = built.structure, len(built.grid)
     n_sep = planner.n_separators(st)
     X = ca.MX.sym("X", built.n_x)
     Pm = ca.MX.sym("P", built.params.size)
@@ -518,7 +518,7 @@ def test_assembled_jacobian_and_hessian_match_ad_of_the_whole_graph(solver, scen
     """The per-point blocks put together by planner.build equal AD of the full NLP (the
     obstacle course has boxes, a ball and visibility planes, so every separator block is
     exercised; three spheres has none; `selected`: an exchange selection whose points hold
-    every row, one row, or two), and the gradient is dense
+    every row, one row (one of them at two points, by its own functions), or two), and the gradient is dense
     as IPOPT reads it. IPOPT's NLP of a selection is lifted (pose numbers Y of every point as
     variables, with equality rows Y = Y(x)): its derivatives equal AD of its own whole graph, and on the
     manifold Y = Y(x) its margins, gradient, Jacobian and Hessian reduced by dY/dx (differences
@@ -534,8 +534,14 @@ def test_assembled_jacobian_and_hessian_match_ad_of_the_whole_graph(solver, scen
         n = len(kinds)
         two = ((kinds.index("collision"), kinds.index("visibility")) if "visibility" in kinds
                else (n - 2, n - 1))  # a box's and a visibility row (their separators)
-        sel = Selection((0.2, 0.4, 0.6, 0.8), (tuple(range(n)), (0,), two, (two[1],)))
+        # row 0 alone at two points: evaluated there by its own functions (ROW_FUNCTIONS_FROM)
+        sel = Selection((0.2, 0.35, 0.5, 0.65, 0.8),
+                        (tuple(range(n)), (0,), two, (two[1],), (0,)))
     built = planner.build(st, sel)
+    if selected:  # row 0's own functions at points 1 and 4, the group at the others
+        pf = planner._point_functions(replace(st, collocation=1), solver == "ipopt")
+        units = planner._row_units(st, sel, pf[5], pf[6], len(sel.w), solver == "ipopt")
+        assert [u[4].tolist() for u in units] == [[1, 4], [0, 2, 3]]
     assert (planner.n_separators(st) > 0) == (scene == "obstacle_course")
     assert (built.n_lift > 0) == (solver == "ipopt" and selected)
     values = planner._param_values(problem, st)

@@ -824,19 +824,22 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
 
 # A point that holds one row alone is evaluated by that row's own derivative functions when
 # the row is held alone at ROW_FUNCTIONS_FROM points or more (each row's are derived once per
-# structure, ~12 ms through FK): on a joint path a fov row costs 7.5k instructions (Hessian
-# and Jacobian) against 18k for all the camera rows (§4.2 + Panda), and the exchange adds
-# mostly such points. A camera path's point is cheap (6.1k for all rows): one function.
+# structure, ~12 ms through FK, 1-2 ms on a camera path), and the exchange adds mostly such
+# points. Hessian + Jacobian SX instructions: on a joint path a fov row 7.5k against 18k for
+# all the camera rows (§4.2 + Panda); on a camera path (in the pose numbers) a fov row 1.2k,
+# an occlusion row 3.4k, against 8.9k for all 21 rows of §4.2. §4.1's late rounds (22-43
+# points, 4 of them the cover's): function evaluations 0.84-1.52 -> 0.44-0.58 ms an iteration,
+# 2-3 rows derived alone per plan (docs/performance.md, session 7).
 ROW_FUNCTIONS_FROM = 2
 
 
 def _row_units(st: Structure, sel: Selection | None, layout, groups, N: int,
                lifted: bool = False) -> list:
     """(first, stop, jac, hess, points) of the per-point functions that evaluate a build's
-    rows: each row held alone at enough points (joint paths), then each row group at the
-    points holding its other rows; points index the build's grid."""
+    rows: each row held alone at enough points, then each row group at the points holding
+    its other rows; points index the build's grid."""
     alone: dict = {}
-    if sel is not None and isinstance(st.shape, JointShape):
+    if sel is not None:
         for j, held in enumerate(sel.rows):
             if len(held) == 1:
                 alone.setdefault(held[0], []).append(j)
