@@ -619,12 +619,23 @@ def _margin_model(st: Structure) -> MarginModel:
                        ca.Function("pose_jac", [w, p], [ca.jacobian(y_of_x, x)]))  # y affine in x
 
 
-@lru_cache(maxsize=16)
+def _derivation_structure(st: Structure) -> Structure:
+    """What the per-point functions depend on: not the collocation nor the solver's limits
+    (the screening's iteration cap made its coarse build derive them again: 25-30 ms on §4.1)."""
+    return replace(st, collocation=1, max_iter=0, max_cpu_time=0.0)
+
+
 def _point_functions(st: Structure, lifted: bool = False) -> tuple:
-    """Per-point functions of a structure (any collocation): params, NLP margins, report
-    margins, the objective, rows, the NLP-row layout, the row groups with their derivative
-    blocks ((first, stop, jac, hess) each; in the pose numbers if `lifted`, see
-    ``_point_derivatives``) and the NLP rows per point."""
+    """Per-point functions of a structure (any collocation, iteration or time limit): params,
+    NLP margins, report margins, the objective, rows, the NLP-row layout, the row groups with
+    their derivative blocks ((first, stop, jac, hess) each; in the pose numbers if `lifted`,
+    see ``_point_derivatives``) and the NLP rows per point."""
+    return _derived(_derivation_structure(st), lifted)
+
+
+@lru_cache(maxsize=16)
+def _derived(st: Structure, lifted: bool = False) -> tuple:
+    """``_point_functions`` of a derivation structure."""
     mm = margin_model(st)
     params, nlp_fn, margins_fn = mm.params, mm.nlp_fn, mm.margins_fn
     shape = st.shape
@@ -824,19 +835,22 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
 
 # A point that holds one row alone is evaluated by that row's own derivative functions when
 # the row is held alone at ROW_FUNCTIONS_FROM points or more (each row's are derived once per
-# structure, ~12 ms through FK): on a joint path a fov row costs 7.5k instructions (Hessian
-# and Jacobian) against 18k for all the camera rows (§4.2 + Panda), and the exchange adds
-# mostly such points. A camera path's point is cheap (6.1k for all rows): one function.
+# structure, ~12 ms through FK, 1-2 ms on a camera path), and the exchange adds mostly such
+# points. Hessian + Jacobian SX instructions: on a joint path a fov row 7.5k against 18k for
+# all the camera rows (§4.2 + Panda); on a camera path (in the pose numbers) a fov row 1.2k,
+# an occlusion row 3.4k, against 8.9k for all 21 rows of §4.2. §4.1's late rounds (22-43
+# points, 4 of them the cover's): function evaluations 0.84-1.52 -> 0.44-0.58 ms an iteration,
+# 2-3 rows derived alone per plan (docs/performance.md, session 7).
 ROW_FUNCTIONS_FROM = 2
 
 
 def _row_units(st: Structure, sel: Selection | None, layout, groups, N: int,
                lifted: bool = False) -> list:
     """(first, stop, jac, hess, points) of the per-point functions that evaluate a build's
-    rows: each row held alone at enough points (joint paths), then each row group at the
-    points holding its other rows; points index the build's grid."""
+    rows: each row held alone at enough points, then each row group at the points holding
+    its other rows; points index the build's grid."""
     alone: dict = {}
-    if sel is not None and isinstance(st.shape, JointShape):
+    if sel is not None:
         for j, held in enumerate(sel.rows):
             if len(held) == 1:
                 alone.setdefault(held[0], []).append(j)
@@ -844,7 +858,7 @@ def _row_units(st: Structure, sel: Selection | None, layout, groups, N: int,
     units, single = [], np.zeros(N, bool)
     for r, pts in sorted(alone.items()):
         a, b, _ = layout[r]
-        units.append((a, b, *_row_derivatives(replace(st, collocation=1), a, b, lifted),
+        units.append((a, b, *_row_derivatives(_derivation_structure(st), a, b, lifted),
                       np.array(pts)))
         single[pts] = True
     for a, b, jac, hess in groups:
