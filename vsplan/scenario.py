@@ -151,8 +151,9 @@ class PlannerConfig:
                              "requirement over 0.1 of w (hard limits hold everywhere); strict: "
                              "an end pose below a required margin is infeasible",
                              choices=("ramp", "strict"))
-    starts: int = param(8, "number of starts of the multi-start route search", minimum=1,
-                       maximum=L.MAX_STARTS)
+    starts: int = param(8, "number of starts of the multi-start route search (with obstacles "
+                       "and the adaptive transcription, the screening stops once 3 starts "
+                       "reach its best coarse optimum)", minimum=1, maximum=L.MAX_STARTS)
     dense_samples: int = param(2001, "samples of the dense feasibility check along w (at least 4 per "
                               "collocation interval)", minimum=L.MIN_DENSE_SAMPLES,
                               maximum=L.MAX_DENSE_SAMPLES)
