@@ -507,32 +507,42 @@ def _point_derivatives(mm: "MarginModel", n_path: int, full: bool, rows: tuple[i
     lam^T g, the diagonal blocks upper-triangular unless `full` (sqpmethod's QPs take the
     whole Hessian). Derived on the small per-point SX graph, so building costs do not grow
     with N (docs/design.md §7)."""
-    st = mm.structure
+    jac_y, hess_y = _y_derivatives(mm.structure, rows, full)
+    if lifted:
+        return jac_y, hess_y
+    n_sep = n_separators(mm.structure)
+    W, X, S = ca.MX.sym("w"), ca.MX.sym("x", n_path), ca.MX.sym("s", 4, n_sep)
+    Pm, Lam = ca.MX.sym("p", mm.params.size), ca.MX.sym("lam", jac_y.size1_out(0))
+    Y, Am = mm.pose_fn(W, X, Pm), mm.pose_jac_fn(W, Pm)
+    G, Jy, Js = jac_y(W, Y, S, Pm)
+    Hyy, Hys, Hss = hess_y(W, Y, S, Pm, Lam)
+    if not full:  # hess_y holds H_yy's upper triangle: the whole, exactly
+        Hyy = Hyy + ca.tril(Hyy.T, False)
+    tri = (lambda M: M) if full else ca.triu
+    jac = ca.Function("point_jac", [W, X, S, Pm], [G, ca.mtimes(Jy, Am), Js])
+    hess = ca.Function("point_hess", [W, X, S, Pm, Lam],
+                       [tri(ca.mtimes([Am.T, Hyy, Am])), ca.mtimes(Am.T, Hys), Hss])
+    return jac, hess
+
+
+@lru_cache(maxsize=256)
+def _y_derivatives(st: Structure, rows: tuple[int, int], full: bool) -> tuple[ca.Function, ca.Function]:
+    """SX blocks of ``_point_derivatives`` in the pose numbers y (a margin model's structure):
+    jac(w, y, s, p) -> (g, dg/dy, dg/ds), hess(w, y, s, p, lam) -> (H_yy, H_ys, H_ss) of
+    lam^T g, the diagonal blocks upper-triangular unless `full`. Derived once for both the
+    lifted NLP and the chained blocks."""
+    mm = margin_model(st)
     n_sep = n_separators(st)
-    w, x = ca.SX.sym("w"), ca.SX.sym("x", n_path)
-    s, p = ca.SX.sym("s", 4, n_sep), ca.SX.sym("p", mm.params.size)
+    w, s, p = ca.SX.sym("w"), ca.SX.sym("s", 4, n_sep), ca.SX.sym("p", mm.params.size)
     ny = mm.pose_fn.size1_out(0)
     ys, sv = ca.SX.sym("y", ny), ca.vec(s)
     g = mm.inner_fn(ys, s, w, p)[rows[0]:rows[1]]
     lam = ca.SX.sym("lam", g.numel())
     H = ca.hessian(ca.dot(lam, g), ca.vertcat(ys, sv))[0]
     tri = (lambda M: M) if full else ca.triu
-    if lifted:
-        return (ca.Function("point_jac_y", [w, ys, s, p], [g, ca.jacobian(g, ys), ca.jacobian(g, sv)]),
-                ca.Function("point_hess_y", [w, ys, s, p, lam],
-                            [tri(H[:ny, :ny]), H[:ny, ny:], tri(H[ny:, ny:])]))
-    A = mm.pose_jac_fn
-    jac_y = ca.Function("point_jac_y", [ys, s, w, p], [g, ca.jacobian(g, ys), ca.jacobian(g, sv)])
-    hess_y = ca.Function("point_hess_y", [ys, s, w, p, lam], [H[:ny, :ny], H[:ny, ny:], H[ny:, ny:]])
-    W, X, S = ca.MX.sym("w"), ca.MX.sym("x", n_path), ca.MX.sym("s", 4, n_sep)
-    Pm, Lam = ca.MX.sym("p", mm.params.size), ca.MX.sym("lam", g.numel())
-    Y, Am = mm.pose_fn(W, X, Pm), A(W, Pm)
-    G, Jy, Js = jac_y(Y, S, W, Pm)
-    Hyy, Hys, Hss = hess_y(Y, S, W, Pm, Lam)
-    jac = ca.Function("point_jac", [W, X, S, Pm], [G, ca.mtimes(Jy, Am), Js])
-    hess = ca.Function("point_hess", [W, X, S, Pm, Lam],
-                       [tri(ca.mtimes([Am.T, Hyy, Am])), ca.mtimes(Am.T, Hys), tri(Hss)])
-    return jac, hess
+    return (ca.Function("point_jac_y", [w, ys, s, p], [g, ca.jacobian(g, ys), ca.jacobian(g, sv)]),
+            ca.Function("point_hess_y", [w, ys, s, p, lam],
+                        [tri(H[:ny, :ny]), H[:ny, ny:], tri(H[ny:, ny:])]))
 
 
 @dataclass(frozen=True)
@@ -640,11 +650,13 @@ def _derived(st: Structure, lifted: bool = False) -> tuple:
     params, nlp_fn, margins_fn = mm.params, mm.nlp_fn, mm.margins_fn
     shape = st.shape
     n_path = st.n_path
-    x, p = ca.SX.sym("x", n_path), ca.SX.sym("p", params.size)
-    P = params.unpack(p)
     full = st.solver == "sqpmethod"  # its QPs take the whole Hessian; IPOPT the upper triangle
     groups = tuple((a, b, *_point_derivatives(mm, n_path, full, (a, b), lifted))
                    for a, b in mm.groups)
+    if lifted:  # the same objective as the unlifted NLP's (derived once)
+        return (*_derived(st, False)[:6], groups, mm.m)
+    x, p = ca.SX.sym("x", n_path), ca.SX.sym("p", params.size)
+    P = params.unpack(p)
     if st.objective == "length" and isinstance(shape, JointShape):
         obj = joint_path.length_objective(shape, x[:shape.size], P["q_start"], P["q_end"])
     elif st.objective == "length":
