@@ -754,14 +754,16 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
                 Wk, Yk, Sk, Pm, lam_k)
             on_y = spread(ny, pts, every)
             Hyy = Hyy + on_y(on_y(ca.diagcat(*ca.horzsplit(Hyy_k, ny))).T).T
-            J = ca.horzcat(ca.MX(nk * Nk, n_path), on_y(ca.diagcat(*ca.horzsplit(Jz, ny))))
+            J_x, J_y = ca.MX(nk * Nk, n_path), on_y(ca.diagcat(*ca.horzsplit(Jz, ny)))
         else:
             G, Jz, Js = jac.map(Nk, "serial")(Wk, Xpath, Sk, Pm)
             Hxx_k, Hys_k, Hss_k = hess.map("point_hess_map", "serial", Nk, [1, 3], [0])(
                 Wk, Xpath, Sk, Pm, lam_k)
             Hxx = Hxx + Hxx_k
-            J = ca.vertcat(*ca.horzsplit(Jz, n_path)) if n_path else ca.MX(nk * Nk, 0)  # degree 1/1
+            J_y = None
+            J_x = ca.vertcat(*ca.horzsplit(Jz, n_path)) if n_path else ca.MX(nk * Nk, 0)  # degree 1/1
         g_v.append(ca.vec(G))
+        J_s = None
         if n_sep:
             # the unit's separator columns among all points' (identity when it has them all)
             on_s = spread(4 * n_sep, pts, every)
@@ -771,9 +773,8 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
                 Hsy = Hsy + on_y(on_s(ca.diagcat(*ca.horzsplit(Hys_k, 4 * n_sep))).T)
             else:
                 Hxs = Hxs + on_s(Hys_k)
-            Js = on_s(ca.diagcat(*ca.horzsplit(Js, 4 * n_sep)))
-            J = ca.horzcat(J[:, :n_path], Js, J[:, n_path:])
-        jac_v.append(J)
+            J_s = on_s(ca.diagcat(*ca.horzsplit(Js, 4 * n_sep)))
+        jac_v.append(ca.horzcat(*(M for M in (J_x, J_s, J_y) if M is not None)))
     H_top = lam_f * hess_f + Hxx
     jac_g = ca.vertcat(*jac_v)
     # Blocks of (x, separators, y); IPOPT reads the upper triangle, sqpmethod the whole.
@@ -796,16 +797,15 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
     lift = eq_duals = None
     if ny:
         # y_j - y(w_j, x) = 0, y affine in x: the Jacobian is (-dy/dx, 0, I), constant.
-        pose = ca.vec(mm.pose_fn.map(N, "serial")(W, Xpath, Pm))
+        xs = ca.MX.sym("x", n_path)
+        lift = ca.Function("lift", [xs, Pm], [ca.vec(mm.pose_fn.map(N, "serial")(W, xs, Pm))])
         A = (ca.vertcat(*ca.horzsplit(mm.pose_jac_fn.map(N, "serial")(W, Pm), n_path)) if n_path
              else ca.MX(ny * N, 0))  # degree 1/1: no free coefficient
-        eq = ca.vec(Yvars) - pose
+        eq = ca.vec(Yvars) - lift(Xpath, Pm)
         J_eq = ca.horzcat(-A, ca.MX(ny * N, 4 * n_sep * N), ca.MX.eye(ny * N))
         # At a point where the margin rows have multipliers lam (lam_g's first n_g), the
         # equality rows' that make the Lagrangian stationary in y: -(dg/dy)^T lam (a warm start's).
         eq_duals = ca.Function("eq_duals", [X, Pm, lam_g], [-ca.mtimes(jac_g[:, n_pub:].T, lam_m)])
-        xs = ca.MX.sym("x", n_path)
-        lift = ca.Function("lift", [xs, Pm], [ca.vec(mm.pose_fn.map(N, "serial")(W, xs, Pm))])
         g_nlp, g_all, jac_g = ca.vertcat(g_nlp, eq), ca.vertcat(g_all, eq), ca.vertcat(jac_g, J_eq)
     # Dense, for any structure: IPOPT's interface reads the gradient as a dense vector
     # (structural zeros for the separators made it diverge on §4.1: 374 iterations, infeasible).
