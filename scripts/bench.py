@@ -496,14 +496,11 @@ def case_options(spec: dict) -> dict:
     run("mumps_permuting_scaling 0, mumps_scaling 0",
         {"mumps_permuting_scaling": 0, "mumps_scaling": 0})
     run("mumps_pivot_order 0 (AMD)", {"mumps_pivot_order": 0})
-    # The planner's own build: per-point Jacobian/Hessian blocks assembled (no expansion).
+    # The planner's own build (a uniform grid: not lifted): per-point Jacobian/Hessian blocks
+    # assembled (no expansion).
     derivs = {k: built.options[k] for k in ("jac_g", "grad_f", "hess_lag")}
-    # (lifted: its variables end with the pose numbers of every point, its rows with as many
-    # equality rows)
-    lifted = {"ubg": np.concatenate([np.full(built.n_g, np.inf), np.zeros(built.n_lift)])}
     run("per-point derivative blocks (the planner's build)", top={"expand": False, **derivs},
-        nlp=built.nlp, kw=lifted, x_start=np.concatenate(
-            [x0, np.asarray(built.lift_fn(x0[:st.n_path], pvec)).ravel()]))
+        nlp=built.nlp)
     run("MX map graph, expand False (CasADi's MX AD)", top={"expand": False}, nlp=oracle)
     run("hessian_approximation limited-memory", {"hessian_approximation": "limited-memory"},
         reps=1)
@@ -563,6 +560,8 @@ def case_transcription(spec: dict) -> dict:
     for _ in range(spec["repeats"]):
         pl.build.cache_clear()
         pl._derived.cache_clear()
+        pl._y_derivatives.cache_clear()  # the SX derivations under _derived
+        pl._row_derivatives.cache_clear()
         pl._margin_model.cache_clear()
         with Timer() as t:
             plan = pl.plan_path(problem)
@@ -740,6 +739,8 @@ def case_goal_scale(spec: dict) -> dict:
     pl.initial_guesses = lambda st, values, n, orbit=False: [guesses(st, values, 2)[-1]]
     pl.build.cache_clear()
     pl._derived.cache_clear()
+    pl._y_derivatives.cache_clear()  # the SX derivations under _derived
+    pl._row_derivatives.cache_clear()
     pl._margin_model.cache_clear()
     with _Silenced(), Timer() as t:
         plan = pl.plan_path(problem, n_starts=1, straight_line=False)

@@ -179,8 +179,11 @@ def main(argv=None) -> int:
         nlp_cpu = med("joints-nlp", "joints_cpu") / med("free-nlp", "free_cpu")
         nlp = (f"{free_nlp:9.2f}{joints_nlp:9.2f}{joints_nlp / free_nlp:7.2f}{nlp_cpu:7.2f}"
                if "free-nlp" in last else f"{'-':>9}{'-':>9}{'-':>7}{'-':>7}")
-        parts = [med("joints", f"joints_{k}_s") for k in ("build", "solve", "check")]
-        parts.append(joints_s - sum(parts))
+        keys = [f"joints_{k}_s" for k in ("build", "solve", "check")]
+        parts = [med("joints", k) for k in keys]
+        rest = [r["joints"]["joints_s"] - sum(r["joints"][k] for k in keys) for r in runs
+                if all(k in r.get("joints", {}) for k in ["joints_s", *keys])]
+        parts.append(statistics.median(rest) if rest else float("nan"))  # each run's own rest
         print(f"{case:<24}{load:6.2f}{free_s:9.2f}{last['free'].get('free_iter_sum', -1):5d}  "
               f"{last['free'].get('free_status', last['free'].get('error')):<12}"
               f"{joints_s:9.2f}{last['joints'].get('joints_iter_sum', -1):5d}  "

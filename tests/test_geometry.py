@@ -248,6 +248,11 @@ def test_stacked_pose_arrays_agree_with_one_pose_at_a_time():
         assert np.allclose(parent_from_camera_arrays(R, t, P)[i], ref, rtol=0, atol=1e-12)
     back = np.array([parent_from_camera_arrays(R[i:i + 1], t[i:i + 1], C[i])[0] for i in range(k)])
     assert np.allclose(back, P[None], rtol=0, atol=1e-12)
+    # one pose, R (3, 3) and t (3,): the k = 1 stack, not a broadcast of t's three numbers
+    assert np.allclose(camera_from_parent_arrays(one.R, one.t, P), camera_from_parent(one, P)[None],
+                       rtol=0, atol=1e-12)
+    assert np.allclose(parent_from_camera_arrays(one.R, one.t, camera_from_parent(one, P)), P[None],
+                       rtol=0, atol=1e-12)
 
 
 TWISTS = (

@@ -151,6 +151,7 @@ def test_screening_build_reuses_the_per_point_derivatives():
     kind, not per N or cap (the screening's cap of 80 had derived them a second time)."""
     _, problem = _problem("paper_sphere_points_obstacle.yaml")
     st = planner._structure(problem)
+    planner.build.cache_clear()  # a cached build would not ask for the derivatives at all
     planner._derived.cache_clear()
     planner.build(replace(st, collocation=7))
     planner.build(replace(st, collocation=4, max_iter=planner.SCREEN_MAX_ITER, max_cpu_time=1.0))
@@ -161,3 +162,26 @@ def test_screening_build_reuses_the_per_point_derivatives():
     # what the derivatives do depend on still tells them apart
     planner.build(replace(st, collocation=4, objective="none"))
     assert planner._derived.cache_info().misses == 3
+
+
+def test_warm_start_equality_multipliers_are_ipopts_own():
+    """The lifted NLP's warm start (Built.eq_duals_fn: the equality rows' multipliers from the
+    margin rows' alone) gives the multipliers IPOPT itself returns at a converged point of a
+    §4.2 selection: a wrong sign or row order would only slow warm rounds, silently."""
+    _, problem = _problem("paper_three_spheres.yaml")
+    st = planner._structure(problem)
+    built = planner.build(replace(st, collocation=6), transcription.cover(st.n_rows, 6))
+    assert built.n_lift
+    values = planner._param_values(problem, st)
+    pvec = planner._point_functions(st)[0].pack(values)
+    a = planner._solve_once(built, pvec, values, np.zeros(st.n_path))
+    assert a.solver_success
+    n_g, n_lift = built.n_g, built.n_lift
+    x0 = np.concatenate([a.x, np.asarray(built.lift_fn(a.x[:st.n_path], pvec)).ravel()])
+    sol = built.solver()(x0=x0, p=pvec, lbg=0.0,
+                         ubg=np.concatenate([np.full(n_g, np.inf), np.zeros(n_lift)]))
+    lam = np.array(sol["lam_g"]).ravel()
+    ours = np.asarray(built.eq_duals_fn(np.array(sol["x"]).ravel(), pvec,
+                                        np.concatenate([lam[:n_g], np.zeros(n_lift)]))).ravel()
+    assert np.abs(lam[n_g:]).max() > 1e-3  # some equality row carries a multiplier
+    assert np.abs(ours - lam[n_g:]).max() < 1e-7 * max(1.0, np.abs(lam[n_g:]).max())

@@ -132,6 +132,13 @@ def test_numeric_evaluation_is_the_dh_model_and_each_result_a_copy(arm):
         assert np.abs(H - dh(q)).max() < 1e-9
     assert np.abs(H0 - dh(Q[0])).max() < 1e-9 and np.abs(p0.ravel() - dh(Q[0])[:3, 3]).max() < 1e-9
     assert np.array_equal(J0, np.array(robot.jacobian(Q[0])))
+    with pytest.raises(ValueError, match="joint values"):  # not FK at (0.3, ..., 0.3)
+        f([0.3])
+    # structural zeros (a custom kinematics output) come back dense, as np.array(DM) gives them
+    sparse = ca.Function("s", [q_sym], [ca.vertcat(q_sym[0], ca.SX(1, 1), q_sym[1] ** 2)])
+    assert not sparse.sparsity_out(0).is_dense()
+    (v,) = numeric(sparse)(Q[1])
+    assert np.array_equal(v, np.array(sparse(Q[1])))
 
 
 def test_ik_recovers_a_reachable_pose_inside_the_limits(arm):

@@ -262,7 +262,7 @@ def test_goal_pose_std_is_the_spread_of_a_one_image_pose_fit(file, record_error)
     for _ in range(2000):
         s_img = s0 + np.linalg.solve(W, std * rng.normal(size=s0.size))
         x = np.zeros(6)
-        for _ in range(4):  # the exact residual, the Jacobian of the true pose: converges to the fit
+        for _ in range(4):  # the exact residual, the Jacobian of the true pose: the linearised fit
             x = x - np.linalg.lstsq(J, G @ (image(x) - s_img), rcond=None)[0]
         t_err.append(np.sum(x[:3] ** 2))
         r_err.append(np.degrees(np.linalg.norm(x[3:])) ** 2)

@@ -107,6 +107,8 @@ def test_plan_keeps_every_line_of_sight_clear(plans, scene, record_error):
     plan, elapsed = plans["on"]
     assert plan.success, plan.message
     assert scene.planner.visibility and plan.starts["candidates"] == scene.planner.starts
+    # the screening ran until SCREEN_AGREE starts agreed (or every start ran)
+    assert min(planner.SCREEN_AGREE, scene.planner.starts) <= plan.starts["tried"] <= scene.planner.starts
     rep = _plan_report(plan)
     assert not rep["blocked"].any(), f"blocked at w = {rep['w'][rep['blocked']]}"
     # The margin holds on the oracle's clearance too (the camera centre is the apex of every

@@ -166,7 +166,7 @@ def sight_clearance(apex, center, radius, distance, iterations: int = 40):
 def box_sight_clearance(apex, center, radius, box_center, half, R, iterations: int = 40):
     """sight_clearance to a box (centre, half sizes, axes R in columns), with the segment
     apex + s (center - apex) moved into the box frame once (q(s) = q(0) + s dq, affine): the
-    same phi(s) as through box_distance, in 44 instead of 83 instructions a golden step."""
+    same phi(s) as through box_distance, in about half its instructions a golden step."""
     q0, dq = ca.mtimes(R.T, apex - box_center), ca.mtimes(R.T, center - apex)
     return _convex_minimum(lambda s: box_distance_local(q0 + s * dq, half) - s * radius,
                            iterations)

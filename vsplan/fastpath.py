@@ -118,7 +118,7 @@ class _Layout:
     total: int  # number of draws
 
 
-@lru_cache(maxsize=4096)
+@lru_cache(maxsize=512)
 def _ring(n: int) -> tuple[np.ndarray, np.ndarray]:
     """cos, sin of the n boundary parameters, as imaging.ellipse_boundary draws them."""
     theta = 2.0 * np.pi * np.arange(n) / n
@@ -128,10 +128,11 @@ def _ring(n: int) -> tuple[np.ndarray, np.ndarray]:
     return ring
 
 
-@lru_cache(maxsize=4096)
+# bounded: a layout is ~0.1 MB, and a long campaign meets many boundary sizes
+@lru_cache(maxsize=512)
 def _layout(counts: tuple, n_points: int) -> _Layout:
     """The draw layout of imaging.measure: per sphere a centroid offset (2) and its boundary
-    (n, 2), then per point (2). Cached across runs: the sizes recur (a few hundred per run)."""
+    (n, 2), then per point (2). Cached across runs: the sizes recur."""
     starts, offsets, draws, vertices = [], [], 0, 0
     for n in counts:
         starts.append(vertices)

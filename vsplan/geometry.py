@@ -207,7 +207,7 @@ def camera_from_parent(pose: Pose, P) -> np.ndarray:
 
 def compose_arrays(Ra, ta, Rb, tb) -> tuple[np.ndarray, np.ndarray]:
     """``compose`` of poses given as arrays, R (k, 3, 3) and t (k, 3); either side may be one
-    pose, R (3, 3) and t (3,). Returns (R (k, 3, 3), t (k, 3))."""
+    pose, R (3, 3) and t (3,). Returns (R (k, 3, 3), t (k, 3)), or one pose when both are."""
     Ra, ta, Rb, tb = (np.asarray(x, dtype=float) for x in (Ra, ta, Rb, tb))
     if Ra.ndim == 2:  # one pose a: a single matrix product for every t_b (row vectors)
         return Ra @ Rb, tb @ Ra.T + ta
@@ -216,14 +216,22 @@ def compose_arrays(Ra, ta, Rb, tb) -> tuple[np.ndarray, np.ndarray]:
 
 def camera_from_parent_arrays(R, t, P) -> np.ndarray:
     """``camera_from_parent`` at k poses R (k, 3, 3), t (k, 3) of the parent-frame points
-    P (n, 3): (k, n, 3), row k = (P - t_k) R_k."""
-    return (np.asarray(P, dtype=float)[None] - np.asarray(t, dtype=float)[:, None]) @ R
+    P (n, 3): (k, n, 3), row k = (P - t_k) R_k; one pose R (3, 3), t (3,) gives (1, n, 3)."""
+    R, t = _stacked(R, t)
+    return (np.asarray(P, dtype=float)[None] - t[:, None]) @ R
 
 
 def parent_from_camera_arrays(R, t, P) -> np.ndarray:
     """Camera-frame points P (n, 3) in the parent frame at k poses R (k, 3, 3), t (k, 3):
-    (k, n, 3), row k = P R_k^T + t_k (the inverse of ``camera_from_parent_arrays``)."""
-    return np.asarray(P, dtype=float) @ np.swapaxes(R, -1, -2) + np.asarray(t, dtype=float)[:, None]
+    (k, n, 3), row k = P R_k^T + t_k (the inverse of ``camera_from_parent_arrays``); one pose
+    gives (1, n, 3)."""
+    R, t = _stacked(R, t)
+    return np.asarray(P, dtype=float) @ np.swapaxes(R, -1, -2) + t[:, None]
+
+
+def _stacked(R, t) -> tuple[np.ndarray, np.ndarray]:
+    """R (k, 3, 3), t (k, 3) from k poses or from one, R (3, 3) and t (3,)."""
+    return np.asarray(R, dtype=float).reshape(-1, 3, 3), np.asarray(t, dtype=float).reshape(-1, 3)
 
 
 def motion_from_twist(twist, dt: float) -> Pose:

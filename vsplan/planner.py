@@ -568,7 +568,7 @@ class MarginModel:
     groups: tuple = ()
     centre_fn: ca.Function | None = None  # (w, x, p) -> camera centre t(w) in F° (3,)
     frame_fn: ca.Function | None = None  # camera path: (w, x, p) -> (vec R(w), t(w)) (12,)
-    frame_vec: Vectorized | None = None  # frame_fn by numpy (CasADi's map: 19 ms at 2001 w)
+    frame_vec: Vectorized | None = None  # frame_fn by numpy (faster than CasADi's map)
     pose_jac_fn: ca.Function | None = None  # (w, p) -> d pose_fn / dx (constant in x)
 
 
@@ -631,7 +631,7 @@ def _margin_model(st: Structure) -> MarginModel:
 
 def _derivation_structure(st: Structure) -> Structure:
     """What the per-point functions depend on: not the collocation nor the solver's limits
-    (the screening's iteration cap made its coarse build derive them again: 25-30 ms on §4.1)."""
+    (otherwise the screening's iteration cap makes its coarse build derive them again)."""
     return replace(st, collocation=1, max_iter=0, max_cpu_time=0.0)
 
 
@@ -687,9 +687,8 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
     y_j only, not in all of x. The same problem; the KKT system that MUMPS factors then has
     small per-point fronts instead of one dense front over every row (docs/performance.md,
     session 7). Uniform grids (the route screening, the uniform transcription) stay in x: the
-    screening's cold solves, lifted, ended at other local optima from the same guesses (§4.1
-    without the visibility constraint: a start 1.446 -> 1.482, the plan 1.504 -> 1.529). The
-    lifting is hidden in ``_solve_once``: attempts hold x and multipliers of the unlifted NLP."""
+    screening's cold solves, lifted, ended at other local optima from the same guesses
+    (docs/performance.md, session 7). The lifting is hidden in ``_solve_once``: attempts hold x and multipliers of the unlifted NLP."""
     t0 = time.perf_counter()
     full = st.solver == "sqpmethod"
     lifted = not full and sel is not None
@@ -847,12 +846,8 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
 
 # A point that holds one row alone is evaluated by that row's own derivative functions when
 # the row is held alone at ROW_FUNCTIONS_FROM points or more (each row's are derived once per
-# structure, ~12 ms through FK, 1-2 ms on a camera path), and the exchange adds mostly such
-# points. Hessian + Jacobian SX instructions: on a joint path a fov row 7.5k against 18k for
-# all the camera rows (§4.2 + Panda); on a camera path (in the pose numbers) a fov row 1.2k,
-# an occlusion row 3.4k, against 8.9k for all 21 rows of §4.2. §4.1's late rounds (22-43
-# points, 4 of them the cover's): function evaluations 0.84-1.52 -> 0.44-0.58 ms an iteration,
-# 2-3 rows derived alone per plan (docs/performance.md, session 7).
+# structure), and the exchange adds mostly such points: a single row's Hessian and Jacobian
+# cost a fraction of all the point's rows (measurements in docs/performance.md, session 7).
 ROW_FUNCTIONS_FROM = 2
 
 
@@ -1037,8 +1032,8 @@ def _solve_once(built: Built, pvec: np.ndarray, values: dict, xpath0: np.ndarray
         x0 = np.concatenate([x0, np.asarray(built.lift_fn(xpath0[:st.n_path], pvec)).ravel()])
         start.update(x0=x0, ubg=np.concatenate([np.full(n_g, np.inf), np.zeros(n_lift)]))
     if built.fixed is not None and built.fixed.any():
-        free = np.concatenate([built.fixed, np.zeros(n_lift, bool)])
-        start.update(lbx=np.where(free, x0, -np.inf), ubx=np.where(free, x0, np.inf))
+        fixed = np.concatenate([built.fixed, np.zeros(n_lift, bool)])
+        start.update(lbx=np.where(fixed, x0, -np.inf), ubx=np.where(fixed, x0, np.inf))
     if duals:
         lam_g0, lam_x0 = duals
         if n_lift:
@@ -1747,7 +1742,9 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     # paths with these ends (linear interpolation minimises the integral of |q'|^2 in the
     # pivot's chart), so when it passes the dense check it is the optimum and no solve is needed.
     # A violation on every 20th sample already rules the line out, without the whole grid.
-    sub = np.unique(np.linspace(0, len(dense_w) - 1, max(2, len(dense_w) // 20)).round().astype(int))
+    # sorted(set()) rather than np.unique, whose first call imports numpy.ma (~10 ms)
+    sub = np.array(sorted(set(np.linspace(0, len(dense_w) - 1,
+                                          max(2, len(dense_w) // 20)).round().astype(int).tolist())))
     for route, v in enumerate(values if straight_line else ()):
         M = clock.margins(model, pvecs[route], zero, dense_w[sub])
         if not _dense_check(rows, req_dense[:, sub], M, dense_w[sub]).satisfied:
@@ -1868,7 +1865,8 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                 if start is not None:
                     polish_all([(*start, None)])
             else:
-                polish_all(from_screen(_distinct_optima(screen, n_path)[:POLISHED_ROUTES]))
+                tried = _distinct_optima(screen, n_path)[:POLISHED_ROUTES]
+                polish_all(from_screen(tried))
                 n_first = len(screen)
                 if n_first < len(candidates) and not any(map(_converged, attempts)) \
                         and time.perf_counter() < deadline:
@@ -1876,9 +1874,9 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                     # it left, with their optima that were not tried.
                     screen_more(early=False)
                     polish_all(from_screen([i for i in _distinct_optima(screen, n_path)
-                                         if i >= n_first and not any(
+                                         if i not in tried and not any(
                                              _same_optimum(screen[i], screen[j], n_path)
-                                             for j in range(n_first))][:POLISHED_ROUTES]))
+                                             for j in tried)][:POLISHED_ROUTES]))
         else:
             polish_all([(k, x0, None) for k, x0 in candidates])
     feasible = [a for a in attempts if _converged(a)]

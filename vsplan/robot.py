@@ -226,21 +226,24 @@ class IKResult:
 
 
 def numeric(f: ca.Function):
-    """q -> the outputs of a casadi.Function of one input with dense outputs, as C-ordered numpy
-    arrays (as ``np.array`` of its DM outputs, so that products with them round alike),
-    evaluated through CasADi's FunctionBuffer without DM conversions (the Panda's fk_jacobian:
-    4-8 us a call against 46-69 us, docs/design.md §17)."""
+    """q -> the outputs of a casadi.Function of one input, as dense C-ordered numpy arrays (as
+    ``np.array`` of its DM outputs, so that products with them round alike), evaluated through
+    CasADi's FunctionBuffer without DM conversions (docs/design.md §17)."""
+    if not all(f.sparsity_out(i).is_dense() for i in range(f.n_out())):
+        mx = f.mx_in()  # the buffer writes dense arrays: densify structural zeros once
+        f = ca.Function(f.name(), mx, [ca.densify(o) for o in f.call(mx)])
     buf, run = f.buffer()
     arg, outs = np.zeros(f.nnz_in(0)), [np.zeros(f.numel_out(i)) for i in range(f.n_out())]
     buf.set_arg(0, memoryview(arg))
     for i, o in enumerate(outs):
-        if not f.sparsity_out(i).is_dense():
-            raise ValueError(f"{f.name()}: output {i} is sparse")
         buf.set_res(i, memoryview(o))
     views = [o.reshape(f.size_out(i), order="F") for i, o in enumerate(outs)]
 
     def call(q, buf=buf):  # buf: the buffer run() writes through must outlive it
-        arg[:] = np.asarray(q, float).ravel()
+        q = np.asarray(q, float).ravel()
+        if q.size != arg.size:  # arg[:] = q would broadcast a single number silently
+            raise ValueError(f"{f.name()}: {q.size} joint values, expected {arg.size}")
+        arg[:] = q
         run()
         return [np.array(v, order="C") for v in views]  # copies: the buffer is reused
 

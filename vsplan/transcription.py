@@ -126,7 +126,7 @@ def coarse_to_fine(evaluate, n_w: int, threshold: np.ndarray, stride: int = STRI
     """(slack (n_rows, k), sample indices (k,)) on every stride-th dense sample plus every
     sample next to a coarse local minimum below threshold (n_rows,): each such minimum's dense
     neighbourhood is evaluated in full. evaluate(indices) -> slack (n_rows, len(indices))."""
-    coarse = np.unique(np.r_[np.arange(0, n_w, stride), n_w - 1])
+    coarse = np.array(sorted({*range(0, n_w, stride), n_w - 1}))  # not np.unique: see planner
     S = evaluate(coarse)
     near = set()
     for _, j in local_minima(S, threshold):
