@@ -368,16 +368,20 @@ def _box(P: dict, k: int):
     return frame, P["box_vertices"][:, 8 * k:8 * (k + 1)], _frame_distance(frame)
 
 
+def _frame_parts(frame) -> tuple:
+    """(centre (3,), half sizes (3,), axes R (3, 3) by column) of a box frame (15,)."""
+    return frame[:3], frame[3:6], ca.reshape(frame[6:], 3, 3)
+
+
 def _frame_distance(frame):
     """Signed distance function of the box with frame (centre, half sizes, axes by column)."""
-    centre, half, R = frame[:3], frame[3:6], ca.reshape(frame[6:], 3, 3)
+    centre, half, R = _frame_parts(frame)
     return lambda x: cons.box_distance(x, centre, half, R)
 
 
 def box_sight_clearance(apex, center, radius, frame):
-    """cons.sight_clearance of a viewing cone to the box of this frame (length)."""
-    return cons.box_sight_clearance(apex, center, radius, frame[:3], frame[3:6],
-                                    ca.reshape(frame[6:], 3, 3))
+    """cons.box_sight_clearance of a viewing cone to the box of this frame (length)."""
+    return cons.box_sight_clearance(apex, center, radius, *_frame_parts(frame))
 
 
 def ball_sight_clearance(apex, center, radius, ball):
