@@ -213,7 +213,7 @@ def _unlifted_nlp(built) -> dict:
     X, P = ca.MX.sym("x", built.n_x), ca.MX.sym("p", built.params.size)
     g = ca.vec(built.nlp_fn.map(N)(ca.DM(built.grid).T, X[:n_path],
                                    ca.reshape(X[n_path:], 4, n_sep * N), P))
-    f = pl._point_functions(replace(st, collocation=1))[3](X[:n_path], P)[0]
+    f = pl._point_functions(st)[3](X[:n_path], P)[0]
     return {"x": X, "p": P, "f": f, "g": g}
 
 
@@ -775,7 +775,7 @@ def case_assembly(spec: dict) -> dict:
         return out, time.process_time() - t
 
     mm, t_model = cpu(lambda: pl.margin_model(st))
-    _, t_derive = cpu(lambda: pl._point_functions(replace(st, collocation=1)))
+    _, t_derive = cpu(lambda: pl._point_functions(st))
     built, t_build = cpu(lambda: pl.build(st))
     t_solver = []
     for _ in range(3):

@@ -287,7 +287,7 @@ def test_joint_nlp_derivatives_by_row_group_match_finite_differences(record_erro
                     (tuple(range(len(rows))), (fov,), (joint,), (fov,), (box, fov), (joint,)))
     built = planner.build(replace(st, collocation=len(sel.w)), sel)
     units = planner._row_units(st, sel, planner.margin_model(st).layout,
-                               planner._point_functions(replace(st, collocation=1))[-2], 6)
+                               planner._point_functions(st)[-2], 6)
     assert [u[4].tolist() for u in units] == [[1, 3], [2, 5], [0, 4], [0]]
     p = built.params.pack(planner._param_values(problem, st))
     rng = np.random.default_rng(7)

@@ -501,7 +501,7 @@ def _reference_derivatives(built, n_path: int):
     Pm = ca.MX.sym("P", built.params.size)
     G = ca.vec(built.nlp_fn.map(N)(ca.DM(built.grid).T, X[:n_path],
                                    ca.reshape(X[n_path:], 4, n_sep * N), Pm))
-    f = planner._point_functions(replace(st, collocation=1))[3](X[:n_path], Pm)[0]
+    f = planner._point_functions(st)[3](X[:n_path], Pm)[0]
     lam_f, lam = ca.MX.sym("lf"), ca.MX.sym("lam", G.numel())
     L = lam_f * f + ca.dot(lam, G)
     return ca.Function("ref", [X, Pm, lam_f, lam],
@@ -539,7 +539,7 @@ def test_assembled_jacobian_and_hessian_match_ad_of_the_whole_graph(solver, scen
                         (tuple(range(n)), (0,), two, (two[1],), (0,)))
     built = planner.build(st, sel)
     if selected:  # row 0's own functions at points 1 and 4, the group at the others
-        pf = planner._point_functions(replace(st, collocation=1), solver == "ipopt")
+        pf = planner._point_functions(st, solver == "ipopt")
         units = planner._row_units(st, sel, pf[5], pf[6], len(sel.w), solver == "ipopt")
         assert [u[4].tolist() for u in units] == [[1, 4], [0, 2, 3]]
     assert (planner.n_separators(st) > 0) == (scene == "obstacle_course")

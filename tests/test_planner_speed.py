@@ -39,7 +39,7 @@ def test_point_derivatives_match_finite_differences(solver, lifted, record_error
     y(x), in the path coefficients (margins nlp_fn(x, s))."""
     _, problem = _problem("paper_sphere_points_obstacle.yaml")
     st = replace(planner._structure(problem), solver=solver)
-    params, nlp_fn, *_, groups, _ = planner._point_functions(replace(st, collocation=1), lifted)
+    params, nlp_fn, *_, groups, _ = planner._point_functions(st, lifted)
     mm = planner.margin_model(st)
     (_, _, jac, hess), = groups  # a camera path: one row group
     rng = np.random.default_rng(3)

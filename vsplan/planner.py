@@ -697,7 +697,7 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
     full = st.solver == "sqpmethod"
     lifted = not full and sel is not None
     params, nlp_fn, margins_fn, objective, rows, layout, groups, m = \
-        _point_functions(replace(st, collocation=1), lifted)
+        _point_functions(st, lifted)
     mm = margin_model(st)
     n_path, n_sep = st.n_path, n_separators(st)
     if sel is None:
@@ -1444,7 +1444,7 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
         t0 = time.perf_counter()
         b = clock.built(replace(st, collocation=len(sel.w)), sel)
         build_s = time.perf_counter() - t0
-        m = m or _point_functions(replace(st, collocation=1))[-1]
+        m = m or _point_functions(st)[-1]
         if previous is None and screened is not None:
             current["built"] = b
             calls += 1
