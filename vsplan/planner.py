@@ -1021,11 +1021,12 @@ def spread_order(n: int) -> list[int]:
 
 def _solve_once(built: Built, pvec: np.ndarray, values: dict, xpath0: np.ndarray,
                 s0: np.ndarray | None = None, duals: tuple = (),
-                deadline: float | None = None, push: float | None = None) -> Attempt:
+                deadline: float | None = None, push: float | None = None,
+                lbx: np.ndarray | None = None) -> Attempt:
     """One solve from a path guess (separators s0 or their initial planes; duals
     (lam_g, lam_x) of a previous solution of this structure for a warm start, pushed `push`
     into the interior, see Built.solver); IPOPT stops at the deadline (time.perf_counter()
-    value), if given."""
+    value), if given; lbx: lower bounds of the (unlifted) variables, if any."""
     st = built.structure
     x0 = np.concatenate([xpath0, _initial_separators(built, values, xpath0) if s0 is None else s0])
     solver = built.solver(warm=bool(duals), push=push,
@@ -1035,9 +1036,12 @@ def _solve_once(built: Built, pvec: np.ndarray, values: dict, xpath0: np.ndarray
     if n_lift:  # the lifted NLP: its pose numbers start on the path, its equality rows hold
         x0 = np.concatenate([x0, np.asarray(built.lift_fn(xpath0[:st.n_path], pvec)).ravel()])
         start.update(x0=x0, ubg=np.concatenate([np.full(n_g, np.inf), np.zeros(n_lift)]))
-    if built.fixed is not None and built.fixed.any():
-        fixed = np.concatenate([built.fixed, np.zeros(n_lift, bool)])
-        start.update(lbx=np.where(fixed, x0, -np.inf), ubx=np.where(fixed, x0, np.inf))
+    if built.fixed is not None and built.fixed.any() or lbx is not None:
+        fixed = np.zeros(len(x0), bool) if built.fixed is None else \
+            np.concatenate([built.fixed, np.zeros(n_lift, bool)])
+        low = np.full(len(x0), -np.inf) if lbx is None else \
+            np.concatenate([lbx, np.full(n_lift, -np.inf)])
+        start.update(lbx=np.where(fixed, x0, low), ubx=np.where(fixed, x0, np.inf))
     if duals:
         lam_g0, lam_x0 = duals
         if n_lift:
@@ -1423,6 +1427,41 @@ def _holds(clock, built: Built, pvec, req_dense, a: Attempt, dense_w) -> bool:
         built, pvec, a.x[:built.structure.shape.size], dense_w), dense_w).satisfied
 
 
+def _elastic_round(b: Built, sel: Selection, clock, values: dict, required: np.ndarray,
+                   xp: np.ndarray, s0: np.ndarray, solve, route: int, deadline: float,
+                   failed: Attempt) -> Attempt:
+    """An exchange round whose solves failed (the last one: failed), from the previous round's
+    path xp and separators s0: the elastic NLP of its selection (``Structure.elastic``) with
+    e >= 0, min e + ELASTIC_LENGTH_WEIGHT length with every relaxable row held at its
+    requirement less e times its scale, an exact l-inf penalty that starts feasible (so IPOPT
+    needs no restoration phase). Where it reaches e = 0 the round's NLP is re-solved from its
+    path: that attempt, with the elastic solve's iterations and time added; else `failed` with
+    only the elastic solve's (the caller sums the round's tries)."""
+    st = b.structure
+    n = st.shape.size
+    scales = relax_scales(b.rows, required, float(values["length"]))
+    w = np.asarray(sel.w, float)
+    held = np.zeros((len(b.rows), len(w)), bool)
+    for j, rows in enumerate(sel.rows):
+        held[list(rows), j] = True
+    req = ramped_requirement(values["req"], values["req_start"], values["req_end"], w)
+    short = (req - clock.margins(b, b.params.pack(values), xp, w)) / np.where(
+        scales > 0, scales, np.inf)[:, None]
+    # e starts at the worst scaled shortfall of the held pairs (as phase 1's start)
+    e0 = 1.05 * max(0.0, float(np.max(short, initial=0.0, where=held & np.isfinite(short)))) + 0.1
+    eb = clock.built(replace(st, elastic=True), sel)
+    vals = {**values, "relax": scales}
+    lbx = np.full(eb.n_x, -np.inf)
+    lbx[n] = 0.0
+    el = clock.solved(_solve_once(eb, eb.params.pack(vals), vals, np.append(xp, e0), s0,
+                                  deadline=deadline, lbx=lbx))
+    if el.solver_success and el.x[n] <= 1e-6:
+        out = solve(b, route, el.x[:n], el.x[n + 1:])
+        return replace(out, iterations=el.iterations + out.iterations,
+                       solve_time_s=el.solve_time_s + out.solve_time_s)
+    return replace(failed, iterations=el.iterations, solve_time_s=el.solve_time_s)
+
+
 def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required, req_dense,
               dense_w, warm: Plan | None = None, deadline: float = np.inf,
               screened: Attempt | None = None) -> Attempt:
@@ -1481,6 +1520,11 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
                                    push=EXCHANGE_PUSH))
             if not _converged(tries[-1]):
                 tries.append(solve(b, route, xp, s0))
+            if not _converged(tries[-1]):
+                # The cold re-solve too: IPOPT's restoration phase can end at a local
+                # infeasibility of a feasible round (docs/performance.md, session 8).
+                tries.append(_elastic_round(b, sel, clock, values, required, xp, s0, solve,
+                                            route, deadline, tries[-1]))
             # the round's log counts every try
             a = replace(tries[-1], iterations=sum(t.iterations for t in tries),
                         solve_time_s=sum(t.solve_time_s for t in tries))
