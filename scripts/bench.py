@@ -560,6 +560,7 @@ def case_transcription(spec: dict) -> dict:
     for _ in range(spec["repeats"]):
         pl.build.cache_clear()
         pl._derived.cache_clear()
+        pl._objective.cache_clear()
         pl._y_derivatives.cache_clear()  # the SX derivations under _derived
         pl._row_derivatives.cache_clear()
         pl._margin_model.cache_clear()
@@ -739,6 +740,7 @@ def case_goal_scale(spec: dict) -> dict:
     pl.initial_guesses = lambda st, values, n, orbit=False: [guesses(st, values, 2)[-1]]
     pl.build.cache_clear()
     pl._derived.cache_clear()
+    pl._objective.cache_clear()
     pl._y_derivatives.cache_clear()  # the SX derivations under _derived
     pl._row_derivatives.cache_clear()
     pl._margin_model.cache_clear()

@@ -243,7 +243,7 @@ def _labels(st: Structure) -> list[str]:
 
 
 def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None = None,
-             extra: tuple = ()):
+             extra: tuple = (), sights: list | None = None):
     """(nlp margins, report margins, rows) of the camera pose (R, t) in F°.
 
     S: separating-plane variables (4, boxes) [normal; offset] of this collocation point.
@@ -252,6 +252,9 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None
     Report margins are in the units of docs/design.md §5 and aligned with ``rows``; each NLP
     margin is >= 0 iff its report margin is >= its requirement in req.
     extra: (Row, report margin, nlp(requirement)) rows added last (a joint path's rows).
+    sights: if a list, each visibility row's report margin is left 0 and (row index, clearance
+    function, its arguments) is appended instead (``_pose_margins_vectorized`` evaluates each
+    clearance function once for all pairs).
     """
     req = P["req"] if req is None else req
     labels = _labels(st)
@@ -324,22 +327,24 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None
         # golden-section graph took ~20 ms of Python per pair to build).
         box_sight = _as_function(box_sight_clearance, (3, 3, 1, 15))
         ball_sight = _as_function(ball_sight_clearance, (3, 3, 1, 4))
-        obstacles = [(f"obstacle box[{k}]", lambda a, c, rc, f=frame: box_sight(a, c, rc, f), V, 0.0)
+        obstacles = [(f"obstacle box[{k}]", box_sight, frame, V, 0.0)
                      for k, (frame, V, _) in enumerate(boxes)]
         for k in range(st.balls):
-            o, rb = P["balls"][:3, k], P["balls"][3, k]
-            obstacles.append((f"obstacle ball[{k}]",
-                              lambda a, c, rc, b=P["balls"][:, k]: ball_sight(a, c, rc, b), o, rb))
+            obstacles.append((f"obstacle ball[{k}]", ball_sight, P["balls"][:, k],
+                              P["balls"][:3, k], P["balls"][3, k]))
         col = st.boxes
         for i, lab in enumerate(labels):
             ci = P["centers"][:, i]
-            for name, sight, V, rb in obstacles:
+            for name, sight, ob, V, rb in obstacles:
                 def plane(q, col=col, ci=ci, V=V, rb=rb, ri=r[i]):
                     nrm, b = S[:3, col], S[3, col]
                     return ca.vertcat(ca.dot(nrm, t) - b - q, ca.dot(nrm, ci) - b - ri - q,
                                       (b - ca.mtimes(nrm.T, V) - rb).T, 1 - ca.dot(nrm, nrm))
+                args = (t, ci, r[i], ob)
+                if sights is not None:
+                    sights.append((len(rows), sight, args))
                 add(Row("visibility", f"visibility {lab}/{name}", "length"),
-                    sight(t, ci, r[i]), plane if S is not None else None, col)
+                    0 if sights is not None else sight(*args), plane if S is not None else None, col)
                 col += 1
     for row, report, nlp in extra:
         add(row, report, nlp)
@@ -651,14 +656,20 @@ def _point_functions(st: Structure, lifted: bool = False) -> tuple:
 def _derived(st: Structure, lifted: bool = False) -> tuple:
     """``_point_functions`` of a derivation structure."""
     mm = margin_model(st)
-    params, nlp_fn, margins_fn = mm.params, mm.nlp_fn, mm.margins_fn
-    shape = st.shape
-    n_path = st.n_path
     full = st.solver == "sqpmethod"  # its QPs take the whole Hessian; IPOPT the upper triangle
-    groups = tuple((a, b, *_point_derivatives(mm, n_path, full, (a, b), lifted))
+    groups = tuple((a, b, *_point_derivatives(mm, st.n_path, full, (a, b), lifted))
                    for a, b in mm.groups)
-    if lifted:  # the same objective as the unlifted NLP's (derived once)
-        return (*_derived(st, False)[:6], groups, mm.m)
+    return mm.params, mm.nlp_fn, mm.margins_fn, _objective(st), mm.rows, mm.layout, groups, mm.m
+
+
+@lru_cache(maxsize=16)
+def _objective(st: Structure) -> ca.Function:
+    """(x, p) -> (objective, gradient, Hessian) of a derivation structure, the Hessian's upper
+    triangle unless sqpmethod; one for the lifted and the unlifted NLP (derived once, 5-10 ms
+    on §4.1)."""
+    shape, n_path = st.shape, st.n_path
+    full = st.solver == "sqpmethod"
+    params = _Params(st)
     x, p = ca.SX.sym("x", n_path), ca.SX.sym("p", params.size)
     P = params.unpack(p)
     if st.objective == "length" and isinstance(shape, JointShape):
@@ -672,9 +683,8 @@ def _derived(st: Structure, lifted: bool = False) -> tuple:
     if st.elastic:  # the worst scaled violation, and a little length to keep the path tame
         obj = x[shape.size] + ELASTIC_LENGTH_WEIGHT * obj
     H_obj = ca.hessian(obj, x)[0]
-    objective = ca.Function("objective", [x, p], [obj, ca.gradient(obj, x),
-                                                  H_obj if full else ca.triu(H_obj)])
-    return params, nlp_fn, margins_fn, objective, mm.rows, mm.layout, groups, mm.m
+    return ca.Function("objective", [x, p], [obj, ca.gradient(obj, x),
+                                             H_obj if full else ca.triu(H_obj)])
 
 
 @lru_cache(maxsize=32)
@@ -844,7 +854,8 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
         raise ValueError(f"planner.solver: unknown solver {st.solver!r} (ipopt | sqpmethod)")
     built = Built(st, params, st.solver, nlp, opts, margins_fn, nlp_fn, n_pub, n_g, grid,
                   0.0, rows, sel, fixed, idx, ny * N, lift, eq_duals)
-    built.solver()  # fail here, not in the first solve, if CasADi rejects the problem
+    if sel is None:  # fail here, not in the first solve, if CasADi rejects the problem (an
+        built.solver()  # exchange round's solve follows its build at once: ~1 ms saved a round)
     return replace(built, build_time_s=time.perf_counter() - t0)
 
 
@@ -942,8 +953,9 @@ def _initial_separators(built: Built, values: dict, xpath: np.ndarray) -> np.nda
         return np.vstack([n, off])
 
     grid = np.asarray(built.grid, float)
-    T = np.array(margin_model(st).centre_fn.map(len(grid))(
-        grid, xpath[:st.n_path], built.params.pack(values))).reshape(3, len(grid))
+    mm, args = margin_model(st), (grid, xpath[:st.n_path], built.params.pack(values))
+    T = (mm.frame_vec(*args)[0][9:] if mm.frame_vec is not None  # numpy: no map to create
+         else np.array(mm.centre_fn.map(len(grid))(*args)).reshape(3, len(grid)))
     centers = np.asarray(values["centers"], float).reshape(3, -1)
     cols = [planes(T, obstacles[k]) for k in range(st.boxes)]
     if st.visibility:
@@ -1201,11 +1213,10 @@ VECTORIZE_FROM = 200
 
 
 def _evaluated(fn: ca.Function, vec, args: tuple, n: int) -> np.ndarray:
-    """fn's output (rows, n) at n points: by numpy from VECTORIZE_FROM points on (vec(): its
-    Vectorized, or None), else by CasADi's map; each of args is shared or has n columns."""
-    v = vec() if n >= VECTORIZE_FROM else None
-    if v is not None:
-        return v(*args)[0]
+    """fn's output (rows, n) at n points: by numpy from VECTORIZE_FROM points on (vec: its
+    numpy evaluator, or None), else by CasADi's map; each of args is shared or has n columns."""
+    if vec is not None and n >= VECTORIZE_FROM:
+        return vec(*args)[0]
     return np.array(fn.map(n)(*args)).reshape(-1, n)
 
 
@@ -1218,9 +1229,9 @@ def evaluate_margins(built: Built | MarginModel, pvec: np.ndarray, xpath: np.nda
     if mm.frame_fn is not None and n >= VECTORIZE_FROM:
         # The margins of the path's poses, by the numpy evaluator that pose_margins uses (the
         # scenario's validation has built it already): one evaluator per set of margins.
-        frames = _evaluated(mm.frame_fn, lambda: mm.frame_vec, (w, xpath, pvec), n)
+        frames = _evaluated(mm.frame_fn, mm.frame_vec, (w, xpath, pvec), n)
         return _pose_report(_margin_structure(mm.structure), frames[:9], frames[9:], pvec)
-    return _evaluated(mm.margins_fn, lambda: mm.margins_vec, (w, xpath, pvec), n)
+    return _evaluated(mm.margins_fn, mm.margins_vec, (w, xpath, pvec), n)
 
 
 def _slack(M: np.ndarray, required: np.ndarray) -> np.ndarray:
@@ -1416,14 +1427,14 @@ def _feature_functions(plan: Plan) -> ca.Function:
     return ca.Function("planned_features", [w], [s, ca.jacobian(s, w), C])
 
 
-def _holds(clock, built: Built, pvec, req_dense, a: Attempt, dense_w) -> bool:
+def _holds(clock, built: Built | MarginModel, pvec, req_dense, a: Attempt, dense_w) -> bool:
     """Converged, and the plan's own dense check holds (the required margins, not the NLP's
     inflated ones; on built's margin functions)."""
     return _converged(a) and _dense_check(built.rows, req_dense, clock.margins(
         built, pvec, a.x[:built.structure.shape.size], dense_w), dense_w).satisfied
 
 
-def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required, req_dense,
+def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, required, req_dense,
               dense_w, warm: Plan | None = None, deadline: float = np.inf,
               screened: Attempt | None = None) -> Attempt:
     """The adaptive transcription (vsplan.transcription.exchange) from path guess x0: each
@@ -1431,8 +1442,9 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
     (primal, separators and multipliers; cold from the same point if that fails). warm: an
     adaptive plan of a nearby problem, whose pairs, separators and multipliers start round 0.
     screened: a converged solve on the screening grid (every row at its points), which is
-    round 0 instead of a solve on the coarse cover."""
-    st = built.structure
+    round 0 instead of a solve on the coarse cover. st: the plan's structure (each round
+    builds its own NLP; the dense checks use the margin model)."""
+    model = margin_model(st)
     n_path, n_sep = st.shape.size, n_separators(st)
     m = None
     current = {}
@@ -1494,16 +1506,16 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
     req_nlp = ramped_requirement(values["req"], values["req_start"], values["req_end"], dense_w)
 
     def check(a: Attempt, idx: np.ndarray) -> np.ndarray:
-        return _slack(clock.margins(built, pvec, a.x[:n_path], dense_w[idx]), req_nlp[:, idx])
+        return _slack(clock.margins(model, pvec, a.x[:n_path], dense_w[idx]), req_nlp[:, idx])
 
     gap = np.asarray(values["req"], float).reshape(-1) - required
-    start = (warm.selection if warm is not None else transcription.cover(len(built.rows))
+    start = (warm.selection if warm is not None else transcription.cover(len(model.rows))
              if screened is None else screened.selection)
     a, sel, rounds = transcription.exchange(start, solve_sel, check, gap, dense_w,
                                             out_of_time=lambda: time.perf_counter() > deadline)
 
     def holds(r: Attempt) -> bool:
-        return _holds(clock, built, pvec, req_dense, r, dense_w)
+        return _holds(clock, model, pvec, req_dense, r, dense_w)
 
     kept = len(rounds) - 1
     if not holds(a):
@@ -1514,7 +1526,7 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
         if held:
             a, sel, kept = min(held, key=lambda r: r[0].objective)
     info = {"mode": "adaptive", "rounds": len(rounds), "points": len(sel.w), "pairs": sel.pairs,
-            "uniform_pairs": st.collocation * len(built.rows), "kept_round": kept,
+            "uniform_pairs": st.collocation * len(model.rows), "kept_round": kept,
             "round_log": [r.to_dict() for r in rounds]}
     return replace(a, transcription=info, selection=sel)
 
@@ -1611,6 +1623,14 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     # poses and the straight line are checked on the margin functions alone.
     model, built = clock.model(st), None
     rows = model.rows
+
+    def uniform() -> Built:
+        """The NLP on st's uniform grid, built on first use: an adaptive plan needs it only
+        for its fallback (its rounds build their own, its dense checks use the margin model)."""
+        nonlocal built
+        if built is None or built.structure != st:
+            built = clock.built(st)
+        return built
     required = required_margins(rows, cfg.margins)
     degree = ((cfg.degree_rotation, cfg.degree_translation) if problem.robot is None
               else (problem.robot.shape.degree,))  # a joint plan: its joint polynomials'
@@ -1656,8 +1676,8 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         """A solve on the full transcription: N uniform points from path guess x0, or the
         exchange loop from x0 or from a converged screening solve (its round 0)."""
         if cfg.transcription == "uniform":
-            return solve(built, route, x0, until=polish_until)
-        return _exchange(built, route, x0, lambda *a, **k: solve(*a, until=polish_until, **k), clock,
+            return solve(uniform(), route, x0, until=polish_until)
+        return _exchange(st, route, x0, lambda *a, **k: solve(*a, until=polish_until, **k), clock,
                          pvecs[route], values[route], required, req_dense, dense_w, warm,
                          polish_until, screened)
 
@@ -1768,7 +1788,6 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             return make(True, "success", "straight line verified densely (optimal, no solve needed)",
                         line, M, dense, [], {"tried": 0, "straight_line": True}, st.collocation)
 
-    built = clock.built(st)
     n_starts = int(n_starts if n_starts is not None else (cfg.starts if problem.obstacles else 1))
     attempts: list[Attempt] = []
     # Large turns also start from an orbit round the target (the straight line of a fly-around
@@ -1785,7 +1804,6 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     seeds_exchange = cfg.transcription == "adaptive" and bool(problem.obstacles)
     if warm_start is not None and warm_start.success and len(warm_start.x) >= st.shape.size:
         xw = np.asarray(warm_start.x, float)
-        same = len(xw) == built.n_x  # same structure: separators and multipliers carry over
         # The warm plan's direction of turn, if this problem offers it.
         way = warm_start.pivot.long_way if warm_start.pivot is not None else False
         k = next((k for k, pv in enumerate(pivots) if pv.long_way == way), 0)
@@ -1795,7 +1813,8 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             ok = warm_start.selection is not None and bool(warm_start.duals)
             warm = polish(k, xw[: st.shape.size], warm_start if ok else None)
         else:
-            warm = solve(built, k, xw[: st.shape.size], xw[st.shape.size:] if same else None,
+            same = len(xw) == uniform().n_x  # same structure: separators and multipliers carry over
+            warm = solve(uniform(), k, xw[: st.shape.size], xw[st.shape.size:] if same else None,
                          warm_start.duals if same else ())
     if warm is not None and _converged(warm):
         attempts, routes = [warm], [(warm.route, xw[: st.shape.size])]
@@ -1907,7 +1926,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             feasible = [a for a in attempts if _converged(a)]
     if not feasible:
         best = max(attempts, key=lambda a: a.min_slack)
-        M = clock.margins(built, pvecs[best.route], best.x[: st.shape.size], dense_w)
+        M = clock.margins(model, pvecs[best.route], best.x[: st.shape.size], dense_w)
         viol = _violations(rows, req_dense, M, dense_w)
         dense = _dense_check(rows, req_dense, M, dense_w)
         msg = (f"no feasible path found from {len(attempts)} start(s) (solver: {best.solver_status})"
@@ -1930,7 +1949,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     N = N_best = st.collocation  # N_best: the grid `best` was solved on
 
     def passes(a: Attempt) -> bool:
-        return _holds(clock, built, pvecs[a.route], req_dense, a, dense_w)
+        return _holds(clock, model, pvecs[a.route], req_dense, a, dense_w)
 
     # Adaptive: an exchange that ended unsettled falls back to the uniform grid at the
     # configured N first (one more step), then doubles like the uniform transcription (seen on
@@ -1938,7 +1957,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     # succeeds in 2.4 s, docs/performance.md #15).
     fallback = int(cfg.transcription == "adaptive")
     for refinement in range(cfg.max_refinements + 1 + fallback):
-        M = clock.margins(built, pvecs[best.route], best.x[: st.shape.size], dense_w)
+        M = clock.margins(model, pvecs[best.route], best.x[: st.shape.size], dense_w)
         dense = _dense_check(rows, req_dense, M, dense_w)
         if dense.satisfied or refinement == cfg.max_refinements + fallback \
                 or time.perf_counter() > deadline:
@@ -1947,13 +1966,12 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         if refinement >= fallback:
             N *= 2
             st = _structure(problem, collocation=N, solver=solver)
-            built = clock.built(st)
         # Re-solve from the plan found, and when that does not pass the dense check also from
         # its original guess: a local optimum that dips between points may be kept by the warm
         # start (seen on a random scene). A try that passes comes first, then the objective.
-        tries = [solve(built, best.route, best.x[: st.shape.size])]
+        tries = [solve(uniform(), best.route, best.x[: st.shape.size])]
         if not passes(tries[0]):
-            tries.append(solve(built, best.route, origin))
+            tries.append(solve(uniform(), best.route, origin))
         attempts += tries
         tries = [a for a in tries if _converged(a)]
         if not tries:
@@ -2002,17 +2020,53 @@ def _pose_margins_function(st: Structure) -> tuple[ca.Function, tuple, _Params]:
     return ca.Function("pose_margins", [R, t, p], [rep]), tuple(rows), params
 
 
+@dataclass(frozen=True)
+class _BatchedSights:
+    """``_pose_margins_function`` by numpy with each visibility clearance function run once
+    for all its (entity, obstacle) pairs, on their arguments side by side, instead of inlined
+    per pair: a numpy call costs about the same for 250 or 750 numbers, and the clearances'
+    golden sections are most of the instructions (§4.1: 3 x 2554 of 8108)."""
+
+    main: Vectorized  # (R, t, p) -> margins (visibility rows 0), then per function its pairs' args
+    sights: tuple  # per clearance function: (its Vectorized, report rows, argument sizes)
+
+    def __call__(self, R, t, p) -> list[np.ndarray]:
+        out = self.main(R, t, p)
+        M, n = out[0], out[0].shape[1]
+        for (vec, rows, sizes), A in zip(self.sights, out[1:]):
+            k, m = len(rows), sum(sizes)  # A: (m, k) arguments column-major, per sample
+            A = A.reshape(k, m, n).transpose(1, 0, 2).reshape(m, k * n)
+            M[list(rows)] = vec(*np.split(A, np.cumsum(sizes)[:-1]))[0].reshape(k, n)
+        return [M]
+
+
 @lru_cache(maxsize=32)
-def _pose_margins_vectorized(st: Structure) -> Vectorized | None:
-    """The numpy evaluator of ``_pose_margins_function`` (built on first use: ~20 ms on §4.1,
+def _pose_margins_vectorized(st: Structure) -> Vectorized | _BatchedSights | None:
+    """The numpy evaluator of ``_pose_margins_function`` (built on first use: ~10 ms on §4.1,
     which validation's few end poses do not need)."""
-    return vectorize(_pose_margins_function(st)[0])
+    if not st.visibility:
+        return vectorize(_pose_margins_function(st)[0])
+    params = _Params(st)
+    R, t, p = ca.SX.sym("R", 9), ca.SX.sym("t", 3), ca.SX.sym("p", params.size)
+    sights: list = []
+    _, rep, _ = _margins(st, ca.reshape(R, 3, 3), t, params.unpack(p), sights=sights)
+    fns = list(dict.fromkeys(fn for _, fn, _ in sights))  # each clearance function once
+    groups = [[(k, args) for k, f, args in sights if f is fn] for fn in fns]
+    main = vectorize(ca.Function("pose_margins_main", [R, t, p], [rep] + [
+        ca.horzcat(*(ca.vertcat(*args) for _, args in g)) for g in groups]))
+    vecs = [vectorize(fn) for fn in fns]
+    if main is None or None in vecs:
+        return None
+    return _BatchedSights(main, tuple(
+        (v, tuple(k for k, _ in g), tuple(fn.nnz_in(i) for i in range(fn.n_in())))
+        for v, fn, g in zip(vecs, fns, groups)))
 
 
 def _pose_report(st: Structure, R: np.ndarray, t: np.ndarray, pvec: np.ndarray) -> np.ndarray:
     """Report margins (n_rows, n) of n poses: R (9, n) column-major rotations, t (3, n)."""
-    fn = _pose_margins_function(st)[0]
-    return _evaluated(fn, lambda: _pose_margins_vectorized(st), (R, t, pvec), t.shape[1])
+    fn, n = _pose_margins_function(st)[0], t.shape[1]
+    return _evaluated(fn, _pose_margins_vectorized(st) if n >= VECTORIZE_FROM else None,
+                      (R, t, pvec), n)
 
 
 def pose_margins(problem: Problem, poses) -> tuple[tuple, np.ndarray, np.ndarray]:
