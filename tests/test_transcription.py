@@ -11,12 +11,15 @@ prints the same comparison as a table with timings.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 import transcription_cases as cases
-from plan_oracle import cone_gap_deg, cone_gaps_deg
-from vsplan import transcription
+from plan_oracle import cone_gap_deg, cone_gaps_deg, plan_shortfall
+from vsplan import planner, transcription
+from vsplan.generate import generate_scenario
 
 # Measured (main at this test's landing; iteration caps, so on any machine): 28 of 30 both succeed,
 # 18 of them detours (scenes 14 and 22: uniform plan_failed, adaptive succeeded).
@@ -131,3 +134,20 @@ def test_a_warm_round_stopped_at_its_cap_continues_warm(monkeypatch):
     assert max(r["iterations"] for r in plan.transcription["round_log"]) > 8  # the cap was hit
     assert cold[0] and not any(cold[1:]), cold  # round 0 only is cold
     assert abs(plan.objective - uniform.objective) <= 1e-4 * abs(uniform.objective)
+
+
+def test_a_scene_whose_round_fails_cold_plans(record_error):
+    """A generated 4-sphere + point + box scene turning 134 deg (scripts/route_search.py's
+    last): its round 2 is feasible, but the cold re-solve after the warm ones ends in IPOPT's
+    Infeasible_Problem_Detected (session 7: plan_failed after 15 s, 'fov point[0] top'); the
+    round's elastic solve (planner._elastic_round) reaches e = 0 and the exchange goes on.
+    Iteration caps decide (the time limit is far away); the plan must pass the 10,001-sample
+    oracle of tests/plan_oracle."""
+    sc = generate_scenario(4, 1, 1, 2, rotation_deg=(100, 150))
+    sc = replace(sc, planner=replace(sc.planner, max_cpu_time=600.0))
+    plan = planner.plan_scenario(sc)
+    assert plan.success, plan.message
+    got = plan_shortfall(sc, plan, planner.END_RAMP, cases.SAMPLES)
+    assert not cases.violated(got), got
+    record_error("(4,1,1) seed 2 plan vs 10,001-sample oracle (worst requirement - margin)",
+                 -min(got.values()))
