@@ -179,6 +179,10 @@ EDITS = {
                    "files"),
     "t_nan": (lambda d: _edit_csv(d, "tracking.csv", 2, "t", "nan"), "tracking.csv"),
     "R_not_rotation": (lambda d: _edit_csv(d, "baseline.csv", 3, "r11", "7"), "baseline.csv"),
+    "plan_R_not_rotation": (lambda d: _edit_csv(d, "plan.csv", 2, "r22", "7"),
+                            "plan.csv: data row 2: expected a rotation matrix"),
+    "plan_t_inf": (lambda d: _edit_csv(d, "plan.csv", 4, "ty", "inf"),
+                   "plan.csv: data row 4: pose t must be 3 finite numbers"),
 }
 
 

@@ -104,8 +104,9 @@ class Run:
     margins: dict = field(default_factory=dict, repr=False)  # kind -> (n,) margin_<kind> column
 
     @property
-    def poses(self) -> list[Pose]:
-        return [Pose(R, t) for R, t in zip(self.R, self.tvec)]
+    def poses(self) -> list[PoseView]:
+        """The camera poses of the run (rows checked by the loader)."""
+        return list(map(PoseView, self.R, self.tvec))
 
     @property
     def violations(self) -> list[dict]:
@@ -206,6 +207,19 @@ def _columns(path: Path, header: list[str], rows, names: list[str]) -> np.ndarra
         raise OutputsError(f"{path}: a row is malformed (not a number, or too short)") from None
 
 
+def _check_poses(path: Path, R: np.ndarray, t: np.ndarray) -> None:
+    """OutputsError naming the first data row of a file whose pose (R (k, 3, 3), t (k, 3))
+    is not one: one vectorised pass over all rows, then Pose says what is wrong with it."""
+    bad = [k for k in (first_non_rotation(R),
+                       next(iter(np.flatnonzero(~np.isfinite(t).all(axis=1))), None))
+           if k is not None]
+    if bad:
+        try:
+            Pose(R[min(bad)], t[min(bad)])
+        except ValueError as exc:
+            raise OutputsError(f"{path}: data row {min(bad) + 1}: {exc}") from None
+
+
 def _load_run(path: Path, name: str, m: int, summary: dict, tables: dict | None = None) -> Run:
     header, rows = _read_csv(path, tables)
     pose = _columns(path, header, rows, ["t", "w", "tx", "ty", "tz"]
@@ -216,15 +230,11 @@ def _load_run(path: Path, name: str, m: int, summary: dict, tables: dict | None 
     if "phase" not in header:
         raise OutputsError(f"{path}: missing column phase")
     phase = rows.text if isinstance(rows, Table) else tuple(r[header.index("phase")] for r in rows)
-    if not np.all(np.isfinite(pose[:, [0, *range(2, 14)]])):
-        raise OutputsError(f"{path}: t and the pose columns must be finite numbers")
+    bad_t = np.flatnonzero(~np.isfinite(pose[:, 0]))
+    if bad_t.size:
+        raise OutputsError(f"{path}: data row {bad_t[0] + 1}: t must be a finite number")
     Rs = pose[:, 5:].reshape(-1, 3, 3)
-    k = first_non_rotation(Rs)  # one pass over all rows; Pose says what is wrong with it
-    if k is not None:
-        try:
-            Pose(Rs[k], pose[k, 2:5])
-        except ValueError as exc:
-            raise OutputsError(f"{path}: data row {k + 1}: {exc}") from None
+    _check_poses(path, Rs, pose[:, 2:5])
     kinds = [h[len("margin_"):] for h in header if h.startswith("margin_")]
     M = _columns(path, header, rows, [f"margin_{kind}" for kind in kinds])
     return Run(name, pose[:, 0], pose[:, 1], Rs, pose[:, 2:5], twist, s_meas, s_ref, phase,
@@ -312,15 +322,7 @@ def _load_parts(out: Path, js: dict, scenario, files: list, tables: dict | None)
                      + [f"r{i}{j}" for i in (1, 2, 3) for j in (1, 2, 3)])
         plan_w = P[:, 0]
         plan_t, plan_R = P[:, 1:4], P[:, 4:].reshape(-1, 3, 3)
-        # one pass over all rows; Pose says what is wrong with the first bad one
-        bad = [k for k in (first_non_rotation(plan_R),
-                           next(iter(np.flatnonzero(~np.isfinite(plan_t).all(axis=1))), None))
-               if k is not None]
-        if bad:
-            try:
-                Pose(plan_R[min(bad)], plan_t[min(bad)])
-            except ValueError as exc:
-                raise OutputsError(f"{path}: data row {min(bad) + 1}: {exc}") from None
+        _check_poses(path, plan_R, plan_t)
         if scenario.robot is not None and "q1" in header:  # a joint plan's own q1..qn
             joints["plan"] = _load_joints(path, tables)[:2]
     runs = {}
@@ -390,7 +392,7 @@ def _setup_image_axes(ax, o: Outputs, pad: float = 0.0) -> None:
     ax.xaxis.set_label_position("top")
 
 
-def _draw_image(ax, o: Outputs, pose: Pose, K, *, fill: float = 0.35, lw: float = 1.5,
+def _draw_image(ax, o: Outputs, pose: Pose | PoseView, K, *, fill: float = 0.35, lw: float = 1.5,
                 style: str = "-", labels: bool = True, zorder: float = 3) -> None:
     """The exact image of the target seen from a world pose with intrinsics K."""
     from matplotlib.colors import to_rgba
@@ -463,7 +465,7 @@ def frustum_corners(o: Outputs, size: float) -> np.ndarray:
     return P * (size / np.max(np.linalg.norm(P, axis=1)))
 
 
-def _frustum_segments(o: Outputs, pose: Pose, size: float) -> list[np.ndarray]:
+def _frustum_segments(o: Outputs, pose: Pose | PoseView, size: float) -> list[np.ndarray]:
     """Line segments (world) of a camera frustum of depth `size` at a pose (true K)."""
     Wp = frustum_corners(o, size) @ pose.R.T + pose.t
     segs = [np.array([pose.t, q]) for q in Wp]
@@ -606,7 +608,7 @@ def figure_scene(o: Outputs, runs=("plan", "tracking", "baseline"), *, title: st
         arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
         for a in np.linspace(0.0, arc[-1], 8)[1:-1]:
             k = int(np.searchsorted(arc, a))
-            segs += _frustum_segments(o, Pose(R[k], t[k]), 0.7 * size)
+            segs += _frustum_segments(o, PoseView(R[k], t[k]), 0.7 * size)
         ax.add_collection3d(Line3DCollection([d(s_) for s_ in segs], colors="0.5",
                                              linewidths=0.8))
     for pose, name in ((sc.initial, "F°"), (sc.desired, "F*")):
@@ -919,8 +921,8 @@ def _draw_track(ax, uv: np.ndarray, color: str, style: str, lw: float = 1.4, end
                 markeredgecolor="black", markeredgewidth=0.8, zorder=6)
 
 
-def _run_end_poses(run: Run) -> tuple[Pose, Pose]:
-    return Pose(run.R[0], run.tvec[0]), Pose(run.R[-1], run.tvec[-1])
+def _run_end_poses(run: Run) -> tuple[PoseView, PoseView]:
+    return PoseView(run.R[0], run.tvec[0]), PoseView(run.R[-1], run.tvec[-1])
 
 
 def figure_image_trajectories(o: Outputs, show=("plan", "tracking"), *, title: str | None = None):
@@ -941,7 +943,7 @@ def figure_image_trajectories(o: Outputs, show=("plan", "tracking"), *, title: s
     elif "plan" in show and o.plan_world is not None:
         R, t = o.plan_world
         for k in (0, -1):
-            _draw_image(ax, o, Pose(R[k], t[k]), sc.camera.K_estimated, fill=0.12, lw=0.8,
+            _draw_image(ax, o, PoseView(R[k], t[k]), sc.camera.K_estimated, fill=0.12, lw=0.8,
                         labels=False, zorder=2)
     if "plan" in show and o.plan_features is not None:
         UV = _track_pixels(o, o.plan_features)
@@ -992,8 +994,7 @@ def _mark_violations(ax, o: Outputs, run: Run) -> int:
                 ax.plot(UV[bad, i, 0], UV[bad, i, 1], linestyle="none", marker=".",
                         color=VIOLATION, markersize=4, zorder=7)
         # the true images at the worst step, in red outline, for the entities involved
-        pose = Pose(run.R[k], run.tvec[k])
-        C = camera_from_parent(pose, tgt.centers)
+        C = camera_from_parent(PoseView(run.R[k], run.tvec[k]), tgt.centers)
         for i in ents:
             e = tgt.entities[i]
             if e.radius > 0:
@@ -1404,7 +1405,7 @@ def write_animation(o: Outputs, path: Path, run_name: str = "tracking") -> list[
                ncol=min(len(tgt.entities), 6), fontsize=9, frameon=False)
 
     def draw(k: int) -> None:
-        C = camera_from_parent(Pose(run.R[k], run.tvec[k]), tgt.centers)
+        C = camera_from_parent(PoseView(run.R[k], run.tvec[k]), tgt.centers)
         near = _depth_order(C)
         for i, e in enumerate(tgt.entities):
             blobs[i].set_zorder(3 + 0.01 * near[i])
