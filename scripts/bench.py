@@ -14,8 +14,8 @@ a wall-clock limit, so one slow or stuck case costs at most its limit and the pe
   ``plan_path(problem, solver, n_starts=1)``; the solver's own time and the whole call with
   the dense check), iterations, for IPOPT and sqpmethod; the same NLP solved by SciPy SLSQP
   with finite differences (the NLP's objective and constraints evaluated numerically through
-  ``bench._unlifted_nlp``, no derivatives), and the SciPy / vsplan ratio from the same
-  process.
+  ``unlifted_nlp`` of tests/nlp_reference.py, no derivatives), and the SciPy / vsplan ratio
+  from the same process.
 * scaling: collocation N and number of spheres; time and peak memory; fitted exponents.
 * sim: closed-loop steps per second of ``servo.track_plan`` (fast path and formula path).
 * cli: ``vsplan solve`` wall time end to end (a fresh interpreter, imports included, bytecode
@@ -49,6 +49,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tests"))  # nlp_reference: the planner's NLP as one graph
 SCENES = ROOT / "scenarios"
 PAPER = {"three_spheres": "paper_three_spheres.yaml",
          "sphere_points_obstacle": "paper_sphere_points_obstacle.yaml"}
@@ -199,24 +200,6 @@ class _Silenced:
         os.close(self.saved)
 
 
-def _unlifted_nlp(built) -> dict:
-    """The planner's NLP in the path coefficients and separators alone (x, p, f, g: every
-    margin row at every point, as nlp_fn gives them): what IPOPT solves, before the lifting of
-    the pose numbers that planner.build does for it."""
-    import casadi as ca
-    from dataclasses import replace
-
-    from vsplan import planner as pl
-
-    st = built.structure
-    n_path, n_sep, N = st.n_path, pl.n_separators(st), len(built.grid)
-    X, P = ca.MX.sym("x", built.n_x), ca.MX.sym("p", built.params.size)
-    g = ca.vec(built.nlp_fn.map(N)(ca.DM(built.grid).T, X[:n_path],
-                                   ca.reshape(X[n_path:], 4, n_sep * N), P))
-    f = pl._point_functions(st)[3](X[:n_path], P)[0]
-    return {"x": X, "p": P, "f": f, "g": g}
-
-
 def _x0(built, problem, st):
     """The planner's own start: straight line plus its initial separating planes."""
     import numpy as np
@@ -307,6 +290,7 @@ def scipy_slsqp(problem, spec: dict) -> dict:
     import numpy as np
     from scipy.optimize import minimize
 
+    from nlp_reference import unlifted_nlp
     from vsplan import planner as pl
 
     st = pl._structure(problem, solver="ipopt")
@@ -314,7 +298,7 @@ def scipy_slsqp(problem, spec: dict) -> dict:
     x0, pvec = _x0(built, problem, st)
     # The NLP's own objective and constraints as two numeric functions (x, p) -> f, (x, p) -> g;
     # no derivative is used: SLSQP takes forward differences of both.
-    nlp = _unlifted_nlp(built)  # SX below: the fastest evaluation SciPy can get
+    nlp = unlifted_nlp(built)  # SX below: the fastest evaluation SciPy can get
     f_fn = ca.Function("f_only", [nlp["x"], nlp["p"]], [nlp["f"]]).expand()
     g_fn = ca.Function("g_only", [nlp["x"], nlp["p"]], [nlp["g"]]).expand()
 
@@ -447,6 +431,7 @@ def case_options(spec: dict) -> dict:
     import casadi as ca
     import numpy as np
 
+    from nlp_reference import unlifted_nlp
     from vsplan import planner as pl
 
     scene = load_scene(spec["scene"])
@@ -454,7 +439,7 @@ def case_options(spec: dict) -> dict:
     st = pl._structure(problem, solver="ipopt")
     built = pl.build(st)
     x0, pvec = _x0(built, problem, st)
-    oracle = _unlifted_nlp(built)  # the MX graph over the mapped per-point function
+    oracle = unlifted_nlp(built)  # the MX graph over the mapped per-point function
     base = {"print_level": 0, "sb": "yes", "max_iter": st.max_iter, "max_cpu_time": 30.0,
             "tol": 1e-8, "mu_strategy": "adaptive"}
     out = {"scene": scene.name, "n_x": int(built.n_x), "n_g": int(built.n_g), "rows": []}

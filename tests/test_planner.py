@@ -15,6 +15,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from nlp_reference import unlifted_nlp
 from oracles import project_point_pixel, silhouette_moments
 from plan_oracle import (
     BoxSampler,
@@ -489,19 +490,14 @@ def test_feasible_straight_line_is_returned_without_a_solve_and_is_optimal():
 
 # --- the assembled NLP derivatives and solver state -----------------------------------------------
 
-def _reference_derivatives(built, n_path: int):
+def _reference_derivatives(built):
     """f, grad f, g, dg/dX and the Hessian of lam_f f + lam^T g of the unlifted NLP (X: path
     and separators, g the margins of nlp_fn at every point) by CasADi AD of the whole N-point
-    graph."""
+    graph (nlp_reference.unlifted_nlp)."""
     import casadi as ca
 
-    st, N = built.structure, len(built.grid)
-    n_sep = planner.n_separators(st)
-    X = ca.MX.sym("X", built.n_x)
-    Pm = ca.MX.sym("P", built.params.size)
-    G = ca.vec(built.nlp_fn.map(N)(ca.DM(built.grid).T, X[:n_path],
-                                   ca.reshape(X[n_path:], 4, n_sep * N), Pm))
-    f = planner._point_functions(st)[3](X[:n_path], Pm)[0]
+    nlp = unlifted_nlp(built)
+    X, Pm, f, G = nlp["x"], nlp["p"], nlp["f"], nlp["g"]
     lam_f, lam = ca.MX.sym("lf"), ca.MX.sym("lam", G.numel())
     L = lam_f * f + ca.dot(lam, G)
     return ca.Function("ref", [X, Pm, lam_f, lam],
@@ -547,7 +543,7 @@ def test_assembled_jacobian_and_hessian_match_ad_of_the_whole_graph(solver, scen
     values = planner._param_values(problem, st)
     pvec = built.params.pack(values)
     n_path, n_x, n_g, n_l = st.shape.size, built.n_x, built.n_g, built.n_lift
-    ref = _reference_derivatives(built, n_path)
+    ref = _reference_derivatives(built)
     nlp = built.nlp
     Xl, lam_l = nlp["x"], ca.MX.sym("lam", n_g + n_l)
     whole = ca.Function("whole", [Xl, nlp["p"], lam_l], [
