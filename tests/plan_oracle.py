@@ -5,8 +5,8 @@ Two parts:
 * **Oracles** (numpy/scipy only, nothing from ``vsplan``): rigid transforms written out, ray
   casting of sphere silhouettes (via ``oracles.raycast_sphere_mask``), plain perspective
   projection of points, exact pixel extremes (``oracles.sphere_pixel_extremes``), segment/ball
-  distances, dense sampling of box surfaces, a slab test for segments against boxes, and the
-  separating-plane clearance solved by SciPy's SLSQP. A plan is judged by these alone, so a
+  distances, dense sampling of box surfaces, and the separating-plane clearance solved by
+  SciPy's SLSQP (segments against boxes: ``visibility_oracle.segments_hit_box``). A plan is judged by these alone, so a
   test built on them does not compare ``vsplan.constraints`` with itself. The dense re-check
   of a planned path (``dense_shortfall``) covers every margin kind of the planner, obstacles
   included (``visibility_oracle``'s signed distances, ``hull_distance`` for viewing cones).
@@ -163,24 +163,6 @@ class BoxSampler:
         lo, hi = coarse[max(k - 2, 0)], coarse[min(k + 2, 200)]
         fine = np.linspace(lo, hi, max(int((hi - lo) * (steps - 1)) + 1, 2))
         return float(min(phi(fine).min(), phi(coarse).min()))
-
-
-def segment_hits_box(p0, p1, center, size, R) -> np.ndarray:
-    """Slab test: whether the segments [p0, p1] ((n, 3) each) meet the closed box."""
-    half = 0.5 * np.asarray(size, float)
-    a = (np.atleast_2d(p0) - center) @ np.asarray(R, float)
-    d = (np.atleast_2d(p1) - center) @ np.asarray(R, float) - a
-    lo, hi = np.zeros(len(a)), np.ones(len(a))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        for k in range(3):
-            t1 = (-half[k] - a[:, k]) / d[:, k]
-            t2 = (half[k] - a[:, k]) / d[:, k]
-            parallel = np.abs(d[:, k]) < 1e-300
-            inside = np.abs(a[:, k]) <= half[k]
-            tmin = np.where(parallel, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2))
-            tmax = np.where(parallel, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2))
-            lo, hi = np.maximum(lo, tmin), np.minimum(hi, tmax)
-    return lo <= hi
 
 
 def separating_plane_clearance(p, V, starts: int = 3, seed: int = 0) -> float:

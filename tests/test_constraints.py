@@ -23,10 +23,10 @@ from plan_oracle import (
     ray_ball_distance,
     sampled_box_distance,
     segment_ball_distance,
-    segment_hits_box,
     separating_plane_clearance,
     shared_pixels,
 )
+from visibility_oracle import segments_hit_box
 from vsplan import constraints as cons
 from vsplan.camera import frustum_planes
 from vsplan.scenario import BoxObstacle, SphereObstacle
@@ -419,7 +419,7 @@ def test_sight_clearance_to_rotated_boxes_matches_brute_force(record_error):
                 assert ref - got <= 0.05 / np.sqrt(2) + np.linalg.norm(c - apex) / 4000 + 1e-6
                 worst = max(worst, ref - got)
             if r == 0.0 and abs(got) > 0.05:
-                hit = bool(segment_hits_box(apex, c, bc, size, R)[0])
+                hit = bool(segments_hit_box(apex, c, bc, size, R)[0])
                 assert hit == (got < 0)
                 n_hidden += hit
                 n_clear += not hit

@@ -19,6 +19,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import plan_oracle as po
+from visibility_oracle import segments_hit_box
 from vsplan import generate as gen
 from vsplan.cli import main
 from vsplan.scenario import load_scenario
@@ -62,7 +63,7 @@ def test_generated_scene_properties_by_oracles(seed):
     a, b = s.initial.t, s.desired.t
     for ob in s.obstacles:
         if ob.kind == "box":
-            assert po.segment_hits_box(a[None], b[None], ob.center, ob.size, ob.R)[0] or \
+            assert segments_hit_box(a, b, ob.center, ob.size, ob.R)[0] or \
                 po.sampled_box_distance(a + np.linspace(0, 1, 201)[:, None] * (b - a),
                                         ob.center, ob.size, ob.R).min() < m.clearance
             d_ends = po.sampled_box_distance(np.array([a, b]), ob.center, ob.size, ob.R, 0.02)

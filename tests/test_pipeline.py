@@ -23,6 +23,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import oracles
+from visibility_oracle import segments_hit_box
 from vsplan import pipeline, results
 from vsplan.cli import main
 from vsplan.scenario import dump_scenario, load_scenario
@@ -292,23 +293,6 @@ def _box_distance(p, center, size) -> float:
     return float(np.linalg.norm(np.maximum(q, 0)) + min(q.max(), 0.0))
 
 
-def _segment_hits_box(a, b, center, size) -> bool:
-    """Slab test: does the segment [a, b] meet the axis-aligned box?"""
-    lo, hi = center - 0.5 * size, center + 0.5 * size
-    d = b - a
-    t0, t1 = 0.0, 1.0
-    for i in range(3):
-        if abs(d[i]) < 1e-15:
-            if not lo[i] <= a[i] <= hi[i]:
-                return False
-            continue
-        u, v = sorted(((lo[i] - a[i]) / d[i], (hi[i] - a[i]) / d[i]))
-        t0, t1 = max(t0, u), min(t1, v)
-        if t0 > t1:
-            return False
-    return True
-
-
 def test_obstacle_scene_recheck(obstacle):
     scene = obstacle["scene"]
     box = scene.obstacles[0]
@@ -324,7 +308,7 @@ def test_obstacle_scene_recheck(obstacle):
     for k in _sample_steps(rows, ["collision", "fov", "visibility"], n=8):
         R, t = _pose(rows[k])
         for P in scene.target.centers:
-            assert not _segment_hits_box(t, P, center, size), k
+            assert not segments_hit_box(t, P, center, size, box.R)[0], k
         C = _camera_coords(R, t, scene.target.centers)
         for c, e in zip(C[:ns], scene.target.spheres):
             assert _border_distance(oracles.raycast_sphere_mask(K, W, H, c, e.radius)) > 0
