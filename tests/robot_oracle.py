@@ -1,9 +1,26 @@
 """Independent robot models for the tests: numpy DH tables of the UR5 and the Panda from their
-published parameters, their Jacobian by central differences, and the UR5's closed-form
-shoulder-pan angle (no vsplan, no URDF)."""
+published parameters, their Jacobian by central differences, the UR5's closed-form
+shoulder-pan angle (no vsplan, no URDF), and the joint limits of a shipped URDF read with
+ElementTree (not vsplan's loader)."""
+
+import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+
+ROBOTS = Path(__file__).resolve().parents[1] / "vsplan" / "robots"
+
+
+def urdf_limits(model: str) -> dict:
+    """joint name -> (lower, upper, velocity) (rad, rad/s) of the revolute joints of the
+    shipped vsplan/robots/<model>.urdf, in file order."""
+    out = {}
+    for j in ET.parse(ROBOTS / f"{model}.urdf").getroot().iter("joint"):
+        if j.get("type") == "revolute":
+            lim = j.find("limit")
+            out[j.get("name")] = tuple(float(lim.get(k)) for k in ("lower", "upper", "velocity"))
+    return out
 
 
 def _rz(a):

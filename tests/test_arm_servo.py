@@ -12,14 +12,13 @@ against central differences of that DH FK: nothing of vsplan's kinematics is reu
 import copy
 import csv
 import math
-import xml.etree.ElementTree as ET
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from robot_oracle import panda_dh, panda_frames, ur5_dh
+from robot_oracle import panda_dh, panda_frames, ur5_dh, urdf_limits
 from robot_scenes import UR5_FILE, ur5_q1_data
 from vsplan.arm_servo import camera_kinematics
 from vsplan.geometry import Pose, matrix_from_rotvec
@@ -31,18 +30,6 @@ from vsplan.spec import load_yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 PANDA_FILE = ROOT / "scenarios" / "panda_sphere_points.yaml"
-URDF = {"ur5": ROOT / "vsplan" / "robots" / "ur5.urdf",
-        "panda": ROOT / "vsplan" / "robots" / "panda.urdf"}
-
-
-def urdf_limits(path: Path) -> dict:
-    """joint name -> (lower, upper, velocity) of the revolute joints, in file order."""
-    out = {}
-    for j in ET.parse(path).getroot().iter("joint"):
-        if j.get("type") == "revolute":
-            lim = j.find("limit")
-            out[j.get("name")] = tuple(float(lim.get(k)) for k in ("lower", "upper", "velocity"))
-    return out
 
 
 def read_csv(path: Path) -> dict:
@@ -83,7 +70,7 @@ def runs(tmp_path_factory):
 def test_joint_trajectory_stays_inside_the_urdf_limits_sample_by_sample(runs, name, file):
     run = runs[name]
     arm = run["json"]["tracking" if file == "joints.csv" else "baseline"]["arm"]
-    limits = urdf_limits(URDF["ur5"])
+    limits = urdf_limits("ur5")
     assert arm["joints"] == list(limits)  # q1..q6 are the URDF's revolute joints in order
     margin = run["data"]["robot"]["joint_margin"]
     scale = run["data"]["robot"].get("speed_scale", 1.0)
@@ -141,7 +128,7 @@ def test_executed_camera_pose_is_the_dh_fk_of_the_joint_columns(runs, name, whic
 def test_a_joint_limit_hit_fails_the_run_naming_the_joint(runs):
     run = runs["stop"]
     d = run["json"]
-    lo, hi, _ = urdf_limits(URDF["ur5"])["shoulder_pan_joint"]
+    lo, hi, _ = urdf_limits("ur5")["shoulder_pan_joint"]
     upper = hi - run["data"]["robot"]["joint_margin"]
     assert d["status"] == "tracking_failed"
     assert d["reason"].startswith("joint q1 (shoulder_pan_joint) upper limit")

@@ -7,7 +7,6 @@ from the published DH tables (tests/robot_oracle.py), the Jacobian by finite dif
 DH pose, and the image margins by exact pixel extremes (tests/plan_oracle.py).
 """
 
-import xml.etree.ElementTree as ET
 from dataclasses import replace
 from functools import lru_cache
 from pathlib import Path
@@ -18,7 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from plan_oracle import compose, in_frame, pose_is_clear
 from robot_scenes import ur5_short_way_only_data
-from robot_oracle import dh_jacobian, panda_dh, ur5_dh
+from robot_oracle import dh_jacobian, panda_dh, ur5_dh, urdf_limits
 from vsplan import arm
 from vsplan.planner import plan_scenario, problem_from_scenario
 from vsplan.scenario import load_scenario, scenario_from_dict
@@ -27,11 +26,9 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENES = {"ur5": ("ur5_three_spheres.yaml", ur5_dh), "panda": ("panda_sphere_points.yaml", panda_dh)}
 
 
-def urdf_limits(model: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(lower, upper, velocity) of the revolute joints of a shipped URDF, in file order."""
-    root = ET.parse(ROOT / "vsplan" / "robots" / f"{model}.urdf").getroot()
-    lim = [j.find("limit") for j in root.findall("joint") if j.get("type") == "revolute"]
-    return tuple(np.array([float(x.get(k)) for x in lim]) for k in ("lower", "upper", "velocity"))
+def limit_arrays(model: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(lower, upper, velocity) arrays of the revolute joints of a shipped URDF, in file order."""
+    return tuple(np.array(v) for v in zip(*urdf_limits(model).values()))
 
 
 def camera_world(scene, dh, q) -> tuple[np.ndarray, np.ndarray]:
@@ -84,7 +81,7 @@ def recheck(scene, dh, plan, samples: int = 2001) -> dict:
     for x in (0.0, 0.37, 1.0):
         assert np.abs(plan.joints(x) - Q[int(round(x * (samples - 1)))]).max() < 1e-12
     assert np.abs(plan.joints(w) - Q).max() < 1e-12  # the vectorised evaluation
-    lower, upper, velocity = urdf_limits(dh.__name__.split("_")[0])
+    lower, upper, velocity = limit_arrays(dh.__name__.split("_")[0])
     assert len(lower) == n
     lo, hi = lower + spec.joint_margin, upper - spec.joint_margin
     speed = np.abs(dQ) * (scene.control.lambda2 * (1 - w))[:, None]
@@ -172,7 +169,7 @@ def test_ur5_free_plan_crosses_the_wrist_limit_and_the_joint_plan_unwinds_it():
     w = np.linspace(0, 1, 251)
     cams = [compose(scene.initial.R, scene.initial.t, free.pose(x).R, free.pose(x).t) for x in w]
     Q = follow_dh(scene, ur5_dh, cams, scene.robot.q_initial)
-    upper = urdf_limits("ur5")[1][5] - scene.robot.joint_margin
+    upper = limit_arrays("ur5")[1][5] - scene.robot.joint_margin
     assert Q[:, 5].max() > upper + 0.1
     assert abs(first["w_first"] - w[np.argmax(Q[:, 5] > upper)]) <= 1 / 250 + 1e-12
     problem = problem_from_scenario(scene, scene.initial, scene.desired)
@@ -197,7 +194,7 @@ def test_solve_writes_the_joint_plan_and_both_verdicts(tmp_path):
     header = (tmp_path / "out" / "plan.csv").read_text().splitlines()[0].split(",")
     assert header[-6:] == [f"q{k}" for k in range(1, 7)]
     rows = np.loadtxt(tmp_path / "out" / "plan.csv", delimiter=",", skiprows=1)
-    lower, upper, _ = urdf_limits("ur5")
+    lower, upper, _ = limit_arrays("ur5")
     assert np.all(rows[:, -6:] >= lower + 0.05 - 1e-9) and np.all(rows[:, -6:] <= upper - 0.05 + 1e-9)
     assert np.abs(rows[0, -6:] - scene.robot.q_initial).max() < 1e-12
     # plan.csv's joints (vectorised plan.joints) are the polynomial evaluated independently
@@ -226,7 +223,7 @@ def test_the_joint_plan_unwinds_the_wrist_the_only_camera_path_crosses():
     w = np.linspace(0, 1, 101)
     cams = [compose(scene.initial.R, scene.initial.t, free.pose(x).R, free.pose(x).t) for x in w]
     Q = follow_dh(scene, ur5_dh, cams, scene.robot.q_initial)
-    lower, upper, _ = urdf_limits("ur5")
+    lower, upper, _ = limit_arrays("ur5")
     margin = scene.robot.joint_margin
     assert Q[:, 5].max() > upper[5] - margin + 0.1
     joint = result.plan
@@ -257,7 +254,7 @@ def test_a_joint_infeasible_plan_names_the_joint_itself():
     assert named, plan.message
     w = np.linspace(0, 1, 2001)
     polys = joint_polynomials(plan, scene)
-    velocity = urdf_limits("ur5")[2]
+    velocity = limit_arrays("ur5")[2]
     for k, value, _ in named:
         i = int(k) - 1
         margin = (scene.robot.speed_scale * velocity[i]

@@ -1,12 +1,11 @@
 """vsplan.robot against independent models: numpy DH tables of the UR5 and the Panda from their
 published parameters, finite differences of FK, and the URDF limits read by plain XML parsing."""
 
-import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
 
-from robot_oracle import dh_jacobian, panda_dh, ur5_dh
+from robot_oracle import dh_jacobian, panda_dh, ur5_dh, urdf_limits
 from vsplan.robot import (RobotError, ik_seeds, inverse_kinematics, load_robot, numeric,
                           urdf_path)
 
@@ -17,16 +16,6 @@ def _rot_angle(R):
     return np.arctan2(s, (np.trace(R) - 1) / 2)
 
 
-def _xml_limits(model):
-    root = ET.parse(urdf_path(model)).getroot()
-    out = {}
-    for j in root.findall("joint"):
-        if j.get("type") == "revolute":
-            lim = j.find("limit")
-            out[j.get("name")] = tuple(float(lim.get(k)) for k in ("lower", "upper", "velocity"))
-    return out
-
-
 @pytest.fixture(scope="module", params=["ur5", "panda"])
 def arm(request):
     dh = {"ur5": ur5_dh, "panda": panda_dh}[request.param]
@@ -35,7 +24,7 @@ def arm(request):
 
 def test_limits_match_the_urdf_xml(arm):
     name, robot, _ = arm
-    xml = _xml_limits(name)
+    xml = urdf_limits(name)
     assert set(robot.joints) == set(xml) and robot.n == {"ur5": 6, "panda": 7}[name]
     for j, lo, hi, v in zip(robot.joints, robot.lower, robot.upper, robot.velocity):
         assert (lo, hi, v) == xml[j]
