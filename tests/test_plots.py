@@ -11,10 +11,7 @@ ones the servo recorded from the live plan; bad OUT directories exit 2 with one 
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
-import shutil
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -22,39 +19,24 @@ import numpy as np
 import pytest
 from PIL import Image, ImageSequence
 
+from cli_run import copy_data, run_cli
 from vsplan import plots
-from vsplan.cli import main
 from vsplan.geometry import camera_from_parent
 
 ROOT = Path(__file__).resolve().parent.parent
 THREE = ROOT / "scenarios" / "paper_three_spheres.yaml"
-DATA_FILES = ("result.json", "plan.csv", "tracking.csv", "baseline.csv")
-
-
-def _run(argv: list[str]) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main(argv)
-    return code, out.getvalue(), err.getvalue()
 
 
 @pytest.fixture(scope="module")
 def solved(tmp_path_factory):
     out = tmp_path_factory.mktemp("three")
-    code, stdout, stderr = _run(["solve", str(THREE), "-o", str(out)])
+    code, stdout, stderr = run_cli(["solve", str(THREE), "-o", str(out)])
     return {"out": out, "code": code, "stdout": stdout, "stderr": stderr}
 
 
 @pytest.fixture(scope="module")
 def outputs(solved):
     return plots.load_outputs(solved["out"])
-
-
-def _copy_data(src: Path, dst: Path) -> Path:
-    dst.mkdir(parents=True, exist_ok=True)
-    for name in DATA_FILES:
-        shutil.copyfile(src / name, dst / name)
-    return dst
 
 
 ARMLESS = [n for n in plots.FIGURES if n != "joints"]  # the figures of a scene without a robot
@@ -94,11 +76,11 @@ def test_solve_writes_every_figure_as_a_valid_nonblank_png(solved):
 
 
 def test_plot_redraws_the_same_figures_from_the_saved_files_alone(solved, tmp_path):
-    copy = _copy_data(solved["out"], tmp_path / "moved")
+    copy = copy_data(solved["out"], tmp_path / "moved")
     js = json.loads((copy / "result.json").read_text())
     js["scenario"]["file"] = str(tmp_path / "gone.yaml")  # the scenario file is not needed
     (copy / "result.json").write_text(json.dumps(js))
-    code, stdout, stderr = _run(["plot", str(copy)])
+    code, stdout, stderr = run_cli(["plot", str(copy)])
     assert code == 0, stderr
     written = sorted(p.name for p in (copy / "figures").iterdir())
     assert written == sorted(f"{n}.png" for n in ARMLESS)
@@ -110,13 +92,13 @@ def test_plot_redraws_the_same_figures_from_the_saved_files_alone(solved, tmp_pa
 
 def test_failed_job_gets_the_figures_its_outputs_allow(solved, tmp_path):
     # as `vsplan solve` writes an infeasible job: no plan.csv, no tracking.csv
-    copy = _copy_data(solved["out"], tmp_path / "failed")
+    copy = copy_data(solved["out"], tmp_path / "failed")
     js = json.loads((copy / "result.json").read_text())
     js.update(status="infeasible", plan=None, tracking=None, files=["baseline.csv", "result.json"])
     (copy / "result.json").write_text(json.dumps(js))
     (copy / "plan.csv").unlink()
     (copy / "tracking.csv").unlink()
-    code, _, stderr = _run(["plot", str(copy)])
+    code, _, stderr = run_cli(["plot", str(copy)])
     assert code == 0, stderr
     assert sorted(p.stem for p in (copy / "figures").iterdir()) == sorted(
         ["scene", "view_initial", "view_desired", "image_baseline", "margins_execution",
@@ -132,7 +114,7 @@ def test_plot_without_usable_outputs_exits_2_with_one_line(case, solved, tmp_pat
     if case == "bad_json":
         (d / "result.json").write_text("{not json")
     if case in ("no_scenario_data", "missing_csv", "bad_csv"):
-        _copy_data(solved["out"], d)
+        copy_data(solved["out"], d)
     if case == "no_scenario_data":
         js = json.loads((d / "result.json").read_text())
         del js["scenario"]["data"]
@@ -142,7 +124,7 @@ def test_plot_without_usable_outputs_exits_2_with_one_line(case, solved, tmp_pat
     if case == "bad_csv":
         text = (d / "baseline.csv").read_text().splitlines()
         (d / "baseline.csv").write_text("\n".join(text[:3] + ["1,2,oops"] + text[3:]) + "\n")
-    code, stdout, stderr = _run(["plot", str(d)])
+    code, stdout, stderr = run_cli(["plot", str(d)])
     assert code == 2
     assert len(stderr.strip().splitlines()) == 1 and "Traceback" not in stderr
     assert stderr.startswith("vsplan plot: ")
@@ -158,7 +140,7 @@ def test_plan_command_removes_figures_of_an_earlier_run(tmp_path):
     (d / "figures").mkdir(parents=True)
     (d / "figures" / "scene.png").write_bytes(b"stale")
     (d / "figures" / "notes.txt").write_text("mine")
-    code, _, stderr = _run(["plan", str(THREE), "-o", str(d)])
+    code, _, stderr = run_cli(["plan", str(THREE), "-o", str(d)])
     assert code == 0, stderr
     assert not (d / "figures" / "scene.png").exists()  # it would show another run
     assert (d / "figures" / "notes.txt").read_text() == "mine"  # not ours: kept

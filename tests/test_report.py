@@ -16,7 +16,6 @@ VSPLAN_SCREENSHOT when set (docs/report.png).
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import json
@@ -29,14 +28,13 @@ import numpy as np
 import pytest
 
 from oracles import project_point_pixel, sphere_pixel_extremes
+from cli_run import copy_data, run_cli
 from vsplan import report
-from vsplan.cli import main
 from vsplan.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENES = {"three": ROOT / "scenarios" / "paper_three_spheres.yaml",
           "obstacle": ROOT / "scenarios" / "paper_sphere_points_obstacle.yaml"}
-DATA_FILES = ("result.json", "plan.csv", "tracking.csv", "baseline.csv")
 BUDGET_BYTES = 6_000_000
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
                   "--no-first-run", "--disable-background-networking",
@@ -46,19 +44,12 @@ HOW_TO_GET_CHROMIUM = ("no Chromium found (looked for $VSPLAN_CHROMIUM, chromium
                        "'sudo apt-get install chromium' (Debian) or set VSPLAN_CHROMIUM=/path")
 
 
-def _run(argv: list[str]) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main(argv)
-    return code, out.getvalue(), err.getvalue()
-
-
 @pytest.fixture(scope="module")
 def solved_all(tmp_path_factory):
     out = {}
     for name, path in SCENES.items():
         d = tmp_path_factory.mktemp(name)
-        code, stdout, stderr = _run(["solve", str(path), "-o", str(d), "--no-figures"])
+        code, stdout, stderr = run_cli(["solve", str(path), "-o", str(d), "--no-figures"])
         assert code == 0, stderr
         out[name] = {"name": name, "out": d, "stdout": stdout, "scenario": load_scenario(path)}
     return out
@@ -67,13 +58,6 @@ def solved_all(tmp_path_factory):
 @pytest.fixture(scope="module", params=sorted(SCENES))
 def solved(request, solved_all):
     return solved_all[request.param]
-
-
-def _copy_data(src: Path, dst: Path) -> Path:
-    dst.mkdir(parents=True, exist_ok=True)
-    for name in DATA_FILES:
-        shutil.copyfile(src / name, dst / name)
-    return dst
 
 
 # --- without a browser ---------------------------------------------------------------------------
@@ -89,24 +73,24 @@ def test_solve_writes_one_self_contained_report_within_budget(solved):
 
 
 def test_report_command_rewrites_it_from_the_saved_files_alone(solved, tmp_path):
-    copy = _copy_data(solved["out"], tmp_path / "moved")
+    copy = copy_data(solved["out"], tmp_path / "moved")
     js = json.loads((copy / "result.json").read_text())
     js["scenario"]["file"] = str(tmp_path / "gone.yaml")  # the scenario file is not needed
     (copy / "result.json").write_text(json.dumps(js))
-    code, stdout, stderr = _run(["report", str(copy)])
+    code, stdout, stderr = run_cli(["report", str(copy)])
     assert code == 0, stderr
     assert (copy / "report.html").read_bytes() == (solved["out"] / "report.html").read_bytes()
 
 
 def test_report_states_the_robots_verdict(solved, tmp_path):
-    copy = _copy_data(solved["out"], tmp_path / "arm")
+    copy = copy_data(solved["out"], tmp_path / "arm")
     js = json.loads((copy / "result.json").read_text())
     js["robot"] = {"model": "ur5", "satisfied": False, "samples": 501,
                    "min_manipulability": 0.012,
                    "first_violation": {"message": "joint q1 (shoulder_pan_joint) upper: -0.26 "
                                        "rad at w≈1.00 (violated from w≈0.39)"}}
     (copy / "result.json").write_text(json.dumps(js))
-    assert _run(["report", str(copy)])[0] == 0
+    assert run_cli(["report", str(copy)])[0] == 0
     text = (copy / "report.html").read_text(encoding="utf-8")
     assert "ur5 cannot follow the free-camera plan: joint q1 (shoulder_pan_joint) upper" in text
 
@@ -134,7 +118,7 @@ def test_no_report_removes_an_earlier_one(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     (out / "report.html").write_text("stale")
-    code, _, stderr = _run(["solve", str(SCENES["three"]), "-o", str(out), "--no-figures",
+    code, _, stderr = run_cli(["solve", str(SCENES["three"]), "-o", str(out), "--no-figures",
                             "--no-report"])
     assert code == 0, stderr
     assert not (out / "report.html").exists()  # it would show another run
@@ -147,7 +131,7 @@ def test_report_without_usable_outputs_exits_2_with_one_line(case, tmp_path):
         d.mkdir()
     if case == "bad_json":
         (d / "result.json").write_text("{not json")
-    code, stdout, stderr = _run(["report", str(d)])
+    code, stdout, stderr = run_cli(["report", str(d)])
     assert code == 2 and stdout == ""
     assert len(stderr.strip().splitlines()) == 1 and stderr.startswith("vsplan report: ")
     assert not (d / "report.html").exists()
@@ -188,19 +172,19 @@ EDITS = {
 
 @pytest.mark.parametrize("case", sorted(EDITS))
 def test_malformed_saved_outputs_exit_2_naming_the_file(case, solved_all, tmp_path):
-    copy = _copy_data(solved_all["three"]["out"], tmp_path / "edited")
+    copy = copy_data(solved_all["three"]["out"], tmp_path / "edited")
     edit, named = EDITS[case]
     edit(copy)
     for command in ("report", "plot"):
-        code, stdout, stderr = _run([command, str(copy)])
+        code, stdout, stderr = run_cli([command, str(copy)])
         assert code == 2 and "internal error" not in stderr, stderr
         assert len(stderr.strip().splitlines()) == 1 and named in stderr, stderr
 
 
 def test_missing_plotly_exits_1_naming_the_fix(solved, tmp_path, monkeypatch):
-    copy = _copy_data(solved["out"], tmp_path / "copy")
+    copy = copy_data(solved["out"], tmp_path / "copy")
     monkeypatch.setitem(sys.modules, "plotly", None)  # plotly is not installed
-    code, _, stderr = _run(["report", str(copy)])
+    code, _, stderr = run_cli(["report", str(copy)])
     assert code == 1 and "pip install 'vsplan[report]'" in stderr
     assert len(stderr.strip().splitlines()) == 1 and not (copy / "report.html").exists()
 
@@ -350,13 +334,13 @@ def test_slider_end_shows_the_last_tracking_row_and_its_exact_image(loaded, reco
 
 def test_failed_job_report_shows_what_it_has(browser, solved_all, tmp_path):
     # as `vsplan solve` leaves an infeasible job: no plan.csv, no tracking.csv
-    copy = _copy_data(solved_all["three"]["out"], tmp_path / "failed")
+    copy = copy_data(solved_all["three"]["out"], tmp_path / "failed")
     js = json.loads((copy / "result.json").read_text())
     js.update(status="infeasible", plan=None, tracking=None, files=["baseline.csv", "result.json"])
     (copy / "result.json").write_text(json.dumps(js))
     (copy / "plan.csv").unlink()
     (copy / "tracking.csv").unlink()
-    code, _, stderr = _run(["report", str(copy)])
+    code, _, stderr = run_cli(["report", str(copy)])
     assert code == 0, stderr
     log = _open(browser, copy / "report.html")
     try:
@@ -382,7 +366,7 @@ def ur5_solved(tmp_path_factory):
     d = tmp_path_factory.mktemp("ur5")
     data = ur5_q1_data()
     (d / "ur5.yaml").write_text(json.dumps(data))  # JSON is YAML
-    code, _, stderr = _run(["solve", str(d / "ur5.yaml"), "-o", str(d), "--no-figures"])
+    code, _, stderr = run_cli(["solve", str(d / "ur5.yaml"), "-o", str(d), "--no-figures"])
     assert code == 1 and "joint q1 (shoulder_pan_joint) upper limit" in stderr
     return d, data
 
@@ -396,7 +380,7 @@ def test_robot_report_of_solve_is_the_one_of_the_saved_files(ur5_solved, tmp_pat
     for name in json.loads((d / "result.json").read_text())["files"]:
         shutil.copyfile(d / name, copy / name)
     assert {"joints.csv", "baseline_joints.csv"} <= {p.name for p in copy.iterdir()}
-    code, _, stderr = _run(["report", str(copy)])
+    code, _, stderr = run_cli(["report", str(copy)])
     assert code == 0, stderr
     assert (copy / "report.html").read_bytes() == (d / "report.html").read_bytes()
 
