@@ -43,7 +43,7 @@ def vee(S: np.ndarray) -> np.ndarray:
     return 0.5 * np.array([S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1]])
 
 
-def _vector3(v, name: str) -> np.ndarray:
+def vector3(v, name: str) -> np.ndarray:
     """v as a (3,) float array of finite numbers, or ValueError naming the field."""
     a = np.asarray(v, dtype=float)
     if a.size != 3 or not np.all(np.isfinite(a)):
@@ -84,7 +84,7 @@ def first_non_rotation(R, tol: float = 1e-6) -> int | None:
 
 def matrix_from_rotvec(r) -> np.ndarray:
     """R = exp([r]x) for a rotation vector r (rad), Rodrigues' formula with a series near 0."""
-    r = _vector3(r, "rotation vector")
+    r = vector3(r, "rotation vector")
     theta = float(np.linalg.norm(r))
     S = skew(r)
     if theta < 1e-6:
@@ -126,7 +126,7 @@ def matrix_from_cayley(q):
     if _is_symbolic(q):
         qq = ca.dot(q, q)
         return ((1 - qq) * ca.DM.eye(3) + 2 * ca.mtimes(q, q.T) + 2 * skew(q)) / (1 + qq)
-    q = _vector3(q, "Cayley vector")
+    q = vector3(q, "Cayley vector")
     qq = float(q @ q)
     return ((1.0 - qq) * np.eye(3) + 2.0 * np.outer(q, q) + 2.0 * skew(q)) / (1.0 + qq)
 
@@ -156,7 +156,7 @@ class Pose:
     def __post_init__(self):
         R = np.array(self.R, dtype=float)
         object.__setattr__(self, "R", check_rotation(R.reshape(3, 3) if R.size == 9 else R))
-        object.__setattr__(self, "t", _vector3(np.array(self.t, dtype=float), "pose t"))
+        object.__setattr__(self, "t", vector3(np.array(self.t, dtype=float), "pose t"))
 
     @classmethod
     def identity(cls) -> "Pose":

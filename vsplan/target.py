@@ -15,15 +15,7 @@ import casadi as ca
 import numpy as np
 
 from . import features
-from .geometry import Pose, camera_from_parent
-
-
-def _center(c, name: str) -> np.ndarray:
-    """c as a (3,) array of finite numbers, or ValueError naming the field."""
-    a = np.asarray(c, dtype=float)
-    if a.size != 3 or not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} must be 3 finite numbers, got {c!r}")
-    return a.reshape(3)
+from .geometry import Pose, camera_from_parent, vector3
 
 
 class Entity(Protocol):
@@ -53,7 +45,7 @@ class Sphere:
     image_expr: ClassVar[Callable] = staticmethod(features.sphere_ellipse_expr)
 
     def __post_init__(self):
-        object.__setattr__(self, "center", _center(self.center, "sphere centre"))
+        object.__setattr__(self, "center", vector3(self.center, "sphere centre"))
         r = float(self.radius)
         if not (np.isfinite(r) and r > 0):
             raise ValueError(f"sphere radius must be > 0, got {self.radius!r}")
@@ -78,7 +70,7 @@ class Point:
     image_expr: ClassVar[Callable] = staticmethod(features.point_feature_expr)
 
     def __post_init__(self):
-        object.__setattr__(self, "center", _center(self.center, "point"))
+        object.__setattr__(self, "center", vector3(self.center, "point"))
         object.__setattr__(self, "radius", 0.0)
 
 
