@@ -1084,15 +1084,6 @@ def _dt(run: Run) -> float:
 
 # --- margins -------------------------------------------------------------------------------------
 
-def _group_key(name: str) -> tuple[str, str]:
-    """(kind word, group) of a margin row: 'fov sphere[0] left' -> ('fov', 'sphere[0]')."""
-    kind, _, rest = name.partition(" ")
-    rest = rest.replace(" (eq 19)", "")
-    if kind == "fov":
-        rest = rest.rsplit(" ", 1)[0]
-    return kind, rest
-
-
 def _group_style(o: Outputs, group: str) -> dict:
     """Line style of a group of margin rows: entity colours, two-coloured dashes for pairs."""
     labels = o.scenario.target.labels
@@ -1108,6 +1099,8 @@ def _plot_margin_kinds(axes_by_kind: dict, o: Outputs, x: np.ndarray, names, kin
     """One subplot per kind: one curve per entity / pair / obstacle group (min over its rows).
 
     Returns kind -> (lowest value, highest value, [minimum of each group], required)."""
+    from .servo import row_group
+
     stats = {}
     for kind, ax in axes_by_kind.items():
         rows = [i for i, k in enumerate(kinds) if k == kind]
@@ -1117,7 +1110,7 @@ def _plot_margin_kinds(axes_by_kind: dict, o: Outputs, x: np.ndarray, names, kin
             continue
         groups: dict = {}
         for i in rows:
-            groups.setdefault(_group_key(names[i])[1], []).append(i)
+            groups.setdefault(row_group(names[i]), []).append(i)
         lo, hi, mins = np.inf, -np.inf, []
         for g, idx in groups.items():
             y = np.min(M[idx], axis=0)

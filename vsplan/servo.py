@@ -215,13 +215,14 @@ def settle_test(std_px, frames: int, dt: float, gain: float, tol_px: float) -> S
 
 # --- execution check -----------------------------------------------------------------------------
 
-def _entities_of(name: str) -> list[str]:
-    """Entities named in a margin row: 'fov sphere[0] left' -> ['sphere[0]'], etc."""
+def row_group(name: str) -> str:
+    """The entities (or entity/obstacle pair) a margin row is about: 'fov sphere[0] left' ->
+    'sphere[0]', 'occlusion sphere[0]/point[1] (eq 19)' -> 'sphere[0]/point[1]'."""
     kind, _, rest = name.partition(" ")
     rest = rest.replace(" (eq 19)", "")
     if kind == "fov":
         rest = rest.rsplit(" ", 1)[0]
-    return rest.split("/")
+    return rest
 
 
 @dataclass(frozen=True)
@@ -263,7 +264,7 @@ def _events(names, kinds, units, margins, times, threshold) -> list[dict]:
             continue
         j = int(np.argmin(margins[i]))
         out.append({
-            "constraint": name, "kind": kinds[i], "entities": _entities_of(name),
+            "constraint": name, "kind": kinds[i], "entities": row_group(name).split("/"),
             "unit": units[i], "first_time_s": float(times[below[0]]),
             "worst_margin": float(margins[i, j]), "worst_time_s": float(times[j]),
             "required": float(threshold[i]) if threshold[i] > 0 else 0.0,
