@@ -485,7 +485,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="vsplan",
         description="Visual-servoing path planning for targets made of spheres and points.",
         epilog="Exit codes: 0 success, 1 the job failed (infeasible, solver or tracking "
-        "failure), 2 invalid input (usage, YAML, schema, geometry).",
+        "failure), 2 invalid input (usage, YAML, schema, geometry), 130 / 143 stopped by "
+        "Ctrl-C / SIGTERM.",
     )
     parser.add_argument("--version", action="version", version=f"vsplan {__version__}")
     parser.add_argument("--traceback", action="store_true",
@@ -513,6 +514,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Print the JSON Schema (draft 2020-12) of the scenario format, for editor "
         "completion and checking (e.g. '# yaml-language-server: $schema=scenario.schema.json'). "
         "It covers the structure; geometry is checked by 'vsplan validate'.",
+        epilog="Exit codes: 0 written, 2 cannot write FILE.",
     )
     p.add_argument("-o", "--output", metavar="FILE", help="write to FILE instead of stdout")
     p.add_argument("--markdown", action="store_true",
@@ -524,6 +526,8 @@ def build_parser() -> argparse.ArgumentParser:
         "init", help="write a commented starter scenario",
         description="Write a starter scenario that validates, with every key and its meaning "
         "as a comment; edit it from there.",
+        epilog="Exit codes: 0 written, 2 an unusable NAME, FILE exists (without --force) or "
+        "cannot be written.",
     )
     p.add_argument("name", metavar="NAME", help="scenario name")
     p.add_argument("-o", "--output", metavar="FILE",
