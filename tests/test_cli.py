@@ -162,6 +162,11 @@ CORPUS = [
      "obstacles[0].box.R", r"expected a rotation matrix", False),
     ("ball-radius", lambda d: d["obstacles"].append({"sphere": {"center": [50, 0, 0], "radius": 0}}),
      "obstacles[1].sphere.radius", r"must be > 0, got 0", True),
+    # below MIN_LENGTH a sphere's image moments underflow: `vsplan estimate` was an internal error
+    ("radius-1e-300", _set("target", "spheres", 0, "radius", 1e-300), "target.spheres[0].radius",
+     r"must be >= 1e-09, got 1e-300", True),
+    ("box-size-tiny", _set("obstacles", 0, "box", "size", [10, 1e-12, 14]),
+     "obstacles[0].box.size[1]", r"must be >= 1e-09, got 1e-12", True),
     ("obstacles-null", _set("obstacles", None), "obstacles", r"must be a list, got null \(write \[\] for none\)", True),
     ("name-number", _set("name", 2012), "name", r"must be a string, got 2012 \(an integer\) \(quote it\)", True),
     ("seed-negative", _set("seed", -1), "seed", r"must be >= 0", True),

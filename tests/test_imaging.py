@@ -9,11 +9,13 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
+from vsplan import limits as L
 from vsplan.camera import Camera
 from vsplan.geometry import Pose, camera_from_parent, matrix_from_rotvec
 from vsplan.imaging import (
     measure,
     measure_exact,
+    measure_pixels,
     measure_scenario,
     pixel_error_matrix,
     polygon_moments,
@@ -143,6 +145,22 @@ def test_noise_is_reproducible_and_zero_noise_is_exact():
     assert np.max(np.abs(tiny - measure_exact(target, K_TRUE, K_EST, pose))) < 1e-12
     assert np.array_equal(measure(target, CAM, K_EST, pose, Noise(0.0, 1.0)),
                           measure_exact(target, K_TRUE, K_EST, pose))
+
+
+def test_the_smallest_allowed_sphere_has_a_defined_image():
+    """Radius limits.MIN_LENGTH at distance MAX_LENGTH with focal MIN_FOCAL_PX: the image
+    moments are the disc's rho^2 / 4 (rho = f r / sqrt(z^2 - r^2)), far above float underflow,
+    and the noisy outline is drawn (a radius of 1e-160 made them 0 and Cholesky failed)."""
+    f, r, z = L.MIN_FOCAL_PX, L.MIN_LENGTH, L.MAX_LENGTH
+    cam = Camera(np.array([[f, 0, 50], [0, f, 50], [0, 0, 1]]), 100, 100)
+    target = Target([Sphere([0, 0, z], r)], [])
+    px = measure_pixels(target, cam, Pose.identity())
+    disc = (f * r) ** 2 / (z**2 - r**2) / 4
+    assert np.allclose(px[:2], [50, 50], rtol=0, atol=1e-12)
+    assert abs(px[2] / disc - 1) < 1e-12 and abs(px[4] / disc - 1) < 1e-12
+    assert abs(px[3]) < 1e-12 * disc
+    noisy = measure_pixels(target, cam, Pose.identity(), Noise(0.5, 1.0), np.random.default_rng(0))
+    assert np.all(np.isfinite(noisy))
 
 
 def test_polygon_moments_closed_forms():

@@ -19,6 +19,7 @@ from .spec import FieldError
 MAX_ENTITIES = 100  # spheres + points
 MAX_OBSTACLES = 50
 MAX_LENGTH = 1e9  # |coordinate|, radius, box side, length margin (scenario units)
+MIN_LENGTH = 1e-9  # radius, box side (scenario units)
 MAX_ROTVEC = 1e3  # rad, each component of a rotation vector
 MAX_INTRINSIC = 1e7  # px, |entry of K|
 MIN_FOCAL_PX = 1.0
@@ -56,6 +57,9 @@ LIMITS = (
     ("coordinates, radii, sizes, length margins", f"|x| <= {MAX_LENGTH:g}", "squared "
      "distances stay exact to 1e-16 relative and far from float overflow; change `units` "
      "for larger scenes"),
+    ("radii, box sides", f">= {MIN_LENGTH:g}", "with coordinates within "
+     f"{MAX_LENGTH:g}, a sphere's image (second moments ~ (f r / z)^2 px^2) stays far above "
+     "float underflow; a radius of 1e-160 made them 0 and the simulated outline undefined"),
     ("rotvec components", f"|r| <= {MAX_ROTVEC:g} rad", "beyond, the angle itself is known "
      "to less than 1e-13 rad; any rotation has |rotvec| <= pi"),
     ("camera.K, K_estimated", f"|entries| <= {MAX_INTRINSIC:g} px, fx, fy >= "

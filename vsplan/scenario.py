@@ -300,7 +300,7 @@ _VEC3 = Array((3,), _LENGTH)  # a position (length)
 _ROTVEC3 = Array((3,), Number(minimum=-L.MAX_ROTVEC, maximum=L.MAX_ROTVEC))
 _MATRIX = Array((3, 3), Number(minimum=-2, maximum=2))  # a rotation matrix
 _K = Array((3, 3), Number(minimum=-L.MAX_INTRINSIC, maximum=L.MAX_INTRINSIC))
-_SIZE = Number(exclusive_minimum=0, maximum=L.MAX_LENGTH)
+_SIZE = Number(exclusive_minimum=0, minimum=L.MIN_LENGTH, maximum=L.MAX_LENGTH)
 _ROTVEC = "orientation as a rotation vector (rad): R = exp([rotvec]x)"
 _R = "orientation as a 3x3 rotation matrix (rows), orthonormal to 1e-6 with det +1"
 

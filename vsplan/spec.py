@@ -317,7 +317,9 @@ class Number:
 
     def bounds(self) -> str:
         parts = []
-        if self.exclusive_minimum is not None:
+        # "> 0" is implied by ">= 1e-09": only the binding lower bound is described
+        if self.exclusive_minimum is not None and not (
+                self.minimum is not None and self.minimum > self.exclusive_minimum):
             parts.append(f"> {show(self.exclusive_minimum)}")
         if self.minimum is not None:
             parts.append(f">= {show(self.minimum)}")
