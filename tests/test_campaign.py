@@ -253,6 +253,12 @@ def test_cli_campaign(local_run, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "perturbation.calibration_pct: must be <= 49, got 60 (line 5)" in err
     assert main(["campaign", str(spec), "--dask", "somewhere", "-o", str(tmp_path / "o")]) == 2
+    capsys.readouterr()
+    huge = tmp_path / "huge.yaml"  # read whole, it was a MemoryError (/dev/zero: no end)
+    huge.write_text("seed: 1\n" + "#" * 2**20 + "\n")
+    assert main(["campaign", str(huge), "-o", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "huge.yaml: the file is larger than 524288 bytes" in err
 
 
 # --- the spec ----------------------------------------------------------------------------------

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import json
+import os
 import re
 import subprocess
 import sys
@@ -276,6 +277,19 @@ def test_subprocess_never_shows_a_traceback(tmp_path):
         "node content, but found '<stream end>'",
     ]
     assert proc.stdout == "OK paper-sphere-points-obstacle: 1 sphere, 2 points, 1 obstacle\n"
+
+
+def test_a_named_pipe_without_a_writer_is_refused_not_waited_for(tmp_path):
+    """A FIFO nobody writes to, as the scenario, the campaign spec or an image: exit 2 with
+    one line naming it (opening it used to block forever)."""
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    for argv in (["validate", fifo], ["campaign", fifo, "-o", tmp_path / "c"],
+                 ["estimate", BASE_FILE, "--images", fifo, fifo]):
+        proc = subprocess.run([sys.executable, "-m", "vsplan", *map(str, argv)],
+                              capture_output=True, text=True, timeout=120, cwd=ROOT)
+        assert proc.returncode == 2, (argv, proc.stderr)
+        assert len(proc.stderr.splitlines()) == 1 and str(fifo) in proc.stderr, proc.stderr
 
 
 def test_executable_exits_with_the_jobs_code_and_everything_written(tmp_path):

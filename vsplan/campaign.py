@@ -317,10 +317,14 @@ def campaign_from_dict(data, source: str = "") -> Campaign:
 
 def load_campaign(path) -> Campaign:
     """Read and check a campaign spec file; CampaignError with the file, field and line."""
+    from .scenario import ScenarioError, read_source
+
     path = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
+    try:  # at most MAX_FILE_BYTES, and a named pipe without a writer does not block
+        text = read_source(path, "a campaign spec").decode("utf-8")
+    except ScenarioError as exc:
+        raise CampaignError(f"{path}: {exc.problem}") from None
+    except UnicodeDecodeError as exc:
         raise CampaignError(f"{path}: cannot read the file: {exc}") from None
     try:
         data = load_yaml(text)

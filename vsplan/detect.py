@@ -316,12 +316,14 @@ def read_image(path, size: tuple[int, int] | None = None) -> np.ndarray:
     """
     from PIL import Image, UnidentifiedImageError
 
+    from .scenario import open_input
+
     def wrong_size(w, h):
         return ImageFileError(f"{path}: image is {w}x{h} px, camera.image_size is "
                               f"{size[0]}x{size[1]}")
 
     try:
-        with Image.open(path) as im:
+        with open_input(path) as f, Image.open(f) as im:
             if size is not None and tuple(im.size) != tuple(size):
                 raise wrong_size(*im.size)  # from the header, before decoding (a huge file)
             im.load()
@@ -330,7 +332,12 @@ def read_image(path, size: tuple[int, int] | None = None) -> np.ndarray:
         raise ImageFileError(f"{path}: no such image file") from None
     except ImageFileError:
         raise
-    except (OSError, UnidentifiedImageError, ValueError, Image.DecompressionBombError) as exc:
+    except UnidentifiedImageError:
+        raise ImageFileError(f"{path}: cannot read the image: not an image file (PNG, "
+                             "JPEG, ...)") from None
+    except OSError as exc:
+        raise ImageFileError(f"{path}: cannot read the image: {exc.strerror or exc}") from None
+    except (ValueError, Image.DecompressionBombError) as exc:
         raise ImageFileError(f"{path}: cannot read the image: {exc}") from None
     if size is not None and (arr.shape[1], arr.shape[0]) != tuple(size):
         raise wrong_size(arr.shape[1], arr.shape[0])

@@ -862,18 +862,32 @@ def scenario_from_dict(data, source: str = "", images=None) -> Scenario:
 MAX_FILE_BYTES = 2**19  # 512 KiB; a scenario at the count limits is ~ 30 KB (docs/scenario.md)
 
 
-def read_source(path) -> bytes:
-    """The bytes of a scenario file, read once (so pipes and /dev/stdin work) and at most
-    MAX_FILE_BYTES of them; ScenarioError when it cannot be read or is larger."""
+def open_input(path):
+    """An input file opened for binary reading without waiting for a writer: opening a named
+    pipe nobody writes to would block forever; opened non-blocking it reads as empty unless
+    its writer is there (a pipe, <(...), /dev/stdin read as before: the reads block again)."""
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    try:
+        os.set_blocking(fd, True)
+        return open(fd, "rb")  # IsADirectoryError for a directory, which os.open opens
+    except OSError:
+        os.close(fd)
+        raise
+
+
+def read_source(path, kind: str = "a scenario file") -> bytes:
+    """The bytes of a scenario file (or another input `kind`), read once (so pipes and
+    /dev/stdin work) and at most MAX_FILE_BYTES of them; ScenarioError when it cannot be read
+    or is larger."""
     path = str(path)
     try:
-        with open(path, "rb") as f:
+        with open_input(path) as f:
             raw = f.read(MAX_FILE_BYTES + 1)
     except OSError as exc:
         raise ScenarioError("", f"cannot read the file: {exc.strerror or exc}", source=path) from None
     if len(raw) > MAX_FILE_BYTES:
         raise ScenarioError("", f"the file is larger than {MAX_FILE_BYTES} bytes, the limit "
-                            "of a scenario file", source=path)
+                            f"of {kind}", source=path)
     return raw
 
 
