@@ -389,6 +389,10 @@ def test_init_writes_a_valid_commented_scenario(tmp_path, capsys, monkeypatch):
     assert load_scenario(f).name == "other"
     code, out, _ = run(capsys, "init", "x", "-o", "-")
     assert code == 0 and out.startswith("# A vsplan scenario")
+    gone = tmp_path / "no_such_dir" / "x.yaml"  # the message named the temporary file
+    for argv in (("init", "x", "-o", str(gone)), ("generate", "-o", str(gone))):
+        code, _, err = run(capsys, *argv)
+        assert code == 2 and err == f"vsplan {argv[0]}: cannot write {gone}: No such file or directory\n"
     assert jsonschema.Draft202012Validator(json_schema()).is_valid(yaml.safe_load(out))
 
 

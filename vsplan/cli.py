@@ -164,7 +164,7 @@ def _cmd_init(args) -> int:
     try:
         write_text_atomic(out, text)
     except OSError as exc:
-        _error(f"vsplan init: cannot write {out}: {exc}")
+        _error(f"vsplan init: cannot write {out}: {exc.strerror or exc}")
         return EXIT_INPUT
     print(f"wrote {out} (check it with: vsplan validate {out})")
     return EXIT_OK
@@ -405,7 +405,7 @@ def _cmd_generate(args) -> int:
     try:
         write_generated(data, args.output, comments=not args.no_comments)
     except OSError as exc:
-        _error(f"vsplan generate: cannot write {args.output}: {exc}")
+        _error(f"vsplan generate: cannot write {args.output}: {exc.strerror or exc}")
         return EXIT_INPUT
     print(f"wrote {args.output}: {data['name']}")
     return EXIT_OK
