@@ -1095,6 +1095,7 @@ EXCHANGE_SCREEN_COLLOCATION = 4
 # 86-250 on the infeasible ring).
 SCREEN_MAX_ITER = 80
 SCREEN_SHARE = 0.5  # of the plan's time left that the screening may spend
+DETOUR_POLISH_SHARE = 0.3  # of the polish time left that a route's polish may spend (detours)
 DIAGNOSIS_SHARE = 0.15  # of the time limit that the polish leaves to phase 1
 POLISHED_ROUTES = 2  # best screened routes re-solved on the full grid
 # The screening whose solves start the exchange stops once its best coarse optimum has been
@@ -1716,14 +1717,18 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     # The polish leaves a share of the time limit to phase 1, which names what blocks.
     polish_until = deadline - DIAGNOSIS_SHARE * cfg.max_cpu_time
 
-    def polish(route: int, x0, warm: Plan | None = None, screened: Attempt | None = None) -> Attempt:
+    def polish(route: int, x0, warm: Plan | None = None, screened: Attempt | None = None,
+               share: float = 1.0) -> Attempt:
         """A solve on the full transcription: N uniform points from path guess x0, or the
-        exchange loop from x0 or from a converged screening solve (its round 0)."""
+        exchange loop from x0 or from a converged screening solve (its round 0); share: of
+        the polish time left that it may spend."""
+        now = time.perf_counter()
+        until = min(polish_until, now + share * max(polish_until - now, 0.0))
         if cfg.transcription == "uniform":
-            return solve(uniform(), route, x0, until=polish_until)
-        return _exchange(st, route, x0, lambda *a, **k: solve(*a, until=polish_until, **k), clock,
+            return solve(uniform(), route, x0, until=until)
+        return _exchange(st, route, x0, lambda *a, **k: solve(*a, until=until, **k), clock,
                          pvecs[route], values[route], required, req_dense, dense_w, warm,
-                         polish_until, screened)
+                         until, screened)
 
     def make(success, status, message, best: Attempt | None, M, dense, viol, starts, N):
         x = best.x if best is not None else zero
@@ -1832,6 +1837,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             return make(True, "success", "straight line verified densely (optimal, no solve needed)",
                         line, M, dense, [], {"tried": 0, "straight_line": True}, st.collocation)
 
+    detours = n_starts is None and not problem.obstacles  # kept for a failing route search
     n_starts = int(n_starts if n_starts is not None else (cfg.starts if problem.obstacles else 1))
     attempts: list[Attempt] = []
     # Large turns also start from an orbit round the target (the straight line of a fly-around
@@ -1887,10 +1893,13 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                 # With obstacles (first is x0) the exchange goes on from the screening's own
                 # solve, so it keeps the screened route (from the guess on its 6-point cover, a
                 # generated scene's path went round the box the other way: 0.718 vs 0.672).
-                attempts.append(polish(k, first, screened=sa if seeds_exchange else None))
+                # Without obstacles a failing route leaves time for the detours (below).
+                share = DETOUR_POLISH_SHARE if detours else 1.0
+                attempts.append(polish(k, first, screened=sa if seeds_exchange else None,
+                                       share=share))
                 routes.append((k, x0))
                 if not _converged(attempts[-1]) and second is not None:
-                    attempts[-1] = polish(k, second)
+                    attempts[-1] = polish(k, second, share=share)
 
         if len(candidates) > 1:
             # Route search, coarse to fine: the starts are solved on a coarse grid (cheap), and
@@ -1935,6 +1944,14 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                 tried = _distinct_optima(screen, n_path)[:POLISHED_ROUTES]
                 polish_all(from_screen(tried))
                 n_first = len(screen)
+                if detours and not any(map(_converged, attempts)) and cfg.starts > n_starts:
+                    # Without obstacles only the routes' first guesses were screened, and every
+                    # polish failed: the detours round the straight line too (session 8: a 180
+                    # deg sweep run failed from its 4 first guesses and planned from a detour).
+                    more = [initial_guesses(st, values[k], cfg.starts, orbit)[len(g):]
+                            for k, g in enumerate(guesses)]
+                    candidates += [(k, g[j]) for j in range(max(map(len, more)))
+                                   for k, g in enumerate(more) if j < len(g)]
                 if n_first < len(candidates) and not any(map(_converged, attempts)) \
                         and time.perf_counter() < deadline:
                     # The screening settled early and its routes failed to polish: the starts
