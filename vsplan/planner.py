@@ -516,7 +516,7 @@ def _point_derivatives(mm: "MarginModel", n_path: int, full: bool, rows: tuple[i
     lam^T g, the diagonal blocks upper-triangular unless `full` (sqpmethod's QPs take the
     whole Hessian). Derived on the small per-point SX graph, so building costs do not grow
     with N (docs/design.md §7)."""
-    jac_y, hess_y = _y_derivatives(mm.structure, rows, full)
+    jac_y, hess_y, _ = _y_derivatives(mm.structure, rows, full)
     if lifted:
         return jac_y, hess_y
     n_sep = n_separators(mm.structure)
@@ -535,11 +535,13 @@ def _point_derivatives(mm: "MarginModel", n_path: int, full: bool, rows: tuple[i
 
 
 @lru_cache(maxsize=256)
-def _y_derivatives(st: Structure, rows: tuple[int, int], full: bool) -> tuple[ca.Function, ca.Function]:
+def _y_derivatives(st: Structure, rows: tuple[int, int], full: bool
+                   ) -> tuple[ca.Function, ca.Function, ca.Function]:
     """SX blocks of ``_point_derivatives`` in the pose numbers y (a margin model's structure):
     jac(w, y, s, p) -> (g, dg/dy, dg/ds), hess(w, y, s, p, lam) -> (H_yy, H_ys, H_ss) of
-    lam^T g, the diagonal blocks upper-triangular unless `full`. Derived once for both the
-    lifted NLP and the chained blocks."""
+    lam^T g, the diagonal blocks upper-triangular unless `full`, and value(w, y, s, p) -> g
+    (the lifted NLP's g at IPOPT's trial points: these rows only, not the point's all).
+    Derived once for both the lifted NLP and the chained blocks."""
     mm = margin_model(st)
     n_sep = n_separators(st)
     w, s, p = ca.SX.sym("w"), ca.SX.sym("s", 4, n_sep), ca.SX.sym("p", mm.params.size)
@@ -551,7 +553,8 @@ def _y_derivatives(st: Structure, rows: tuple[int, int], full: bool) -> tuple[ca
     tri = (lambda M: M) if full else ca.triu
     return (ca.Function("point_jac_y", [w, ys, s, p], [g, ca.jacobian(g, ys), ca.jacobian(g, sv)]),
             ca.Function("point_hess_y", [w, ys, s, p, lam],
-                        [tri(H[:ny, :ny]), H[:ny, ny:], tri(H[ny:, ny:])]))
+                        [tri(H[:ny, :ny]), H[:ny, ny:], tri(H[ny:, ny:])]),
+            ca.Function("point_g_y", [w, ys, s, p], [g]))
 
 
 @dataclass(frozen=True)
@@ -737,7 +740,8 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
     for a, b, jac, hess, pts in _row_units(st, sel, layout, groups, N, lifted):
         inside = (row >= a) & (row < b) & np.isin(point, pts)
         where[inside] = n_v + np.searchsorted(pts, point[inside]) * (b - a) + row[inside] - a
-        parts.append((b - a, jac, hess, pts, n_v))
+        value = _y_derivatives(mm.structure, (a, b), full)[2] if lifted else None
+        parts.append((b - a, jac, hess, value, pts, n_v))
         n_v += (b - a) * len(pts)
     stacked = n_v == n_g and np.array_equal(where, np.arange(n_g))  # v is the NLP's g
     pick = None if stacked else ca.DM(ca.Sparsity.triplet(n_g, n_v, list(range(n_g)),
@@ -753,16 +757,18 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
         E = ca.DM(ca.Sparsity.triplet(len(cols), n * N, list(range(len(cols))), cols.tolist()), 1.0)
         return lambda M: ca.mtimes(M, E)
 
-    g_v, jac_v, Hxx, Hxs, Hss_diag, Hyy, Hsy = [], [], 0, 0, 0, 0, 0
-    for nk, jac, hess, pts, offset in parts:
+    g_v, g_val, jac_v, Hxx, Hxs, Hss_diag, Hyy, Hsy = [], [], [], 0, 0, 0, 0, 0
+    for nk, jac, hess, value, pts, offset in parts:
         Nk, every = len(pts), len(pts) == N
         Wk = W if every else ca.DM(grid[pts]).T
-        Sk = Svars if every or not n_sep else ca.horzcat(
-            *(Svars[:, j * n_sep:(j + 1) * n_sep] for j in pts))
+        # one indexing node each, not one per point (a round's build: ~40 points)
+        Sk = Svars if every or not n_sep else Svars[:, (n_sep * pts[:, None]
+                                                        + np.arange(n_sep)).ravel().tolist()]
         lam_k = ca.reshape(lam_v[offset:offset + nk * Nk], nk, Nk)
         if ny:  # lifted: the blocks are per point in its own y_j
-            Yk = Yvars if every else ca.horzcat(*(Yvars[:, j] for j in pts))
+            Yk = Yvars if every else Yvars[:, pts.tolist()]
             G, Jz, Js = jac.map(Nk, "serial")(Wk, Yk, Sk, Pm)
+            g_val.append(ca.vec(value.map(Nk, "serial")(Wk, Yk, Sk, Pm)))
             Hyy_k, Hys_k, Hss_k = hess.map("point_hess_map", "serial", Nk, [3], [])(
                 Wk, Yk, Sk, Pm, lam_k)
             on_y = spread(ny, pts, every)
@@ -800,11 +806,14 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
     grad_f = ca.vertcat(grad_f, ca.MX(4 * n_sep * N + ny * N, 1))
     g_all = ca.vertcat(*g_v)
     # IPOPT evaluates g alone at every trial point: from the margins, not from the Jacobian
-    # function, whose SX evaluation computes the derivatives too (§4.2 + Panda: 4x the work).
-    g_nlp = ca.vec(mm.inner_fn.map(N, "serial")(Yvars, Svars, W, Pm) if ny
-                   else nlp_fn.map(N, "serial")(W, Xpath, Svars, Pm))
-    if idx is not None:
-        g_nlp = g_nlp[idx.tolist()]
+    # function, whose SX evaluation computes the derivatives too (§4.2 + Panda: 4x the work);
+    # lifted, from each unit's own rows (a point holding one row evaluates that row only).
+    if ny:
+        g_nlp = ca.vertcat(*g_val)
+        g_nlp = g_nlp if stacked else g_nlp[where.tolist()]
+    else:
+        g_nlp = ca.vec(nlp_fn.map(N, "serial")(W, Xpath, Svars, Pm))
+        g_nlp = g_nlp if idx is None else g_nlp[idx.tolist()]
     if not stacked:
         g_all, jac_g = ca.mtimes(pick, g_all), ca.mtimes(pick, jac_g)
     lift = eq_duals = None
