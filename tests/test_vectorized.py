@@ -80,7 +80,9 @@ def test_planner_margins_match_casadi(name):
     problem = pl.problem_from_scenario(scene, scene.initial, scene.desired)
     st = pl._structure(problem)
     mm = pl.margin_model(st)
-    assert pl._pose_margins_vectorized(pl._margin_structure(st)) is not None
+    vec = pl._pose_margins_vectorized(pl._margin_structure(st))
+    # with visibility rows: each clearance function once over its pairs (what is checked below)
+    assert vec is not None and isinstance(vec, pl._BatchedSights) == st.visibility
     pvec = mm.params.pack(pl._param_values(problem, st))
     rng = np.random.default_rng(1)
     x = 0.4 * rng.normal(size=st.shape.size)
