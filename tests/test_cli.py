@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import json
+import os
 import re
 import subprocess
 import sys
@@ -162,6 +163,11 @@ CORPUS = [
      "obstacles[0].box.R", r"expected a rotation matrix", False),
     ("ball-radius", lambda d: d["obstacles"].append({"sphere": {"center": [50, 0, 0], "radius": 0}}),
      "obstacles[1].sphere.radius", r"must be > 0, got 0", True),
+    # below MIN_LENGTH a sphere's image moments underflow: `vsplan estimate` was an internal error
+    ("radius-1e-300", _set("target", "spheres", 0, "radius", 1e-300), "target.spheres[0].radius",
+     r"must be >= 1e-09, got 1e-300", True),
+    ("box-size-tiny", _set("obstacles", 0, "box", "size", [10, 1e-12, 14]),
+     "obstacles[0].box.size[1]", r"must be >= 1e-09, got 1e-12", True),
     ("obstacles-null", _set("obstacles", None), "obstacles", r"must be a list, got null \(write \[\] for none\)", True),
     ("name-number", _set("name", 2012), "name", r"must be a string, got 2012 \(an integer\) \(quote it\)", True),
     ("seed-negative", _set("seed", -1), "seed", r"must be >= 0", True),
@@ -273,6 +279,19 @@ def test_subprocess_never_shows_a_traceback(tmp_path):
     assert proc.stdout == "OK paper-sphere-points-obstacle: 1 sphere, 2 points, 1 obstacle\n"
 
 
+def test_a_named_pipe_without_a_writer_is_refused_not_waited_for(tmp_path):
+    """A FIFO nobody writes to, as the scenario, the campaign spec or an image: exit 2 with
+    one line naming it (opening it used to block forever)."""
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    for argv in (["validate", fifo], ["campaign", fifo, "-o", tmp_path / "c"],
+                 ["estimate", BASE_FILE, "--images", fifo, fifo]):
+        proc = subprocess.run([sys.executable, "-m", "vsplan", *map(str, argv)],
+                              capture_output=True, text=True, timeout=120, cwd=ROOT)
+        assert proc.returncode == 2, (argv, proc.stderr)
+        assert len(proc.stderr.splitlines()) == 1 and str(fifo) in proc.stderr, proc.stderr
+
+
 def test_executable_exits_with_the_jobs_code_and_everything_written(tmp_path):
     """`python -m vsplan plan|solve` ends by os._exit after flushing (cli.run skips the
     interpreter's teardown): the exit code, the whole printed report and OUT are all there,
@@ -370,6 +389,10 @@ def test_init_writes_a_valid_commented_scenario(tmp_path, capsys, monkeypatch):
     assert load_scenario(f).name == "other"
     code, out, _ = run(capsys, "init", "x", "-o", "-")
     assert code == 0 and out.startswith("# A vsplan scenario")
+    gone = tmp_path / "no_such_dir" / "x.yaml"  # the message named the temporary file
+    for argv in (("init", "x", "-o", str(gone)), ("generate", "-o", str(gone))):
+        code, _, err = run(capsys, *argv)
+        assert code == 2 and err == f"vsplan {argv[0]}: cannot write {gone}: No such file or directory\n"
     assert jsonschema.Draft202012Validator(json_schema()).is_valid(yaml.safe_load(out))
 
 
