@@ -471,6 +471,16 @@ class Built:
         return ca.nlpsol("planner", self.plugin, self.nlp, {**self.options, "ipopt": ipopt})
 
 
+# The KKT systems are small (§4.2's rounds: 200-330 rows), so MUMPS's per-call work, not the
+# factorization itself, dominates: its automatic row/column scaling and permutation (computed
+# at every factorization) and IPOPT's compulsory iterative-refinement step cost more than they
+# buy. Without them, §4.2's solves take 22-28 % fewer instructions (callgrind over the solver
+# calls: 612 -> 474 -> 438 M for three plans) with the same iterations, and the iteration counts
+# over §4.2, §4.1, the fly-around, obstacle_course, two_spheres_three_points, turn_180, six_spheres
+# and the 30 scenes of tests/transcription_cases.py are the same but for one chaotic failure
+# (docs/performance.md, session 8).
+_IPOPT_LINEAR = {"mumps_permuting_scaling": 0, "mumps_scaling": 0, "min_refinement_steps": 0}
+
 # Re-solving from a previous primal-dual solution (scripts/bench.py, §4.2 with the goal moved
 # by 1 %: 37 iterations / 307 ms cold, 8 / 59 ms with these).
 _IPOPT_WARM = {"warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
@@ -847,7 +857,7 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
                       "mu_strategy": "adaptive",
                       # Measured by scripts/bench.py: 34 -> 20 iterations on §4.2, 40 -> 28
                       # on §4.1 (and a better local optimum there), same objective on §4.2.
-                      "alpha_for_y": "safer-min-dual-infeas"},
+                      "alpha_for_y": "safer-min-dual-infeas", **_IPOPT_LINEAR},
         }
     elif st.solver == "sqpmethod":
         jac_fg = ca.Function("nlp_jac_fg", [X, Pm], [f, grad_f, g_all, jac_g],
