@@ -42,3 +42,27 @@ def ur5_short_way_only_data() -> dict:
                                "size": [700, 700, 10]}}]
     d["planner"]["max_cpu_time"] = 60.0
     return d
+
+
+def paper_three_spheres_panda_data() -> dict:
+    """The paper's §4.2 scene (three spheres) with a Panda mounted so that F° is the arm at a
+    nominal pose, the camera 50 mm along the flange's x: base = F°·(DH(q°)·hand_eye)⁻¹ (the
+    published DH table, tests/robot_oracle.py). Its free-camera plan is a real solve that the
+    arm can follow, the start of the joint plan (scripts/bench_joints.py's paper-4.2+panda)."""
+    import numpy as np
+
+    from robot_oracle import panda_dh
+    from vsplan.geometry import Pose, compose, invert, rotvec_from_matrix
+
+    d = load_yaml((UR5_FILE.parent / "paper_three_spheres.yaml").read_text())
+    q = [0.0558272, 0.755322, 0.2545442, -1.308447, -0.1947326, 2.0397057, 2.4263311]
+    scale = {"m": 1.0, "cm": 100.0, "mm": 1000.0}[d.get("units", "mm")]
+    H = panda_dh(np.array(q))
+    hand_eye = Pose(np.eye(3), np.array([0.05, 0.0, 0.0]) * scale)
+    p = d["poses"].pop("initial")  # derived from q_initial
+    base = compose(Pose.from_rotvec(p["rotvec"], p["t"]),
+                   invert(compose(Pose(H[:3, :3], H[:3, 3] * scale), hand_eye)))
+    d["robot"] = {"model": "panda", "q_initial": q,
+                  "base": {"rotvec": rotvec_from_matrix(base.R).tolist(), "t": base.t.tolist()},
+                  "hand_eye": {"rotvec": [0, 0, 0], "t": hand_eye.t.tolist()}}
+    return d

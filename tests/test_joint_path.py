@@ -17,7 +17,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from plan_oracle import compose, in_frame, pose_is_clear
-from robot_scenes import ur5_short_way_only_data
+from robot_scenes import paper_three_spheres_panda_data, ur5_short_way_only_data
 from robot_oracle import dh_jacobian, panda_dh, ur5_dh
 from vsplan import arm
 from vsplan.planner import plan_scenario, problem_from_scenario
@@ -179,6 +179,26 @@ def test_ur5_free_plan_crosses_the_wrist_limit_and_the_joint_plan_unwinds_it():
     joint = arm.plan_joint_path(scene, problem, free)
     q6 = np.array([joint.joints(x)[5] for x in w])
     assert joint.success and q6[-1] < q6[0] - 5.5 and q6.max() <= upper + 1e-9
+
+
+def test_a_joint_plan_started_from_the_free_plan_holds_its_bottleneck_rows_from_round_0():
+    """§4.2 with a Panda: the joint plan starts from the free-camera plan followed by the arm,
+    and its exchange's round 0 holds the rows that start nearly binds at more points than the
+    cover (planner._round_zero); the plan passes the independent re-check."""
+    from vsplan import planner, transcription
+
+    scene = scenario_from_dict(paper_three_spheres_panda_data())
+    free = plan_scenario(scene)
+    assert free.success and free.iterations > 0  # a real solve, not the straight line
+    problem = problem_from_scenario(scene, scene.initial, scene.desired)
+    joint = arm.plan_joint_path(scene, problem, free)
+    assert joint.success, joint.message
+    assert joint.transcription["round_log"][0]["points"] == (transcription.COVER
+                                                             + planner.BOTTLENECK_POINTS)
+    r = recheck(scene, panda_dh, joint)
+    assert r["limit"] >= -1e-9 and r["speed"] >= -1e-9
+    assert r["manipulability"] >= scene.robot.min_manipulability - 1e-6
+    assert r["pose"] < 1e-9 and r["end"] < 1e-6
 
 
 def test_solve_writes_the_joint_plan_and_both_verdicts(tmp_path):

@@ -1423,6 +1423,31 @@ def _holds(clock, built: Built, pvec, req_dense, a: Attempt, dense_w) -> bool:
         built, pvec, a.x[:built.structure.shape.size], dense_w), dense_w).satisfied
 
 
+# A joint path starts from the free-camera plan followed by the arm (joint_path.arm_problem),
+# which holds the scene's image margins; the joint plan presses against the same rows, and
+# held only at the cover's 6 points they sagged 35-85 px between them after round 0 (§4.2 +
+# Panda, 6 mounts: 7-10 rounds, 171-233 iterations). Round 0 also holds each row that the
+# start nearly binds (margin below twice its NLP requirement somewhere) at BOTTLENECK_POINTS
+# evenly spaced points: 4-6 rounds, 92-131 iterations. Not with separating planes: on §4.1 + UR5
+# and + Panda the rounds then hopped between optima (12 rounds, up to 970 iterations, or
+# plan_failed; docs/performance.md, #15 session 8).
+BOTTLENECK_POINTS = 12
+
+
+def _round_zero(st: Structure, values: dict, n_rows: int, slack) -> Selection:
+    """The exchange's round 0 from a path guess, slack() its dense slack (n_rows, samples)
+    against the NLP requirement: the cover, and for a joint path started from the free-camera
+    plan, without separating planes, the rows it nearly binds at BOTTLENECK_POINTS more points."""
+    sel = transcription.cover(n_rows)
+    if not (isinstance(st.shape, JointShape) and len(values.get("guesses", ()))
+            and n_separators(st) == 0):
+        return sel
+    req = np.asarray(values["req"], float).reshape(-1)
+    grid = np.arange(1, BOTTLENECK_POINTS + 1) / (BOTTLENECK_POINTS + 1)
+    near = np.flatnonzero(slack().min(axis=1) < req)
+    return transcription.add_pairs(sel, [(int(i), float(w)) for i in near for w in grid])
+
+
 def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required, req_dense,
               dense_w, warm: Plan | None = None, deadline: float = np.inf,
               screened: Attempt | None = None) -> Attempt:
@@ -1497,8 +1522,9 @@ def _exchange(built: Built, route: int, x0, solve, clock, pvec, values, required
         return _slack(clock.margins(built, pvec, a.x[:n_path], dense_w[idx]), req_nlp[:, idx])
 
     gap = np.asarray(values["req"], float).reshape(-1) - required
-    start = (warm.selection if warm is not None else transcription.cover(len(built.rows))
-             if screened is None else screened.selection)
+    start = (warm.selection if warm is not None else screened.selection if screened is not None
+             else _round_zero(st, values, len(built.rows), lambda: check(
+                 Attempt(x0, 0.0, "", True, 0, 0.0, 0.0), np.arange(len(dense_w)))))
     a, sel, rounds = transcription.exchange(start, solve_sel, check, gap, dense_w,
                                             out_of_time=lambda: time.perf_counter() > deadline)
 
