@@ -16,13 +16,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from plan_oracle import compose, in_frame, pose_is_clear
-<<<<<<< HEAD
 from robot_scenes import paper_three_spheres_panda_data, ur5_short_way_only_data
-from robot_oracle import dh_jacobian, panda_dh, ur5_dh
-=======
-from robot_scenes import ur5_short_way_only_data
 from robot_oracle import dh_jacobian, panda_dh, ur5_dh, urdf_limits
->>>>>>> main
 from vsplan import arm
 from vsplan.planner import plan_scenario, problem_from_scenario
 from vsplan.scenario import load_scenario, scenario_from_dict
