@@ -163,6 +163,13 @@ CORPUS = [
      "obstacles[0].box.R", r"expected a rotation matrix", False),
     ("ball-radius", lambda d: d["obstacles"].append({"sphere": {"center": [50, 0, 0], "radius": 0}}),
      "obstacles[1].sphere.radius", r"must be > 0, got 0", True),
+    # images of more than 2^23 pixels: detection held 2.4 GB for 12000 x 12000 (MemoryError)
+    ("image-size-images", lambda d: (d["camera"].update(image_size=[4097, 2048]),
+                                     d.update(images={"initial": "a.png", "desired": "b.png"})),
+     "camera.image_size", r"4097x2048 = 8390656 pixels is more than 8388608 for images", False),
+    ("image-size-rendered", lambda d: (d["camera"].update(image_size=[4097, 2048]),
+                                       d.setdefault("estimation", {}).update(measurement="rendered")),
+     "camera.image_size", r"more than 8388608 for estimation.measurement: rendered", False),
     # below MIN_LENGTH a sphere's image moments underflow: `vsplan estimate` was an internal error
     ("radius-1e-300", _set("target", "spheres", 0, "radius", 1e-300), "target.spheres[0].radius",
      r"must be >= 1e-09, got 1e-300", True),

@@ -66,8 +66,9 @@ LIMITS = (
      f"{MIN_FOCAL_PX:g} px", "a focal length below 1 px maps the whole field of view into a "
      "pixel; the estimator's pixel residuals lose their meaning"),
     ("camera.image_size", f"<= {MAX_PX:g} px a side; width x height <= {MAX_RENDER_PIXELS} "
-     "with estimation.measurement: rendered", "the rendered model rasterises each sphere's "
-     "bounding box, up to the whole image, at every control step"),
+     "with estimation.measurement: rendered or with images", "the rendered model rasterises "
+     "each sphere's bounding box, up to the whole image, at every control step; detection "
+     "holds ~17 bytes a pixel (a 12000 x 12000 image: 2.4 GB)"),
     ("noise, image margin, tolerances (px)", f"<= {MAX_PX:g} px", "larger than any image"),
     ("planner.degree.*", f"<= {MAX_DEGREE}", "the monomial path basis on [0, 1] has a Gram "
      "matrix (Hilbert) whose condition number reaches 1e16, double precision, beyond it"),
@@ -141,10 +142,12 @@ def check_work(s) -> None:
         if not f >= MIN_FOCAL_PX:
             raise FieldError(f"camera.{key}", f"focal lengths fx, fy must be >= "
                              f"{MIN_FOCAL_PX:g} px, got {_g(f)}")
-    if s.estimation.measurement == "rendered" and cam.width * cam.height > MAX_RENDER_PIXELS:
+    raster = ("images (detection)" if s.images is not None else "estimation.measurement: "
+              "rendered" if s.estimation.measurement == "rendered" else None)
+    if raster and cam.width * cam.height > MAX_RENDER_PIXELS:
         raise FieldError("camera.image_size", f"{cam.width}x{cam.height} = "
                          f"{cam.width * cam.height} pixels is more than {MAX_RENDER_PIXELS} "
-                         "for estimation.measurement: rendered")
+                         f"for {raster}")
     fine = p.collocation * 2**p.max_refinements
     if fine > MAX_FINE_COLLOCATION:
         raise FieldError("planner.collocation", f"{p.collocation} with {p.max_refinements} "
