@@ -183,9 +183,29 @@ def test_dask_local_cluster_gives_identical_rows(local_run, tmp_path):
 def test_parse_dask_addresses():
     assert cp.parse_dask("local:3") == ("local", 3)
     assert cp.parse_dask("tcp://10.0.0.5:8786") == ("remote", "tcp://10.0.0.5:8786")
-    for bad in ("local:0", "local:x", "10.0.0.5:8786"):
+    assert cp.parse_dask("tls://[::1]:8786") == ("remote", "tls://[::1]:8786")
+    # a port beyond 65535 or no host: Dask retried for 30 s, then 'cannot write the results'
+    for bad in ("local:0", "local:x", "10.0.0.5:8786", "tcp://10.0.0.5:99999", "tcp://:8786"):
         with pytest.raises(ValueError, match="--dask"):
             cp.parse_dask(bad)
+
+
+def test_an_unreachable_scheduler_is_named_not_a_write_failure(local_run, tmp_path, capsys,
+                                                                monkeypatch):
+    """Client's connection error (it was reported as 'cannot write the results to OUT',
+    exit 1) is one line naming the address, exit 2."""
+    import distributed
+
+    def refuse(address, timeout):
+        raise OSError(f"Timed out trying to connect to {address} after {timeout} s")
+
+    monkeypatch.setattr(distributed, "Client", refuse)
+    code = main(["campaign", str(local_run["spec"]), "-o", str(tmp_path / "o"), "--runs", "1",
+                 "--dask", "tcp://127.0.0.1:1", "--run", FAKE])
+    err = capsys.readouterr().err
+    assert code == 2 and err == ("vsplan campaign: --dask tcp://127.0.0.1:1: cannot connect to "
+                                 "the scheduler: Timed out trying to connect to "
+                                 "tcp://127.0.0.1:1 after 30 s\n")
 
 
 # --- resume after an interruption ----------------------------------------------------------------

@@ -856,7 +856,14 @@ def parse_dask(address: str) -> tuple[str, int | str]:
             raise ValueError(f"--dask local:N needs a number of workers 1 <= N <= "
                              f"{max_workers()} ({WORKERS_PER_CORE} per core), got {address!r}")
         return "local", n
-    if "://" not in address:
+    try:
+        from urllib.parse import urlsplit
+
+        url = urlsplit(address)
+        url.port  # noqa: B018 - raises ValueError for a port out of 0-65535
+    except ValueError:
+        url = None
+    if "://" not in address or url is None or not url.hostname:
         raise ValueError(f"--dask must be tcp://HOST:PORT (a scheduler) or local:N, got "
                          f"{address!r}")
     return "remote", address
@@ -877,7 +884,10 @@ def dask_rows(tasks: list, address: str, timeout: float) -> Iterator[dict]:
                                host="127.0.0.1", dashboard_address=None)
         client = Client(cluster)
     else:
-        client = Client(arg, timeout=30)
+        try:
+            client = Client(arg, timeout=30)
+        except OSError as exc:  # no scheduler there (a timeout, a refused connection)
+            raise CampaignError(f"--dask {arg}: cannot connect to the scheduler: {exc}") from None
     futures = {}
     try:
         for t in tasks:
