@@ -689,8 +689,8 @@ def build_parser() -> argparse.ArgumentParser:
         "append OUT/runs.csv as runs finish, then write OUT/summary.json and OUT/figures/. "
         "A run that raises, hangs past the timeout or kills its worker is recorded with its "
         "reason and the campaign goes on.",
-        epilog="Exit codes: 0 every run recorded, 1 incomplete (interrupted), 2 invalid spec "
-        "or output directory.",
+        epilog="Exit codes: 0 every run recorded, 1 incomplete (interrupted), 2 invalid spec, "
+        "options or output directory, or a --dask scheduler that cannot be reached.",
     )
     p.add_argument("spec", metavar="SPEC", help="campaign YAML file")
     p.add_argument("-o", "--output", metavar="OUT",
