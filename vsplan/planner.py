@@ -516,7 +516,7 @@ def _point_derivatives(mm: "MarginModel", n_path: int, full: bool, rows: tuple[i
     lam^T g, the diagonal blocks upper-triangular unless `full` (sqpmethod's QPs take the
     whole Hessian). Derived on the small per-point SX graph, so building costs do not grow
     with N (docs/design.md §7)."""
-    jac_y, hess_y = _y_derivatives(mm.structure, rows, full)
+    jac_y, hess_y, _ = _y_derivatives(mm.structure, rows, full)
     if lifted:
         return jac_y, hess_y
     n_sep = n_separators(mm.structure)
@@ -535,11 +535,13 @@ def _point_derivatives(mm: "MarginModel", n_path: int, full: bool, rows: tuple[i
 
 
 @lru_cache(maxsize=256)
-def _y_derivatives(st: Structure, rows: tuple[int, int], full: bool) -> tuple[ca.Function, ca.Function]:
+def _y_derivatives(st: Structure, rows: tuple[int, int], full: bool
+                   ) -> tuple[ca.Function, ca.Function, ca.Function]:
     """SX blocks of ``_point_derivatives`` in the pose numbers y (a margin model's structure):
     jac(w, y, s, p) -> (g, dg/dy, dg/ds), hess(w, y, s, p, lam) -> (H_yy, H_ys, H_ss) of
-    lam^T g, the diagonal blocks upper-triangular unless `full`. Derived once for both the
-    lifted NLP and the chained blocks."""
+    lam^T g, the diagonal blocks upper-triangular unless `full`, and value(w, y, s, p) -> g
+    (the lifted NLP's g at IPOPT's trial points: these rows only, not the point's all).
+    Derived once for both the lifted NLP and the chained blocks."""
     mm = margin_model(st)
     n_sep = n_separators(st)
     w, s, p = ca.SX.sym("w"), ca.SX.sym("s", 4, n_sep), ca.SX.sym("p", mm.params.size)
@@ -551,7 +553,8 @@ def _y_derivatives(st: Structure, rows: tuple[int, int], full: bool) -> tuple[ca
     tri = (lambda M: M) if full else ca.triu
     return (ca.Function("point_jac_y", [w, ys, s, p], [g, ca.jacobian(g, ys), ca.jacobian(g, sv)]),
             ca.Function("point_hess_y", [w, ys, s, p, lam],
-                        [tri(H[:ny, :ny]), H[:ny, ny:], tri(H[ny:, ny:])]))
+                        [tri(H[:ny, :ny]), H[:ny, ny:], tri(H[ny:, ny:])]),
+            ca.Function("point_g_y", [w, ys, s, p], [g]))
 
 
 @dataclass(frozen=True)
@@ -737,7 +740,8 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
     for a, b, jac, hess, pts in _row_units(st, sel, layout, groups, N, lifted):
         inside = (row >= a) & (row < b) & np.isin(point, pts)
         where[inside] = n_v + np.searchsorted(pts, point[inside]) * (b - a) + row[inside] - a
-        parts.append((b - a, jac, hess, pts, n_v))
+        value = _y_derivatives(mm.structure, (a, b), full)[2] if lifted else None
+        parts.append((b - a, jac, hess, value, pts, n_v))
         n_v += (b - a) * len(pts)
     stacked = n_v == n_g and np.array_equal(where, np.arange(n_g))  # v is the NLP's g
     pick = None if stacked else ca.DM(ca.Sparsity.triplet(n_g, n_v, list(range(n_g)),
@@ -753,16 +757,18 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
         E = ca.DM(ca.Sparsity.triplet(len(cols), n * N, list(range(len(cols))), cols.tolist()), 1.0)
         return lambda M: ca.mtimes(M, E)
 
-    g_v, jac_v, Hxx, Hxs, Hss_diag, Hyy, Hsy = [], [], 0, 0, 0, 0, 0
-    for nk, jac, hess, pts, offset in parts:
+    g_v, g_val, jac_v, Hxx, Hxs, Hss_diag, Hyy, Hsy = [], [], [], 0, 0, 0, 0, 0
+    for nk, jac, hess, value, pts, offset in parts:
         Nk, every = len(pts), len(pts) == N
         Wk = W if every else ca.DM(grid[pts]).T
-        Sk = Svars if every or not n_sep else ca.horzcat(
-            *(Svars[:, j * n_sep:(j + 1) * n_sep] for j in pts))
+        # one indexing node each, not one per point (a round's build: ~40 points)
+        Sk = Svars if every or not n_sep else Svars[:, (n_sep * pts[:, None]
+                                                        + np.arange(n_sep)).ravel().tolist()]
         lam_k = ca.reshape(lam_v[offset:offset + nk * Nk], nk, Nk)
         if ny:  # lifted: the blocks are per point in its own y_j
-            Yk = Yvars if every else ca.horzcat(*(Yvars[:, j] for j in pts))
+            Yk = Yvars if every else Yvars[:, pts.tolist()]
             G, Jz, Js = jac.map(Nk, "serial")(Wk, Yk, Sk, Pm)
+            g_val.append(ca.vec(value.map(Nk, "serial")(Wk, Yk, Sk, Pm)))
             Hyy_k, Hys_k, Hss_k = hess.map("point_hess_map", "serial", Nk, [3], [])(
                 Wk, Yk, Sk, Pm, lam_k)
             on_y = spread(ny, pts, every)
@@ -800,11 +806,14 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
     grad_f = ca.vertcat(grad_f, ca.MX(4 * n_sep * N + ny * N, 1))
     g_all = ca.vertcat(*g_v)
     # IPOPT evaluates g alone at every trial point: from the margins, not from the Jacobian
-    # function, whose SX evaluation computes the derivatives too (§4.2 + Panda: 4x the work).
-    g_nlp = ca.vec(mm.inner_fn.map(N, "serial")(Yvars, Svars, W, Pm) if ny
-                   else nlp_fn.map(N, "serial")(W, Xpath, Svars, Pm))
-    if idx is not None:
-        g_nlp = g_nlp[idx.tolist()]
+    # function, whose SX evaluation computes the derivatives too (§4.2 + Panda: 4x the work);
+    # lifted, from each unit's own rows (a point holding one row evaluates that row only).
+    if ny:
+        g_nlp = ca.vertcat(*g_val)
+        g_nlp = g_nlp if stacked else g_nlp[where.tolist()]
+    else:
+        g_nlp = ca.vec(nlp_fn.map(N, "serial")(W, Xpath, Svars, Pm))
+        g_nlp = g_nlp if idx is None else g_nlp[idx.tolist()]
     if not stacked:
         g_all, jac_g = ca.mtimes(pick, g_all), ca.mtimes(pick, jac_g)
     lift = eq_duals = None
@@ -1033,11 +1042,12 @@ def spread_order(n: int) -> list[int]:
 
 def _solve_once(built: Built, pvec: np.ndarray, values: dict, xpath0: np.ndarray,
                 s0: np.ndarray | None = None, duals: tuple = (),
-                deadline: float | None = None, push: float | None = None) -> Attempt:
+                deadline: float | None = None, push: float | None = None,
+                lbx: np.ndarray | None = None) -> Attempt:
     """One solve from a path guess (separators s0 or their initial planes; duals
     (lam_g, lam_x) of a previous solution of this structure for a warm start, pushed `push`
     into the interior, see Built.solver); IPOPT stops at the deadline (time.perf_counter()
-    value), if given."""
+    value), if given; lbx: lower bounds of the (unlifted) variables, if any."""
     st = built.structure
     x0 = np.concatenate([xpath0, _initial_separators(built, values, xpath0) if s0 is None else s0])
     solver = built.solver(warm=bool(duals), push=push,
@@ -1047,9 +1057,12 @@ def _solve_once(built: Built, pvec: np.ndarray, values: dict, xpath0: np.ndarray
     if n_lift:  # the lifted NLP: its pose numbers start on the path, its equality rows hold
         x0 = np.concatenate([x0, np.asarray(built.lift_fn(xpath0[:st.n_path], pvec)).ravel()])
         start.update(x0=x0, ubg=np.concatenate([np.full(n_g, np.inf), np.zeros(n_lift)]))
-    if built.fixed is not None and built.fixed.any():
-        fixed = np.concatenate([built.fixed, np.zeros(n_lift, bool)])
-        start.update(lbx=np.where(fixed, x0, -np.inf), ubx=np.where(fixed, x0, np.inf))
+    if built.fixed is not None and built.fixed.any() or lbx is not None:
+        fixed = np.zeros(len(x0), bool) if built.fixed is None else \
+            np.concatenate([built.fixed, np.zeros(n_lift, bool)])
+        low = np.full(len(x0), -np.inf) if lbx is None else \
+            np.concatenate([lbx, np.full(n_lift, -np.inf)])
+        start.update(lbx=np.where(fixed, x0, low), ubx=np.where(fixed, x0, np.inf))
     if duals:
         lam_g0, lam_x0 = duals
         if n_lift:
@@ -1434,6 +1447,41 @@ def _holds(clock, built: Built | MarginModel, pvec, req_dense, a: Attempt, dense
         built, pvec, a.x[:built.structure.shape.size], dense_w), dense_w).satisfied
 
 
+def _elastic_round(b: Built, sel: Selection, clock, values: dict, required: np.ndarray,
+                   xp: np.ndarray, s0: np.ndarray, solve, route: int, deadline: float,
+                   failed: Attempt) -> Attempt:
+    """An exchange round whose solves failed (the last one: failed), from the previous round's
+    path xp and separators s0: the elastic NLP of its selection (``Structure.elastic``) with
+    e >= 0, min e + ELASTIC_LENGTH_WEIGHT length with every relaxable row held at its
+    requirement less e times its scale, an exact l-inf penalty that starts feasible (so IPOPT
+    needs no restoration phase). Where it reaches e = 0 the round's NLP is re-solved from its
+    path: that attempt, with the elastic solve's iterations and time added; else `failed` with
+    only the elastic solve's (the caller sums the round's tries)."""
+    st = b.structure
+    n = st.shape.size
+    scales = relax_scales(b.rows, required, float(values["length"]))
+    w = np.asarray(sel.w, float)
+    held = np.zeros((len(b.rows), len(w)), bool)
+    for j, rows in enumerate(sel.rows):
+        held[list(rows), j] = True
+    req = ramped_requirement(values["req"], values["req_start"], values["req_end"], w)
+    short = (req - clock.margins(b, b.params.pack(values), xp, w)) / np.where(
+        scales > 0, scales, np.inf)[:, None]
+    # e starts at the worst scaled shortfall of the held pairs (as phase 1's start)
+    e0 = 1.05 * max(0.0, float(np.max(short, initial=0.0, where=held & np.isfinite(short)))) + 0.1
+    eb = clock.built(replace(st, elastic=True), sel)
+    vals = {**values, "relax": scales}
+    lbx = np.full(eb.n_x, -np.inf)
+    lbx[n] = 0.0
+    el = clock.solved(_solve_once(eb, eb.params.pack(vals), vals, np.append(xp, e0), s0,
+                                  deadline=deadline, lbx=lbx))
+    if el.solver_success and el.x[n] <= 1e-6:
+        out = solve(b, route, el.x[:n], el.x[n + 1:])
+        return replace(out, iterations=el.iterations + out.iterations,
+                       solve_time_s=el.solve_time_s + out.solve_time_s)
+    return replace(failed, iterations=el.iterations, solve_time_s=el.solve_time_s)
+
+
 def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, required, req_dense,
               dense_w, warm: Plan | None = None, deadline: float = np.inf,
               screened: Attempt | None = None) -> Attempt:
@@ -1493,6 +1541,11 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
                                    push=EXCHANGE_PUSH))
             if not _converged(tries[-1]):
                 tries.append(solve(b, route, xp, s0))
+            if not _converged(tries[-1]):
+                # The cold re-solve too: IPOPT's restoration phase can end at a local
+                # infeasibility of a feasible round (docs/performance.md, session 8).
+                tries.append(_elastic_round(b, sel, clock, values, required, xp, s0, solve,
+                                            route, deadline, tries[-1]))
             # the round's log counts every try
             a = replace(tries[-1], iterations=sum(t.iterations for t in tries),
                         solve_time_s=sum(t.solve_time_s for t in tries))
