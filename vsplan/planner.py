@@ -471,6 +471,16 @@ class Built:
         return ca.nlpsol("planner", self.plugin, self.nlp, {**self.options, "ipopt": ipopt})
 
 
+# The KKT systems are small (§4.2's rounds: 200-330 rows), so MUMPS's per-call work, not the
+# factorization itself, dominates: its automatic row/column scaling and permutation (computed
+# at every factorization) and IPOPT's compulsory iterative-refinement step cost more than they
+# buy. Without them, §4.2's solves take 22-28 % fewer instructions (callgrind over the solver
+# calls: 612 -> 474 -> 438 M for three plans) with the same iterations, and the iteration counts
+# over §4.2, §4.1, the fly-around, obstacle_course, two_spheres_three_points, turn_180, six_spheres
+# and the 30 scenes of tests/transcription_cases.py are the same but for one chaotic failure
+# (docs/performance.md, session 8).
+_IPOPT_LINEAR = {"mumps_permuting_scaling": 0, "mumps_scaling": 0, "min_refinement_steps": 0}
+
 # Re-solving from a previous primal-dual solution (scripts/bench.py, §4.2 with the goal moved
 # by 1 %: 37 iterations / 307 ms cold, 8 / 59 ms with these).
 _IPOPT_WARM = {"warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
@@ -516,7 +526,7 @@ def _point_derivatives(mm: "MarginModel", n_path: int, full: bool, rows: tuple[i
     lam^T g, the diagonal blocks upper-triangular unless `full` (sqpmethod's QPs take the
     whole Hessian). Derived on the small per-point SX graph, so building costs do not grow
     with N (docs/design.md §7)."""
-    jac_y, hess_y = _y_derivatives(mm.structure, rows, full)
+    jac_y, hess_y, _ = _y_derivatives(mm.structure, rows, full)
     if lifted:
         return jac_y, hess_y
     n_sep = n_separators(mm.structure)
@@ -535,11 +545,13 @@ def _point_derivatives(mm: "MarginModel", n_path: int, full: bool, rows: tuple[i
 
 
 @lru_cache(maxsize=256)
-def _y_derivatives(st: Structure, rows: tuple[int, int], full: bool) -> tuple[ca.Function, ca.Function]:
+def _y_derivatives(st: Structure, rows: tuple[int, int], full: bool
+                   ) -> tuple[ca.Function, ca.Function, ca.Function]:
     """SX blocks of ``_point_derivatives`` in the pose numbers y (a margin model's structure):
     jac(w, y, s, p) -> (g, dg/dy, dg/ds), hess(w, y, s, p, lam) -> (H_yy, H_ys, H_ss) of
-    lam^T g, the diagonal blocks upper-triangular unless `full`. Derived once for both the
-    lifted NLP and the chained blocks."""
+    lam^T g, the diagonal blocks upper-triangular unless `full`, and value(w, y, s, p) -> g
+    (the lifted NLP's g at IPOPT's trial points: these rows only, not the point's all).
+    Derived once for both the lifted NLP and the chained blocks."""
     mm = margin_model(st)
     n_sep = n_separators(st)
     w, s, p = ca.SX.sym("w"), ca.SX.sym("s", 4, n_sep), ca.SX.sym("p", mm.params.size)
@@ -551,7 +563,8 @@ def _y_derivatives(st: Structure, rows: tuple[int, int], full: bool) -> tuple[ca
     tri = (lambda M: M) if full else ca.triu
     return (ca.Function("point_jac_y", [w, ys, s, p], [g, ca.jacobian(g, ys), ca.jacobian(g, sv)]),
             ca.Function("point_hess_y", [w, ys, s, p, lam],
-                        [tri(H[:ny, :ny]), H[:ny, ny:], tri(H[ny:, ny:])]))
+                        [tri(H[:ny, :ny]), H[:ny, ny:], tri(H[ny:, ny:])]),
+            ca.Function("point_g_y", [w, ys, s, p], [g]))
 
 
 @dataclass(frozen=True)
@@ -737,7 +750,8 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
     for a, b, jac, hess, pts in _row_units(st, sel, layout, groups, N, lifted):
         inside = (row >= a) & (row < b) & np.isin(point, pts)
         where[inside] = n_v + np.searchsorted(pts, point[inside]) * (b - a) + row[inside] - a
-        parts.append((b - a, jac, hess, pts, n_v))
+        value = _y_derivatives(mm.structure, (a, b), full)[2] if lifted else None
+        parts.append((b - a, jac, hess, value, pts, n_v))
         n_v += (b - a) * len(pts)
     stacked = n_v == n_g and np.array_equal(where, np.arange(n_g))  # v is the NLP's g
     pick = None if stacked else ca.DM(ca.Sparsity.triplet(n_g, n_v, list(range(n_g)),
@@ -753,16 +767,18 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
         E = ca.DM(ca.Sparsity.triplet(len(cols), n * N, list(range(len(cols))), cols.tolist()), 1.0)
         return lambda M: ca.mtimes(M, E)
 
-    g_v, jac_v, Hxx, Hxs, Hss_diag, Hyy, Hsy = [], [], 0, 0, 0, 0, 0
-    for nk, jac, hess, pts, offset in parts:
+    g_v, g_val, jac_v, Hxx, Hxs, Hss_diag, Hyy, Hsy = [], [], [], 0, 0, 0, 0, 0
+    for nk, jac, hess, value, pts, offset in parts:
         Nk, every = len(pts), len(pts) == N
         Wk = W if every else ca.DM(grid[pts]).T
-        Sk = Svars if every or not n_sep else ca.horzcat(
-            *(Svars[:, j * n_sep:(j + 1) * n_sep] for j in pts))
+        # one indexing node each, not one per point (a round's build: ~40 points)
+        Sk = Svars if every or not n_sep else Svars[:, (n_sep * pts[:, None]
+                                                        + np.arange(n_sep)).ravel().tolist()]
         lam_k = ca.reshape(lam_v[offset:offset + nk * Nk], nk, Nk)
         if ny:  # lifted: the blocks are per point in its own y_j
-            Yk = Yvars if every else ca.horzcat(*(Yvars[:, j] for j in pts))
+            Yk = Yvars if every else Yvars[:, pts.tolist()]
             G, Jz, Js = jac.map(Nk, "serial")(Wk, Yk, Sk, Pm)
+            g_val.append(ca.vec(value.map(Nk, "serial")(Wk, Yk, Sk, Pm)))
             Hyy_k, Hys_k, Hss_k = hess.map("point_hess_map", "serial", Nk, [3], [])(
                 Wk, Yk, Sk, Pm, lam_k)
             on_y = spread(ny, pts, every)
@@ -800,11 +816,14 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
     grad_f = ca.vertcat(grad_f, ca.MX(4 * n_sep * N + ny * N, 1))
     g_all = ca.vertcat(*g_v)
     # IPOPT evaluates g alone at every trial point: from the margins, not from the Jacobian
-    # function, whose SX evaluation computes the derivatives too (§4.2 + Panda: 4x the work).
-    g_nlp = ca.vec(mm.inner_fn.map(N, "serial")(Yvars, Svars, W, Pm) if ny
-                   else nlp_fn.map(N, "serial")(W, Xpath, Svars, Pm))
-    if idx is not None:
-        g_nlp = g_nlp[idx.tolist()]
+    # function, whose SX evaluation computes the derivatives too (§4.2 + Panda: 4x the work);
+    # lifted, from each unit's own rows (a point holding one row evaluates that row only).
+    if ny:
+        g_nlp = ca.vertcat(*g_val)
+        g_nlp = g_nlp if stacked else g_nlp[where.tolist()]
+    else:
+        g_nlp = ca.vec(nlp_fn.map(N, "serial")(W, Xpath, Svars, Pm))
+        g_nlp = g_nlp if idx is None else g_nlp[idx.tolist()]
     if not stacked:
         g_all, jac_g = ca.mtimes(pick, g_all), ca.mtimes(pick, jac_g)
     lift = eq_duals = None
@@ -838,7 +857,7 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
                       "mu_strategy": "adaptive",
                       # Measured by scripts/bench.py: 34 -> 20 iterations on §4.2, 40 -> 28
                       # on §4.1 (and a better local optimum there), same objective on §4.2.
-                      "alpha_for_y": "safer-min-dual-infeas"},
+                      "alpha_for_y": "safer-min-dual-infeas", **_IPOPT_LINEAR},
         }
     elif st.solver == "sqpmethod":
         jac_fg = ca.Function("nlp_jac_fg", [X, Pm], [f, grad_f, g_all, jac_g],
@@ -1439,6 +1458,31 @@ def _holds(clock, built: Built | MarginModel, pvec, req_dense, a: Attempt, dense
         built, pvec, a.x[:built.structure.shape.size], dense_w), dense_w).satisfied
 
 
+# A joint path starts from the free-camera plan followed by the arm (joint_path.arm_problem),
+# which holds the scene's image margins; the joint plan presses against the same rows, and
+# held only at the cover's 6 points they sagged 35-85 px between them after round 0 (§4.2 +
+# Panda, 6 mounts: 7-10 rounds, 171-233 iterations). Round 0 also holds each row that the
+# start nearly binds (margin below twice its NLP requirement somewhere) at BOTTLENECK_POINTS
+# evenly spaced points: 4-6 rounds, 92-131 iterations. Not with separating planes: on §4.1 + UR5
+# and + Panda the rounds then hopped between optima (12 rounds, up to 970 iterations, or
+# plan_failed; docs/performance.md, #15 session 8).
+BOTTLENECK_POINTS = 12
+
+
+def _round_zero(st: Structure, values: dict, n_rows: int, slack) -> Selection:
+    """The exchange's round 0 from a path guess, slack() its dense slack (n_rows, samples)
+    against the NLP requirement: the cover, and for a joint path started from the free-camera
+    plan, without separating planes, the rows it nearly binds at BOTTLENECK_POINTS more points."""
+    sel = transcription.cover(n_rows)
+    if not (isinstance(st.shape, JointShape) and len(values.get("guesses", ()))
+            and n_separators(st) == 0):
+        return sel
+    req = np.asarray(values["req"], float).reshape(-1)
+    grid = np.arange(1, BOTTLENECK_POINTS + 1) / (BOTTLENECK_POINTS + 1)
+    near = np.flatnonzero(slack().min(axis=1) < req)
+    return transcription.add_pairs(sel, [(int(i), float(w)) for i in near for w in grid])
+
+
 def _elastic_round(b: Built, sel: Selection, clock, values: dict, required: np.ndarray,
                    xp: np.ndarray, s0: np.ndarray, solve, route: int, deadline: float,
                    failed: Attempt) -> Attempt:
@@ -1554,8 +1598,9 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
         return _slack(clock.margins(model, pvec, a.x[:n_path], dense_w[idx]), req_nlp[:, idx])
 
     gap = np.asarray(values["req"], float).reshape(-1) - required
-    start = (warm.selection if warm is not None else transcription.cover(len(model.rows))
-             if screened is None else screened.selection)
+    start = (warm.selection if warm is not None else screened.selection if screened is not None
+             else _round_zero(st, values, len(model.rows), lambda: check(
+                 Attempt(x0, 0.0, "", True, 0, 0.0, 0.0), np.arange(len(dense_w)))))
     a, sel, rounds = transcription.exchange(start, solve_sel, check, gap, dense_w,
                                             out_of_time=lambda: time.perf_counter() > deadline)
 
