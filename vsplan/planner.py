@@ -1882,7 +1882,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             return make(True, "success", "straight line verified densely (optimal, no solve needed)",
                         line, M, dense, [], {"tried": 0, "straight_line": True}, st.collocation)
 
-    detours = n_starts is None and not problem.obstacles  # kept for a failing route search
+    given = n_starts is not None
     n_starts = int(n_starts if n_starts is not None else (cfg.starts if problem.obstacles else 1))
     attempts: list[Attempt] = []
     # Large turns also start from an orbit round the target (the straight line of a fly-around
@@ -1892,6 +1892,9 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     guesses = [initial_guesses(st, values[k], n_starts, orbit) for k in range(len(pivots))]
     candidates = [(k, g[j]) for j in range(max(map(len, guesses))) for k, g in enumerate(guesses)
                   if j < len(g)]
+    # Without obstacles the route search screens the routes' first guesses only; when every
+    # polish of them fails, it screens the detours of planner.starts too (below).
+    detours = not given and not problem.obstacles and len(candidates) > 1 and cfg.starts > n_starts
     routes: list = []  # (route, guess) of each attempt, aligned with attempts
     screen = []
     warm = None
@@ -1989,7 +1992,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                 tried = _distinct_optima(screen, n_path)[:POLISHED_ROUTES]
                 polish_all(from_screen(tried))
                 n_first = len(screen)
-                if detours and not any(map(_converged, attempts)) and cfg.starts > n_starts:
+                if detours and not any(map(_converged, attempts)):
                     # Without obstacles only the routes' first guesses were screened, and every
                     # polish failed: the detours round the straight line too (session 8: a 180
                     # deg sweep run failed from its 4 first guesses and planned from a detour).
