@@ -126,6 +126,16 @@ def test_a_solve_stopped_by_its_limit_is_not_called_infeasible():
     assert plan.status == "plan_failed" and "Maximum_Iterations_Exceeded" in plan.message
 
 
+def test_a_time_limit_spent_in_the_screening_is_plan_failed_naming_it():
+    """planner.max_cpu_time spent before the route search polished anything (§4.1: its
+    screening's first solve stops at the limit, phase 1 too): plan_failed naming the limit and
+    the most violated rows of the screened path (it raised ValueError: max() of no polish)."""
+    _, problem = _problem("paper_sphere_points_obstacle.yaml", max_cpu_time=0.001)
+    plan = planner.plan_path(problem)
+    assert plan.status == "plan_failed" and not plan.success and plan.violations
+    assert "planner.max_cpu_time = 0.001 s spent" in plan.message and "most violated" in plan.message
+
+
 def test_a_failed_polish_where_a_coarse_path_holds_is_not_called_infeasible(monkeypatch):
     """Every solve but phase 1 reports IPOPT's local Infeasible_Problem_Detected; phase 1
     finds a path that holds every margin on its coarse grid (the scene plans), so the verdict

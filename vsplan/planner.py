@@ -1978,11 +1978,13 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             starts["polished"] += 1
             feasible = [a for a in attempts if _converged(a)]
     if not feasible:
-        best = max(attempts, key=lambda a: a.min_slack)
+        # the time limit can end the route search before any polish: the screening's solves
+        tried = attempts or screen
+        best = max(tried, key=lambda a: a.min_slack)
         M = clock.margins(model, pvecs[best.route], best.x[: st.shape.size], dense_w)
         viol = _violations(rows, req_dense, M, dense_w)
         dense = _dense_check(rows, req_dense, M, dense_w)
-        msg = (f"no feasible path found from {len(attempts)} start(s) (solver: {best.solver_status})"
+        msg = (f"no feasible path found from {len(tried)} start(s) (solver: {best.solver_status})"
                + (f"; most violated: {'; '.join(describe_violation(v) for v in viol[:3])}"
                   if viol else "")
                + ("; a path holding every margin at the coarse grid's points exists (the "
