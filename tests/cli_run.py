@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import json
 import shutil
 from pathlib import Path
 
@@ -26,4 +27,14 @@ def copy_data(src: Path, dst: Path) -> Path:
     dst.mkdir(parents=True, exist_ok=True)
     for name in DATA_FILES:
         shutil.copyfile(src / name, dst / name)
+    return dst
+
+
+def moved_data(src: Path, dst: Path) -> Path:
+    """copy_data with result.json's scenario file pointing nowhere: what is redrawn from dst
+    must come from the saved outputs alone."""
+    copy_data(src, dst)
+    js = json.loads((dst / "result.json").read_text())
+    js["scenario"]["file"] = str(dst.parent / "gone.yaml")
+    (dst / "result.json").write_text(json.dumps(js))
     return dst

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from PIL import Image, ImageSequence
 
-from cli_run import copy_data, run_cli
+from cli_run import copy_data, moved_data, run_cli
 from vsplan import plots
 from vsplan.geometry import camera_from_parent
 
@@ -76,10 +76,7 @@ def test_solve_writes_every_figure_as_a_valid_nonblank_png(solved):
 
 
 def test_plot_redraws_the_same_figures_from_the_saved_files_alone(solved, tmp_path):
-    copy = copy_data(solved["out"], tmp_path / "moved")
-    js = json.loads((copy / "result.json").read_text())
-    js["scenario"]["file"] = str(tmp_path / "gone.yaml")  # the scenario file is not needed
-    (copy / "result.json").write_text(json.dumps(js))
+    copy = moved_data(solved["out"], tmp_path / "moved")
     code, stdout, stderr = run_cli(["plot", str(copy)])
     assert code == 0, stderr
     written = sorted(p.name for p in (copy / "figures").iterdir())

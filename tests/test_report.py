@@ -28,7 +28,7 @@ import numpy as np
 import pytest
 
 from oracles import project_point_pixel, sphere_pixel_extremes
-from cli_run import copy_data, run_cli
+from cli_run import copy_data, moved_data, run_cli
 from vsplan import report
 from vsplan.scenario import load_scenario
 
@@ -73,10 +73,7 @@ def test_solve_writes_one_self_contained_report_within_budget(solved):
 
 
 def test_report_command_rewrites_it_from_the_saved_files_alone(solved, tmp_path):
-    copy = copy_data(solved["out"], tmp_path / "moved")
-    js = json.loads((copy / "result.json").read_text())
-    js["scenario"]["file"] = str(tmp_path / "gone.yaml")  # the scenario file is not needed
-    (copy / "result.json").write_text(json.dumps(js))
+    copy = moved_data(solved["out"], tmp_path / "moved")
     code, stdout, stderr = run_cli(["report", str(copy)])
     assert code == 0, stderr
     assert (copy / "report.html").read_bytes() == (solved["out"] / "report.html").read_bytes()
