@@ -6,8 +6,9 @@ Two parts:
   casting of sphere silhouettes (via ``oracles.raycast_sphere_mask``), plain perspective
   projection of points, exact pixel extremes (``oracles.sphere_pixel_extremes``), segment/ball
   distances, dense sampling of box surfaces, and the separating-plane clearance solved by
-  SciPy's SLSQP (segments against boxes: ``visibility_oracle.segments_hit_box``). A plan is judged by these alone, so a
-  test built on them does not compare ``vsplan.constraints`` with itself. The dense re-check
+  SciPy's SLSQP (segments against boxes: ``visibility_oracle.segments_hit_box``). A plan is
+  judged by these alone, so a test built on them does not compare ``vsplan.constraints`` with
+  itself. The dense re-check
   of a planned path (``dense_shortfall``) covers every margin kind of the planner, obstacles
   included (``visibility_oracle``'s signed distances, ``hull_distance`` for viewing cones).
 * **Scenes** (``vsplan`` dataclasses, no formulas): the paper's two scenes of docs/design.md §6 and

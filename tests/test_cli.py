@@ -168,7 +168,8 @@ CORPUS = [
                                      d.update(images={"initial": "a.png", "desired": "b.png"})),
      "camera.image_size", r"4097x2048 = 8390656 pixels is more than 8388608 for images", False),
     ("image-size-rendered", lambda d: (d["camera"].update(image_size=[4097, 2048]),
-                                       d.setdefault("estimation", {}).update(measurement="rendered")),
+                                       d.setdefault("estimation", {})
+                                       .update(measurement="rendered")),
      "camera.image_size", r"more than 8388608 for estimation.measurement: rendered", False),
     # below MIN_LENGTH a sphere's image moments underflow: `vsplan estimate` was an internal error
     ("radius-1e-300", _set("target", "spheres", 0, "radius", 1e-300), "target.spheres[0].radius",
@@ -396,11 +397,12 @@ def test_init_writes_a_valid_commented_scenario(tmp_path, capsys, monkeypatch):
     assert load_scenario(f).name == "other"
     code, out, _ = run(capsys, "init", "x", "-o", "-")
     assert code == 0 and out.startswith("# A vsplan scenario")
+    assert jsonschema.Draft202012Validator(json_schema()).is_valid(yaml.safe_load(out))
     gone = tmp_path / "no_such_dir" / "x.yaml"  # the message named the temporary file
     for argv in (("init", "x", "-o", str(gone)), ("generate", "-o", str(gone))):
         code, _, err = run(capsys, *argv)
-        assert code == 2 and err == f"vsplan {argv[0]}: cannot write {gone}: No such file or directory\n"
-    assert jsonschema.Draft202012Validator(json_schema()).is_valid(yaml.safe_load(out))
+        assert code == 2
+        assert err == f"vsplan {argv[0]}: cannot write {gone}: No such file or directory\n"
 
 
 def _subcommands() -> list[str]:
