@@ -472,13 +472,10 @@ class Built:
 
 
 # The KKT systems are small (§4.2's rounds: 200-330 rows), so MUMPS's per-call work, not the
-# factorization itself, dominates: its automatic row/column scaling and permutation (computed
-# at every factorization) and IPOPT's compulsory iterative-refinement step cost more than they
-# buy. Without them, §4.2's solves take 22-28 % fewer instructions (callgrind over the solver
-# calls: 612 -> 474 -> 438 M for three plans) with the same iterations, and the iteration counts
-# over §4.2, §4.1, the fly-around, obstacle_course, two_spheres_three_points, turn_180, six_spheres
-# and the 30 scenes of tests/transcription_cases.py are the same but for one chaotic failure
-# (docs/performance.md, session 8).
+# factorization itself, dominates: its automatic row/column scaling and permutation and IPOPT's
+# compulsory iterative-refinement step cost more than they buy. Without them §4.2's solves take
+# 28 % fewer instructions (~13 % less CPU), with the same iterations, statuses and objectives
+# (to 1e-6) on the scenes of docs/performance.md, session 8 (exch).
 _IPOPT_LINEAR = {"mumps_permuting_scaling": 0, "mumps_scaling": 0, "min_refinement_steps": 0}
 
 # Re-solving from a previous primal-dual solution (scripts/bench.py, §4.2 with the goal moved
