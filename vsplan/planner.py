@@ -1035,6 +1035,12 @@ def initial_guesses(st: Structure, values: dict, n_starts: int, orbit: bool = Fa
     return guesses
 
 
+def _interleaved(guesses: list) -> list:
+    """(route, guess) of each route's guesses (one list per route), the routes alternating."""
+    return [(k, g[j]) for j in range(max(map(len, guesses), default=0))
+            for k, g in enumerate(guesses) if j < len(g)]
+
+
 def spread_order(n: int) -> list[int]:
     """0 .. n - 1 as directions 2 pi k / n round a circle, each next one farthest from those
     before it (ties: the smaller k): any first few spread round the circle, so a screening that
@@ -1887,8 +1893,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     orbit = pivots[0].turn_deg >= ORBIT_GUESS_DEG
     # The starts of the route search, the routes' first guesses first (both ways of a large turn).
     guesses = [initial_guesses(st, values[k], n_starts, orbit) for k in range(len(pivots))]
-    candidates = [(k, g[j]) for j in range(max(map(len, guesses))) for k, g in enumerate(guesses)
-                  if j < len(g)]
+    candidates = _interleaved(guesses)
     # Without obstacles the route search screens the routes' first guesses only; when every
     # polish of them fails, it screens the detours of planner.starts too (below).
     detours = not given and not problem.obstacles and len(candidates) > 1 and cfg.starts > n_starts
@@ -1993,10 +1998,8 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                     # Without obstacles only the routes' first guesses were screened, and every
                     # polish failed: the detours round the straight line too (session 8: a 180
                     # deg sweep run failed from its 4 first guesses and planned from a detour).
-                    more = [initial_guesses(st, values[k], cfg.starts, orbit)[len(g):]
-                            for k, g in enumerate(guesses)]
-                    candidates += [(k, g[j]) for j in range(max(map(len, more)))
-                                   for k, g in enumerate(more) if j < len(g)]
+                    candidates += _interleaved([initial_guesses(st, values[k], cfg.starts, orbit)
+                                                [len(g):] for k, g in enumerate(guesses)])
                 if n_first < len(candidates) and not any(map(_converged, attempts)) \
                         and time.perf_counter() < deadline:
                     # The screening settled early and its routes failed to polish: the starts
