@@ -9,7 +9,8 @@ objectives do not depend on the machine or its load (the wall times printed do).
   tests/transcription_cases.py at the planner's default settings;
 * --hard: the scenes that failed at session 7's end: generate_scenario(4, 1, 1, 2, 100-150 deg)
   and rotation-sweep runs 50, 60, 79 (estimated poses, as the campaign plans them);
-  planner.max_cpu_time stays at its default (30 s of wall time) unless --time-limit is given.
+  planner.max_cpu_time is set to 30 s of wall time there (600 s in the default set) unless
+  --time-limit is given.
 
     python scripts/exchange_iterations.py [--hard] [--only NAME] [--time-limit S]
 """
@@ -67,7 +68,7 @@ def main(argv=None) -> int:
     ap.add_argument("--time-limit", type=float, default=None,
                     help="planner.max_cpu_time (s of wall time; default 600, --hard 30)")
     args = ap.parse_args(argv)
-    limit = args.time_limit or (30.0 if args.hard else 600.0)
+    limit = args.time_limit if args.time_limit is not None else 30.0 if args.hard else 600.0
     scenes = hard_set() if args.hard else default_set()
     count = {"iterations": 0, "solves": 0}
     solve_once = planner._solve_once

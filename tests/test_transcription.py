@@ -136,7 +136,7 @@ def test_a_warm_round_stopped_at_its_cap_continues_warm(monkeypatch):
     assert abs(plan.objective - uniform.objective) <= 1e-4 * abs(uniform.objective)
 
 
-def test_a_scene_whose_round_fails_cold_plans(record_error):
+def test_a_scene_whose_round_fails_cold_plans(record_error, monkeypatch):
     """A generated 4-sphere + point + box scene turning 134 deg (scripts/route_search.py's
     last): its round 2 is feasible, but the cold re-solve after the warm ones ends in IPOPT's
     Infeasible_Problem_Detected (session 7: plan_failed after 15 s, 'fov point[0] top'); the
@@ -145,8 +145,12 @@ def test_a_scene_whose_round_fails_cold_plans(record_error):
     oracle of tests/plan_oracle."""
     sc = generate_scenario(4, 1, 1, 2, rotation_deg=(100, 150))
     sc = replace(sc, planner=replace(sc.planner, max_cpu_time=600.0))
+    elastic = planner._elastic_round
+    calls = []
+    monkeypatch.setattr(planner, "_elastic_round", lambda *a, **k: calls.append(1) or elastic(*a, **k))
     plan = planner.plan_scenario(sc)
     assert plan.success, plan.message
+    assert calls, "no round needed the elastic solve: this test no longer pins it"
     got = plan_shortfall(sc, plan, planner.END_RAMP, cases.SAMPLES)
     assert not cases.violated(got), got
     record_error("(4,1,1) seed 2 plan vs 10,001-sample oracle (worst requirement - margin)",

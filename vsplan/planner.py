@@ -870,8 +870,10 @@ def build(st: Structure, sel: Selection | None = None) -> Built:
         raise ValueError(f"planner.solver: unknown solver {st.solver!r} (ipopt | sqpmethod)")
     built = Built(st, params, st.solver, nlp, opts, margins_fn, nlp_fn, n_pub, n_g, grid,
                   0.0, rows, sel, fixed, idx, ny * N, lift, eq_duals)
-    if sel is None:  # fail here, not in the first solve, if CasADi rejects the problem (an
-        built.solver()  # exchange round's solve follows its build at once: ~1 ms saved a round)
+    # Fail here, not in the first solve, if CasADi rejects the problem (an exchange round's
+    # solve follows its build at once: ~1 ms saved a round).
+    if sel is None:
+        built.solver()
     return replace(built, build_time_s=time.perf_counter() - t0)
 
 
@@ -1177,11 +1179,18 @@ def _phase_one(st: Structure, values: dict, scales: np.ndarray, xpath: np.ndarra
     """Phase 1 from a path guess: maximise the worst margin, each row's shortfall counted in
     units of its scale (the elastic NLP of ``Structure.elastic``, on the screening grid).
     Its x is the path then e, the worst scaled shortfall at the collocation points."""
-    est = replace(st, elastic=True, collocation=_screen_points(st))
-    built = clock.built(est)
+    return _elastic_solve(clock.built(replace(st, elastic=True, collocation=_screen_points(st))),
+                          values, scales, xpath, e0, clock, deadline=deadline)
+
+
+def _elastic_solve(built: Built, values: dict, scales: np.ndarray, xpath: np.ndarray, e0: float,
+                   clock, s0: np.ndarray | None = None, deadline: float | None = None,
+                   lbx: np.ndarray | None = None) -> Attempt:
+    """One solve of an elastic NLP (``Structure.elastic``) from path xpath and shortfall e0,
+    each row's shortfall in units of its scale."""
     vals = {**values, "relax": scales}
     return clock.solved(_solve_once(built, built.params.pack(vals), vals, np.append(xpath, e0),
-                                    deadline=deadline))
+                                    s0, deadline=deadline, lbx=lbx))
 
 
 def _converged(a: "Attempt") -> bool:
@@ -1492,8 +1501,8 @@ def _elastic_round(b: Built, sel: Selection, clock, values: dict, required: np.n
     """An exchange round whose solves failed (the last one: failed), from the previous round's
     path xp and separators s0: the elastic NLP of its selection (``Structure.elastic``) with
     e >= 0, min e + ELASTIC_LENGTH_WEIGHT length with every relaxable row held at its
-    requirement less e times its scale, an exact l-inf penalty that starts feasible (so IPOPT
-    needs no restoration phase). Where it reaches e = 0 the round's NLP is re-solved from its
+    requirement less e times its scale, an exact l-inf penalty whose start holds every
+    relaxable row at the held pairs (so IPOPT seldom needs its restoration phase). Where it reaches e = 0 the round's NLP is re-solved from its
     path: that attempt, with the elastic solve's iterations and time added; else `failed` with
     only the elastic solve's (the caller sums the round's tries)."""
     st = b.structure
@@ -1509,11 +1518,9 @@ def _elastic_round(b: Built, sel: Selection, clock, values: dict, required: np.n
     # e starts at the worst scaled shortfall of the held pairs (as phase 1's start)
     e0 = 1.05 * max(0.0, float(np.max(short, initial=0.0, where=held & np.isfinite(short)))) + 0.1
     eb = clock.built(replace(st, elastic=True), sel)
-    vals = {**values, "relax": scales}
     lbx = np.full(eb.n_x, -np.inf)
     lbx[n] = 0.0
-    el = clock.solved(_solve_once(eb, eb.params.pack(vals), vals, np.append(xp, e0), s0,
-                                  deadline=deadline, lbx=lbx))
+    el = _elastic_solve(eb, values, scales, xp, e0, clock, s0, deadline, lbx)
     if el.solver_success and el.x[n] <= 1e-6:
         out = solve(b, route, el.x[:n], el.x[n + 1:])
         return replace(out, iterations=el.iterations + out.iterations,
@@ -1526,7 +1533,8 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
               screened: Attempt | None = None) -> Attempt:
     """The adaptive transcription (vsplan.transcription.exchange) from path guess x0: each
     round's NLP holds the selected (w, row) pairs and is re-solved from the previous solution
-    (primal, separators and multipliers; cold from the same point if that fails). warm: an
+    (primal, separators and multipliers; cold from the same point if that fails, then
+    elastically, `_elastic_round`). warm: an
     adaptive plan of a nearby problem, whose pairs, separators and multipliers start round 0.
     screened: a converged solve on the screening grid (every row at its points), which is
     round 0 instead of a solve on the coarse cover. st: the plan's structure (each round
@@ -1580,9 +1588,10 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
                                    push=EXCHANGE_PUSH))
             if not _converged(tries[-1]):
                 tries.append(solve(b, route, xp, s0))
-            if not _converged(tries[-1]):
+            if not _converged(tries[-1]) and time.perf_counter() < deadline:
                 # The cold re-solve too: IPOPT's restoration phase can end at a local
-                # infeasibility of a feasible round (docs/performance.md, session 8).
+                # infeasibility of a feasible round (docs/performance.md, session 8). Not
+                # after the deadline: the elastic NLP's build and derivation are unbounded.
                 tries.append(_elastic_round(b, sel, clock, values, required, xp, s0, solve,
                                             route, deadline, tries[-1]))
             # the round's log counts every try
@@ -1746,7 +1755,6 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     pvecs = [model.params.pack(v) for v in values]
     capped = np.minimum(required[:, None], ends)
     req_dense = ramped_requirement(required, capped[:, 0], capped[:, 1], dense_w)
-    solves: list[Attempt] = []  # every solve made, for the honest total time
 
     def spent() -> str:
         """Why a failing plan stopped searching, when it is the time limit."""
@@ -1759,8 +1767,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         a = _solve_start(b, pvecs[route], values[route], x0, until) if s0 is None and not duals \
             else _solve_once(b, pvecs[route], values[route], x0, s0, duals, until, push)
         a = replace(a, route=route)
-        solves.append(clock.solved(a))
-        return a
+        return clock.solved(a)
 
     # The polish leaves a share of the time limit to phase 1, which names what blocks.
     polish_until = deadline - DIAGNOSIS_SHARE * cfg.max_cpu_time
@@ -1824,7 +1831,6 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         e0 = 1.05 * max(0.0, -worst[i]) + 0.1 if np.isfinite(worst[i]) else 1.0
         ph = replace(_phase_one(st, values[a.route], scales, a.x[: st.shape.size], e0, clock,
                                 deadline), route=a.route)
-        solves.append(ph)
         xp = ph.x[: st.shape.size]
         M = clock.margins(model, pvecs[a.route], xp, dense_w)
         dense = _dense_check(rows, req_dense, M, dense_w)
@@ -1921,8 +1927,9 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     else:
         n_path = st.shape.size
 
-        def polish_all(items: list):
-            """Polish (route, guess, screening solve or None) items, best first: with obstacles
+        def polish_all(items: list, share: float = 1.0):
+            """Polish (route, guess, screening solve or None) items, best first, each polish
+            spending at most share of the time left: with obstacles
             from the route's original guess (from the coarse optimum, §4.1 without the
             visibility constraint polished to 1.817 instead of 1.503: the coarse path cuts a
             corner of the box between its points), without obstacles from the coarse optimum
@@ -1943,8 +1950,6 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                 # With obstacles (first is x0) the exchange goes on from the screening's own
                 # solve, so it keeps the screened route (from the guess on its 6-point cover, a
                 # generated scene's path went round the box the other way: 0.718 vs 0.672).
-                # Without obstacles a failing route leaves time for the detours (below).
-                share = DETOUR_POLISH_SHARE if detours else 1.0
                 attempts.append(polish(k, first, screened=sa if seeds_exchange else None,
                                        share=share))
                 routes.append((k, x0))
@@ -1992,7 +1997,8 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                     polish_all([(*start, None)])
             else:
                 tried = _distinct_optima(screen, n_path)[:POLISHED_ROUTES]
-                polish_all(from_screen(tried))
+                # Without obstacles a failing route leaves time for the detours (below).
+                polish_all(from_screen(tried), DETOUR_POLISH_SHARE if detours else 1.0)
                 n_first = len(screen)
                 if detours and not any(map(_converged, attempts)):
                     # Without obstacles only the routes' first guesses were screened, and every
@@ -2153,7 +2159,7 @@ class _BatchedSights:
 
 @lru_cache(maxsize=32)
 def _pose_margins_vectorized(st: Structure) -> Vectorized | _BatchedSights | None:
-    """The numpy evaluator of ``_pose_margins_function`` (built on first use: ~10 ms on §4.1,
+    """The numpy evaluator of ``_pose_margins_function`` (built on first use: ~14 ms on §4.1,
     which validation's few end poses do not need)."""
     if not st.visibility:
         return vectorize(_pose_margins_function(st)[0])
