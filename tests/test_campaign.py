@@ -206,6 +206,21 @@ def test_an_unreachable_scheduler_is_named_not_a_write_failure(local_run, tmp_pa
     assert code == 2 and err == ("vsplan campaign: --dask tcp://127.0.0.1:1: cannot connect to "
                                  "the scheduler: Timed out trying to connect to "
                                  "tcp://127.0.0.1:1 after 30 s\n")
+    # the failed connection left a header-only runs.csv: a corrected rerun (here local) into
+    # the same OUT starts afresh instead of asking for --resume
+    monkeypatch.undo()
+    code = main(["campaign", str(local_run["spec"]), "-o", str(tmp_path / "o"), "--runs", "1",
+                 "--run", FAKE, "--workers", "1"])
+    assert code == 0, capsys.readouterr().err
+    assert len(cp.read_runs(tmp_path / "o" / "runs.csv")[1]) == 1
+
+
+def test_a_dask_scheme_dask_lacks_is_an_input_error(local_run, tmp_path, capsys):
+    """Client raises ValueError for an unknown scheme (it ended as an internal error, exit 1)."""
+    code = main(["campaign", str(local_run["spec"]), "-o", str(tmp_path / "o"), "--runs", "1",
+                 "--dask", "foo://127.0.0.1:1", "--run", FAKE])
+    err = capsys.readouterr().err
+    assert code == 2 and "--dask foo://127.0.0.1:1" in err and len(err.splitlines()) == 1, err
 
 
 # --- resume after an interruption ----------------------------------------------------------------

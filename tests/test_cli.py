@@ -300,6 +300,28 @@ def test_a_named_pipe_without_a_writer_is_refused_not_waited_for(tmp_path):
         assert len(proc.stderr.splitlines()) == 1 and str(fifo) in proc.stderr, proc.stderr
 
 
+def test_a_named_pipe_whose_writer_comes_late_is_read(tmp_path):
+    """The usual order (consumer first, producer after it): a writer that opens the FIFO
+    0.5 s after vsplan did is waited for, and the scenario validates."""
+    import threading
+    import time
+
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+
+    def write():
+        time.sleep(0.5)
+        fifo.write_bytes(BASE_FILE.read_bytes())
+
+    writer = threading.Thread(target=write)
+    writer.start()
+    proc = subprocess.run([sys.executable, "-m", "vsplan", "validate", str(fifo)],
+                          capture_output=True, text=True, timeout=120, cwd=ROOT)
+    writer.join(10)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("OK "), proc.stdout
+
+
 def test_executable_exits_with_the_jobs_code_and_everything_written(tmp_path):
     """`python -m vsplan plan|solve` ends by os._exit after flushing (cli.run skips the
     interpreter's teardown): the exit code, the whole printed report and OUT are all there,

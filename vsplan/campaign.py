@@ -886,7 +886,7 @@ def dask_rows(tasks: list, address: str, timeout: float) -> Iterator[dict]:
     else:
         try:
             client = Client(arg, timeout=30)
-        except OSError as exc:  # no scheduler there (a timeout, a refused connection)
+        except (OSError, ValueError) as exc:  # no scheduler there, or a scheme Dask lacks
             raise CampaignError(f"--dask {arg}: cannot connect to the scheduler: {exc}") from None
     futures = {}
     try:
@@ -960,6 +960,14 @@ def read_runs(path) -> tuple[list[str], list[dict]]:
             raise CampaignError(f"{path}: a row has {len(line)} fields, the header {len(header)}")
         rows.append({k: _value(v) for k, v in zip(header, line)})
     return header, rows
+
+
+def _has_runs(path) -> bool:
+    """Whether a runs.csv holds at least one run (an unreadable one counts as holding runs)."""
+    try:
+        return bool(read_runs(path)[1])
+    except (OSError, ValueError):
+        return True
 
 
 class RunLog:
@@ -1111,6 +1119,10 @@ def run_campaign(c: Campaign, out_dir, *, workers: int | None = None, dask: str 
     manifest = _manifest(c, run_fn, columns)
     runs_csv, man_path = out / "runs.csv", out / "campaign.json"
     done: set = set()
+    if runs_csv.exists() and runs_csv.stat().st_size > 0 and not resume and not _has_runs(runs_csv):
+        # a header and no run (a campaign that stopped before its first, e.g. an unreachable
+        # --dask scheduler): nothing to continue, so a corrected rerun starts afresh
+        runs_csv.unlink()
     if runs_csv.exists() and runs_csv.stat().st_size > 0:
         if not resume:
             raise CampaignError(f"{runs_csv} exists: continue it with --resume, or choose "

@@ -332,7 +332,8 @@ def _cmd_plot(args) -> int:
     try:
         paths = write_figures(args.out, args.figures, args.animate, outputs=outputs)
     except OSError as exc:
-        _error(f"vsplan plot: cannot write the figures to {Path(args.out) / 'figures'}: {exc}")
+        _error(f"vsplan plot: cannot write the figures to {Path(args.out) / 'figures'}: "
+               f"{exc.strerror or exc}")
         return EXIT_FAILED
     print(f"{Path(args.out) / 'figures'}/: {', '.join(p.name for p in paths)}")
     return EXIT_OK
@@ -348,7 +349,8 @@ def _cmd_report(args) -> int:
         _error(f"vsplan report: {exc}")
         return EXIT_INPUT
     except (ReportError, OSError) as exc:
-        _error(f"vsplan report: cannot write {Path(args.out) / 'report.html'}: {exc}")
+        _error(f"vsplan report: cannot write {Path(args.out) / 'report.html'}: "
+               f"{getattr(exc, 'strerror', None) or exc}")
         return EXIT_FAILED
     print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
     return EXIT_OK
@@ -689,7 +691,8 @@ def build_parser() -> argparse.ArgumentParser:
         "append OUT/runs.csv as runs finish, then write OUT/summary.json and OUT/figures/. "
         "A run that raises, hangs past the timeout or kills its worker is recorded with its "
         "reason and the campaign goes on.",
-        epilog="Exit codes: 0 every run recorded, 1 incomplete (interrupted), 2 invalid spec, "
+        epilog="Exit codes: 0 every run recorded, 1 incomplete, 130 interrupted (continue with "
+        "--resume), 2 invalid spec, "
         "options or output directory, or a --dask scheduler that cannot be reached.",
     )
     p.add_argument("spec", metavar="SPEC", help="campaign YAML file")

@@ -47,7 +47,7 @@ def vector3(v, name: str) -> np.ndarray:
     """v as a (3,) float array of finite numbers, or ValueError naming the field."""
     a = np.asarray(v, dtype=float)
     if a.size != 3 or not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} must be 3 finite numbers, got {v!r}")
+        raise ValueError(f"{name} must be 3 finite numbers, got {np.asarray(v).tolist()!r}")
     return a.reshape(3)
 
 

@@ -18,6 +18,8 @@ from __future__ import annotations
 import errno
 import os
 import re
+import select
+import stat
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -862,12 +864,21 @@ def scenario_from_dict(data, source: str = "", images=None) -> Scenario:
 MAX_FILE_BYTES = 2**19  # 512 KiB; a scenario at the count limits is ~ 30 KB (docs/scenario.md)
 
 
+FIFO_WAIT_S = 2.0  # how long a named pipe's writer may take to open it
+
+
 def open_input(path):
-    """An input file opened for binary reading without waiting for a writer: opening a named
-    pipe nobody writes to would block forever; opened non-blocking it reads as empty unless
-    its writer is there (a pipe, <(...), /dev/stdin read as before: the reads block again)."""
+    """An input file opened for binary reading without waiting forever for a writer: a named
+    pipe is opened non-blocking and given FIFO_WAIT_S s for its writer to come (OSError after
+    that: blocking, a pipe nobody writes to hung the tool); a pipe, <(...), /dev/stdin read as
+    before (the reads block again)."""
     fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
     try:
+        if stat.S_ISFIFO(os.fstat(fd).st_mode):
+            poller = select.poll()
+            poller.register(fd, select.POLLIN)
+            if not poller.poll(FIFO_WAIT_S * 1000):
+                raise OSError(f"no writer opened the named pipe within {FIFO_WAIT_S:g} s")
         os.set_blocking(fd, True)
         return open(fd, "rb")  # IsADirectoryError for a directory, which os.open opens
     except OSError:
