@@ -524,6 +524,18 @@ def case_options(spec: dict) -> dict:
 
 
 
+
+def _clear_planner_caches() -> None:
+    """Every planner cache (NLPs, derivations, margin models, pose-margin functions), so a
+    timed plan pays what a fresh process pays."""
+    from vsplan import planner as pl
+
+    for fn in (pl.build, pl._derived, pl._objective, pl._y_derivatives, pl._row_derivatives,
+               pl._margin_model, pl._as_function, pl._report_rows, pl._pose_margins_function,
+               pl._pose_margins_vectorized):
+        fn.cache_clear()
+
+
 def case_transcription(spec: dict) -> dict:
     """plan_path with one transcription, repeated: wall time of the whole plan stage, the
     plan's own solve / build / dense-check times, status, pairs held and rounds."""
@@ -543,12 +555,7 @@ def case_transcription(spec: dict) -> dict:
     problem = pl.problem_from_scenario(scene, scene.initial, scene.desired)
     walls, cpus, plans = [], [], []
     for _ in range(spec["repeats"]):
-        pl.build.cache_clear()
-        pl._derived.cache_clear()
-        pl._objective.cache_clear()
-        pl._y_derivatives.cache_clear()  # the SX derivations under _derived
-        pl._row_derivatives.cache_clear()
-        pl._margin_model.cache_clear()
+        _clear_planner_caches()
         with Timer() as t:
             plan = pl.plan_path(problem)
         walls.append(t.wall)
@@ -723,12 +730,7 @@ def case_goal_scale(spec: dict) -> dict:
     problem = pl.problem_from_scenario(scene, scene.initial, scene.desired)
     guesses = pl.initial_guesses
     pl.initial_guesses = lambda st, values, n, orbit=False: [guesses(st, values, 2)[-1]]
-    pl.build.cache_clear()
-    pl._derived.cache_clear()
-    pl._objective.cache_clear()
-    pl._y_derivatives.cache_clear()  # the SX derivations under _derived
-    pl._row_derivatives.cache_clear()
-    pl._margin_model.cache_clear()
+    _clear_planner_caches()
     with _Silenced(), Timer() as t:
         plan = pl.plan_path(problem, n_starts=1, straight_line=False)
     tr = plan.transcription
