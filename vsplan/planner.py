@@ -1502,9 +1502,10 @@ def _elastic_round(b: Built, sel: Selection, clock, values: dict, required: np.n
     path xp and separators s0: the elastic NLP of its selection (``Structure.elastic``) with
     e >= 0, min e + ELASTIC_LENGTH_WEIGHT length with every relaxable row held at its
     requirement less e times its scale, an exact l-inf penalty whose start holds every
-    relaxable row at the held pairs (so IPOPT seldom needs its restoration phase). Where it reaches e = 0 the round's NLP is re-solved from its
-    path: that attempt, with the elastic solve's iterations and time added; else `failed` with
-    only the elastic solve's (the caller sums the round's tries)."""
+    relaxable row at the held pairs (so IPOPT seldom needs its restoration phase). Where it
+    reaches e = 0 the round's NLP is re-solved from its path: that attempt, with the elastic
+    solve's iterations and time added; else `failed` with only the elastic solve's (the caller
+    sums the round's tries)."""
     st = b.structure
     n = st.shape.size
     scales = relax_scales(b.rows, required, float(values["length"]))
