@@ -461,7 +461,8 @@ class Built:
         if self.plugin == "sqpmethod":
             with _c_stdout_silenced():  # qpOASES prints its licence banner from C
                 return ca.nlpsol("planner", self.plugin, self.nlp, self.options)
-        ipopt = {**self.options["ipopt"], **(_IPOPT_WARM if warm else {})}
+        ipopt = {**self.options["ipopt"], **(_IPOPT_WARM if warm else
+                                             _IPOPT_COLD_ROUND if self.selection is not None else {})}
         if warm:  # a warm start that needs more than a cold solve would is abandoned early
             ipopt["max_iter"] = min(int(ipopt["max_iter"]), WARM_MAX_ITER)
             if push is not None:
@@ -477,6 +478,14 @@ class Built:
 # 28 % fewer instructions (~13 % less CPU), with the same iterations, statuses and objectives
 # (to 1e-6) on the scenes of docs/performance.md, session 8 (exch).
 _IPOPT_LINEAR = {"mumps_permuting_scaling": 0, "mumps_scaling": 0, "min_refinement_steps": 0}
+
+# A cold solve of an exchange round (round 0 from the path guess, a failed round's cold
+# re-solve): the barrier parameter from the quality-function oracle alone, with its affine
+# predictor as a corrector. §4.2's round 0 from the straight line took 17 iterations, the first
+# five wandering to objective 2.85 and back (the globalisation's monotone phase at mu 0.06);
+# with these 11 (docs/performance.md, session 9: wide set -4.2 %, the same statuses and
+# objectives). Not in warm rounds or the screening: there they cost iterations on §4.1.
+_IPOPT_COLD_ROUND = {"adaptive_mu_globalization": "never-monotone-mode", "corrector_type": "affine"}
 
 # Re-solving from a previous primal-dual solution (scripts/bench.py, §4.2 with the goal moved
 # by 1 %: 37 iterations / 307 ms cold, 8 / 59 ms with these).
@@ -554,7 +563,10 @@ def _y_derivatives(st: Structure, rows: tuple[int, int], full: bool
     w, s, p = ca.SX.sym("w"), ca.SX.sym("s", 4, n_sep), ca.SX.sym("p", mm.params.size)
     ny = mm.pose_fn.size1_out(0)
     ys, sv = ca.SX.sym("y", ny), ca.vec(s)
-    g = mm.inner_fn(ys, s, w, p)[rows[0]:rows[1]]
+    # Common subexpressions of the margins merged before differentiating: §4.2's point Hessian
+    # 6077 -> 4796 SX instructions, Jacobian 2783 -> 2399, the same values (docs/performance.md,
+    # session 9). Merging after differentiating saves less and costs 30-40 ms per function.
+    g = ca.cse(mm.inner_fn(ys, s, w, p)[rows[0]:rows[1]])
     lam = ca.SX.sym("lam", g.numel())
     H = ca.hessian(ca.dot(lam, g), ca.vertcat(ys, sv))[0]
     tri = (lambda M: M) if full else ca.triu
