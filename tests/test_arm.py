@@ -185,6 +185,27 @@ def test_reachable_desired_pose_is_found_inside_the_limits(ur5_scene):
     assert np.linalg.norm(cam.t - ur5_scene.desired.t) < 1e-5  # mm
 
 
+def test_validation_keeps_the_joints_at_f_star_and_the_planner_ends_there():
+    # q_desired (validation's reach check) puts the camera at F* by the independent DH model,
+    # inside the URDF limits less the margin; the joint plan's end q* (its first IK seed, the
+    # free plan being lost by the arm) is the same configuration.
+    from robot_oracle import urdf_limits
+    from vsplan.planner import problem_from_scenario
+
+    scene = load_scenario(PANDA_FILE)
+    spec = scene.robot
+    q = np.asarray(spec.q_desired)
+    H = panda_dh(q)
+    cam = compose(compose(spec.base, Pose(H[:3, :3], H[:3, 3])), spec.hand_eye)
+    assert np.abs(cam.t - scene.desired.t).max() < 1e-9
+    assert np.abs(cam.R - scene.desired.R).max() < 1e-9
+    lim = np.array(list(urdf_limits("panda").values()))[:, :2]
+    assert np.all(q >= lim[:, 0] + spec.joint_margin) and np.all(q <= lim[:, 1] - spec.joint_margin)
+    problem = problem_from_scenario(scene, scene.initial, scene.desired)
+    ends = arm.joint_problem(scene, problem, plan_scenario(scene), ends=1).robot.q_ends
+    assert np.abs(ends[0] - q).max() < 1e-9
+
+
 def test_panda_free_camera_plan_leaves_every_joint_path_s_reach():
     scene = load_scenario(PANDA_FILE)
     spec = scene.robot

@@ -109,8 +109,9 @@ def reach(spec, robot: Robot, camera: Pose):
     return inverse_kinematics(robot, flange_target(spec, camera), seeds, lo, hi)
 
 
-def check_reach(spec, desired: Pose) -> None:
-    """FieldError on poses.desired when no joints inside the limits put the camera at F*."""
+def check_reach(spec, desired: Pose) -> tuple:
+    """The joints (rad) inside the limits that put the camera at F*; FieldError on
+    poses.desired when there are none."""
     robot = kinematics(spec)
     res = reach(spec, robot, desired)
     if not res.converged:
@@ -118,6 +119,7 @@ def check_reach(spec, desired: Pose) -> None:
                          f"limits (less robot.joint_margin {spec.joint_margin:g} rad): the "
                          f"closest camera pose is {res.position_error * spec.scale:.4g} (length) "
                          f"and {np.degrees(res.rotation_error):.3g} deg away")
+    return tuple(float(v) for v in res.q)
 
 
 def follow(robot: Robot, targets, q0: np.ndarray, lost_tol: float = 1e-6,

@@ -246,16 +246,20 @@ def wrapped(q, lower, upper) -> np.ndarray:
 
 
 def end_candidates(robot: Robot, target: np.ndarray, lower, upper, q_start, floor: float,
-                   first=None, count: int = MAX_ENDS) -> list[np.ndarray]:
+                   first=None, count: int = MAX_ENDS, known=None) -> list[np.ndarray]:
     """Distinct IK solutions inside [lower, upper] at a flange pose (m); at most count.
 
     first: joints near the goal on the arm's current branch (the end of the free-camera plan
     followed), tried first after wrapping by 2 pi into the limits; its solution comes first,
     then the others nearest q_start, those with manipulability >= floor before the rest
-    (count 1: the first solution found; else the best count of the first 2 count found)."""
+    (count 1: the first solution found; else the best count of the first 2 count found).
+    known: joints the scenario's reach check found at F* (``RobotSpec.q_desired``), the next
+    seed: the first solution of the same seeds at (nearly) the same pose, found again at once."""
     from .arm import manipulability
 
     seeds = ik_seeds(robot, lower, upper, wrapped(q_start, lower, upper))
+    if known is not None:
+        seeds.insert(0, np.asarray(known, float))
     if first is not None:
         seeds.insert(0, wrapped(first, lower, upper))
     found = []
@@ -287,7 +291,8 @@ def arm_problem(spec, robot: Robot, initial: Pose, end: Pose, lambda2: float,
     last = None
     if follow is not None and np.all(np.isfinite(follow[1][-1])):
         last = follow[1][-1]
-    ends = end_candidates(robot, goal, lo, hi, q0, spec.min_manipulability, last, ends)
+    ends = end_candidates(robot, goal, lo, hi, q0, spec.min_manipulability, last, ends,
+                          spec.q_desired)
     if not ends:
         raise ValueError("poses.desired: no joints inside the limits reach F* (robot)")
     shape = JointShape(spec.model, spec.tool, robot.n, spec.joint_degree)

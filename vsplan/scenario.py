@@ -21,7 +21,7 @@ import re
 import select
 import stat
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -246,6 +246,7 @@ class RobotSpec:
     planning: str = "joints"  # joints: joint polynomials in the NLP; camera: free camera only
     joint_degree: int = 4  # degree of the joint polynomials q(w)
     min_manipulability: float = 0.01  # floor on sqrt(det(J J^T)) along a joint plan (m-based)
+    q_desired: tuple | None = None  # joints at F* found by validation's reach check (rad; derived)
 
 
 @dataclass(frozen=True)
@@ -825,19 +826,22 @@ def _check_pose(s: Scenario, which: str, margins: list[EndMargin]) -> None:
         raise FieldError("target", f"{exc}{where}") from None
 
 
-def _check_geometry(s: Scenario) -> None:
+def _check_geometry(s: Scenario) -> Scenario:
+    """The checks of the end poses; s with the robot's joints at F* (``RobotSpec.q_desired``)."""
     _check_parts(s)
     _check_target(s)
     if not s.has_truth:
-        return  # only the images are known: the end poses are checked after estimation
+        return s  # only the images are known: the end poses are checked after estimation
     if s.robot is not None:  # first: a wrong unit or base shows as F* out of reach
         from .arm import check_reach, initial_camera_pose
 
         initial_camera_pose(s.robot, s.initial)  # q_initial and F° (a scenario built in code)
-        check_reach(s.robot, s.desired)
+        # kept: the joint planner seeds its end joints with them (one IK search, not two)
+        s = replace(s, robot=replace(s.robot, q_desired=check_reach(s.robot, s.desired)))
     margins = _pose_margins_all(s)
     for which in _POSES:
         _check_pose(s, which, margins[which])
+    return s
 
 
 # --- public API --------------------------------------------------------------------------------
@@ -853,8 +857,7 @@ def scenario_from_dict(data, source: str = "", images=None) -> Scenario:
             raise FieldError("", "the scenario is empty (expected a mapping with name, camera, "
                              "poses, target, ...)")
         checked = check(SCENARIO_SPEC, data, "", ctx)
-        scenario = _build(checked, source, images)
-        _check_geometry(scenario)
+        scenario = _check_geometry(_build(checked, source, images))
     except FieldError as exc:
         line = exc.line if exc.line is not None else ctx.line_for(exc.path)
         raise ScenarioError(exc.path, exc.problem, line, str(source)) from None
@@ -927,14 +930,14 @@ def load_scenario(path, images=None) -> Scenario:
 
 
 def validate_scenario(s: Scenario) -> Scenario:
-    """Check a scenario built in code with the same rules as a file; returns it or raises."""
+    """Check a scenario built in code with the same rules as a file; returns it (with the
+    robot's joints at F*, ``RobotSpec.q_desired``) or raises."""
     try:
         _check_parts(s)
         check(SCENARIO_SPEC, scenario_to_dict(s, rotations="R"))
-        _check_geometry(s)
+        return _check_geometry(s)
     except FieldError as exc:
         raise ScenarioError(exc.path, exc.problem, exc.line, s.source) from None
-    return s
 
 
 def _plain(x):
