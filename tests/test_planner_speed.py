@@ -126,14 +126,45 @@ def test_a_solve_stopped_by_its_limit_is_not_called_infeasible():
     assert plan.status == "plan_failed" and "Maximum_Iterations_Exceeded" in plan.message
 
 
-def test_a_time_limit_spent_in_the_screening_is_plan_failed_naming_it():
-    """planner.max_cpu_time spent before the route search polished anything (§4.1: its
-    screening's first solve stops at the limit, phase 1 too): plan_failed naming the limit and
-    the most violated rows of the screened path (it raised ValueError: max() of no polish)."""
+def test_a_time_limit_reached_in_the_screening_is_a_timeout_naming_it():
+    """planner.max_cpu_time (the wall-clock safety net) reached before the route search
+    polished anything (§4.1: its screening's first solve stops at the limit, phase 1 too):
+    status timeout, not plan_failed, naming the limit and the most violated rows of the
+    screened path (it raised ValueError: max() of no polish)."""
     _, problem = _problem("paper_sphere_points_obstacle.yaml", max_cpu_time=0.001)
     plan = planner.plan_path(problem)
-    assert plan.status == "plan_failed" and not plan.success and plan.violations
-    assert "planner.max_cpu_time = 0.001 s spent" in plan.message and "most violated" in plan.message
+    assert plan.status == "timeout" and not plan.success and plan.violations
+    assert plan.budget["timed_out"]
+    assert "planner.max_cpu_time = 0.001 s was reached" in plan.message
+    assert "most violated" in plan.message
+
+
+def test_the_iteration_budget_decides_the_verdict_whatever_the_wall_clock(monkeypatch):
+    """§4.1 with planner.iteration_budget 60 (it needs ~220): plan_failed naming the budget,
+    with the same status, message, objective and iterations under a 600 s and a 60 s
+    wall-clock limit (neither reached); the iterations the plan reports are the sum of every
+    solver call's, counted by a spy on the solver calls, and stay within the budget."""
+    seen, solve_once = [], planner._solve_once
+
+    def spy(*args, **kwargs):
+        out = solve_once(*args, **kwargs)
+        seen.append(out.iterations)
+        return out
+
+    monkeypatch.setattr(planner, "_solve_once", spy)
+    plans = []
+    for limit in (600.0, 60.0):
+        seen.clear()
+        _, problem = _problem("paper_sphere_points_obstacle.yaml", iteration_budget=60,
+                              max_cpu_time=limit)
+        plans.append(planner.plan_path(problem))
+        assert plans[-1].budget["iterations"] == sum(seen) <= 60
+    a, b = plans
+    assert a.status == "plan_failed" and not a.budget["timed_out"]
+    assert "planner.iteration_budget = 60 IPOPT iterations spent" in a.message
+    assert (a.status, a.message, a.budget["iterations"]) == (b.status, b.message,
+                                                               b.budget["iterations"])
+    assert np.array_equal(a.x, b.x)
 
 
 def test_a_failed_polish_where_a_coarse_path_holds_is_not_called_infeasible(monkeypatch):

@@ -81,8 +81,8 @@ LIMITS = (
      "collocation points, which the NLP already enforces, or 'verified densely' means "
      "nothing (2 samples let a plan overlap two spheres by 8 deg)"),
     ("planner.starts", f"<= {MAX_STARTS}", "each start is one more solve"),
-    ("planner.max_iter, estimation.max_iter", f"<= {MAX_ITERATIONS}", "iteration limits must "
-     "bound the work"),
+    ("planner.max_iter, planner.iteration_budget, estimation.max_iter", f"<= {MAX_ITERATIONS}",
+     "iteration limits must bound the work"),
     ("NLP size (estimate)", f"<= {MAX_NLP_ENTRIES:g} constraint-Jacobian entries at the finest "
      "grid", "rows per point (5n + n(n-1)/2 + clearance + separating planes) x grid x "
      "variables; IPOPT's memory grows with it"),

@@ -449,21 +449,26 @@ class Built:
     eq_duals_fn: ca.Function | None = None
 
     def solver(self, warm: bool = False, wall_s: float | None = None,
-               push: float | None = None) -> ca.Function:
+               push: float | None = None, max_iter: int | None = None) -> ca.Function:
         """A fresh solver instance (~2 ms over the cached derivative functions); `warm`: IPOPT
         starts from the given primal-dual point instead of pushing it into the interior (by
         `push`, default 1e-9, of its bounds and multipliers); wall_s: IPOPT stops after this
-        many seconds of wall time (the plan's time left).
+        many seconds of wall time (the plan's time left); max_iter: at most this many
+        iterations (the plan's iteration budget left), besides the structure's own cap.
 
         Fresh for every solve because solvers keep state between calls (qpOASES hot-starts
         each QP from the previous call's active set), which made results depend on what was
         solved before; the same problem must give the same numbers."""
         if self.plugin == "sqpmethod":
+            opts = self.options if max_iter is None else \
+                {**self.options, "max_iter": min(int(self.options["max_iter"]), max_iter)}
             with _c_stdout_silenced():  # qpOASES prints its licence banner from C
-                return ca.nlpsol("planner", self.plugin, self.nlp, self.options)
+                return ca.nlpsol("planner", self.plugin, self.nlp, opts)
         ipopt = {**self.options["ipopt"], **(_IPOPT_WARM if warm else {})}
         if warm:  # a warm start that needs more than a cold solve would is abandoned early
             ipopt["max_iter"] = min(int(ipopt["max_iter"]), WARM_MAX_ITER)
+        if max_iter is not None:
+            ipopt["max_iter"] = min(int(ipopt["max_iter"]), max_iter)
             if push is not None:
                 ipopt.update(warm_start_bound_push=push, warm_start_mult_bound_push=push)
         if wall_s is not None:
@@ -1058,14 +1063,15 @@ def spread_order(n: int) -> list[int]:
 def _solve_once(built: Built, pvec: np.ndarray, values: dict, xpath0: np.ndarray,
                 s0: np.ndarray | None = None, duals: tuple = (),
                 deadline: float | None = None, push: float | None = None,
-                lbx: np.ndarray | None = None) -> Attempt:
+                lbx: np.ndarray | None = None, iterations: int | None = None) -> Attempt:
     """One solve from a path guess (separators s0 or their initial planes; duals
     (lam_g, lam_x) of a previous solution of this structure for a warm start, pushed `push`
     into the interior, see Built.solver); IPOPT stops at the deadline (time.perf_counter()
-    value), if given; lbx: lower bounds of the (unlifted) variables, if any."""
+    value), if given, and after `iterations`, if given; lbx: lower bounds of the (unlifted)
+    variables, if any."""
     st = built.structure
     x0 = np.concatenate([xpath0, _initial_separators(built, values, xpath0) if s0 is None else s0])
-    solver = built.solver(warm=bool(duals), push=push,
+    solver = built.solver(warm=bool(duals), push=push, max_iter=iterations,
                           wall_s=None if deadline is None else deadline - time.perf_counter())
     n_x, n_g, n_lift = built.n_x, built.n_g, built.n_lift
     start = {"x0": x0, "p": pvec, "lbg": 0.0, "ubg": np.inf}
@@ -1118,9 +1124,9 @@ EXCHANGE_SCREEN_COLLOCATION = 4
 # not converged (measured: 24-55 iterations on §4.1, 24-48 on the fly-around's good routes,
 # 86-250 on the infeasible ring).
 SCREEN_MAX_ITER = 80
-SCREEN_SHARE = 0.5  # of the plan's time left that the screening may spend
-DETOUR_POLISH_SHARE = 0.3  # of the polish time left that a route's polish may spend (detours)
-DIAGNOSIS_SHARE = 0.15  # of the time limit that the polish leaves to phase 1
+SCREEN_SHARE = 0.5  # of the plan's iterations left that the screening may spend
+DETOUR_POLISH_SHARE = 0.3  # of the polish iterations left that a route's polish may spend (detours)
+DIAGNOSIS_SHARE = 0.15  # of the iteration budget that the polish leaves to phase 1
 POLISHED_ROUTES = 2  # best screened routes re-solved on the full grid
 # The screening whose solves start the exchange stops once its best coarse optimum has been
 # reached from this many starts (``_settled``); the starts it left are screened only if every
@@ -1175,22 +1181,23 @@ def relax_scales(rows, required, length: float) -> np.ndarray:
 
 
 def _phase_one(st: Structure, values: dict, scales: np.ndarray, xpath: np.ndarray,
-               e0: float, clock, deadline: float | None = None) -> Attempt:
+               e0: float, clock, until: int | None = None) -> Attempt:
     """Phase 1 from a path guess: maximise the worst margin, each row's shortfall counted in
     units of its scale (the elastic NLP of ``Structure.elastic``, on the screening grid).
     Its x is the path then e, the worst scaled shortfall at the collocation points."""
     return _elastic_solve(clock.built(replace(st, elastic=True, collocation=_screen_points(st))),
-                          values, scales, xpath, e0, clock, deadline=deadline)
+                          values, scales, xpath, e0, clock, until=until)
 
 
 def _elastic_solve(built: Built, values: dict, scales: np.ndarray, xpath: np.ndarray, e0: float,
-                   clock, s0: np.ndarray | None = None, deadline: float | None = None,
+                   clock, s0: np.ndarray | None = None, until: int | None = None,
                    lbx: np.ndarray | None = None) -> Attempt:
     """One solve of an elastic NLP (``Structure.elastic``) from path xpath and shortfall e0,
-    each row's shortfall in units of its scale."""
+    each row's shortfall in units of its scale; until: the plan's iteration mark (_Clock)."""
     vals = {**values, "relax": scales}
     return clock.solved(_solve_once(built, built.params.pack(vals), vals, np.append(xpath, e0),
-                                    s0, deadline=deadline, lbx=lbx))
+                                    s0, deadline=clock.deadline, lbx=lbx,
+                                    iterations=clock.left(until)))
 
 
 def _converged(a: "Attempt") -> bool:
@@ -1214,18 +1221,24 @@ def _c_stdout_silenced():
 
 
 def _solve_start(built: Built, pvec: np.ndarray, values: dict, x0: np.ndarray,
-                 deadline: float | None = None) -> Attempt:
+                 deadline: float | None = None, iterations: int | None = None) -> Attempt:
     """Solve from one path guess. sqpmethod is tried from the guess itself (5 iterations,
     ~20 ms on §4.2); when it fails, as it can from infeasible starts (docs/design.md §7), it is
-    warm-started by IPOPT on a coarse grid. The attempt's time counts every solve made."""
+    warm-started by IPOPT on a coarse grid. The attempt's time and iterations count every
+    solve made; iterations: at most this many in all, if given."""
     st = built.structure
-    first = _solve_once(built, pvec, values, x0, deadline=deadline)
+    first = _solve_once(built, pvec, values, x0, deadline=deadline, iterations=iterations)
     if st.solver != "sqpmethod" or _converged(first):
         return first
+    left = None if iterations is None else max(iterations - max(first.iterations, 0), 0)
     coarse = build(replace(st, solver="ipopt", collocation=min(SQP_COARSE_COLLOCATION, st.collocation)))
-    warm = _solve_once(coarse, pvec, values, x0, deadline=deadline)
-    second = _solve_once(built, pvec, values, warm.x[: st.shape.size], deadline=deadline)
-    return replace(second, solve_time_s=first.solve_time_s + warm.solve_time_s + second.solve_time_s)
+    warm = _solve_once(coarse, pvec, values, x0, deadline=deadline, iterations=left)
+    if left is not None:
+        left = max(left - max(warm.iterations, 0), 0)
+    second = _solve_once(built, pvec, values, warm.x[: st.shape.size], deadline=deadline,
+                         iterations=left)
+    return replace(second, solve_time_s=first.solve_time_s + warm.solve_time_s + second.solve_time_s,
+                   iterations=sum(max(a.iterations, 0) for a in (first, warm, second)))
 
 
 @dataclass(frozen=True)
@@ -1311,7 +1324,7 @@ class Plan:
     """A planned path in F° and its report (docs/design.md §5 'plan')."""
 
     success: bool
-    status: str  # success | infeasible | plan_failed
+    status: str  # success | infeasible | plan_failed | timeout (the wall-clock safety net)
     message: str
     solver: str
     solver_status: str
@@ -1336,6 +1349,9 @@ class Plan:
     transcription: dict = field(default_factory=dict)  # mode; adaptive: rounds, pairs held
     selection: Selection | None = field(default=None, repr=False)  # adaptive: (w, row) pairs of x
     q_end: np.ndarray | None = field(default=None, repr=False)  # joint path: its end q* (rad)
+    # IPOPT iterations of every solve, planner.iteration_budget, the wall-clock limit, and
+    # whether it was reached (status timeout unless the plan succeeded)
+    budget: dict = field(default_factory=dict)
 
     # -- sampling the solution on any grid ------------------------------------------------------
     def _joint_params(self) -> dict:
@@ -1449,6 +1465,7 @@ class Plan:
             "violations": self.violations, "starts": self.starts,
             "pivot": (self.pivot or geodesic_pivot(self.problem.end.R)).to_dict(),
             "end_margins": self.end_margins, "transcription": self.transcription,
+            "budget": self.budget,
             **({"joint_path": self.problem.robot.to_dict(self.q_end)}
                if self.problem.robot is not None else {}),
         }
@@ -1496,7 +1513,7 @@ def _round_zero(st: Structure, values: dict, n_rows: int, slack) -> Selection:
 
 
 def _elastic_round(b: Built, sel: Selection, clock, values: dict, required: np.ndarray,
-                   xp: np.ndarray, s0: np.ndarray, solve, route: int, deadline: float,
+                   xp: np.ndarray, s0: np.ndarray, solve, route: int, until: int | None,
                    failed: Attempt) -> Attempt:
     """An exchange round whose solves failed (the last one: failed), from the previous round's
     path xp and separators s0: the elastic NLP of its selection (``Structure.elastic``) with
@@ -1521,7 +1538,7 @@ def _elastic_round(b: Built, sel: Selection, clock, values: dict, required: np.n
     eb = clock.built(replace(st, elastic=True), sel)
     lbx = np.full(eb.n_x, -np.inf)
     lbx[n] = 0.0
-    el = _elastic_solve(eb, values, scales, xp, e0, clock, s0, deadline, lbx)
+    el = _elastic_solve(eb, values, scales, xp, e0, clock, s0, until, lbx)
     if el.solver_success and el.x[n] <= 1e-6:
         out = solve(b, route, el.x[:n], el.x[n + 1:])
         return replace(out, iterations=el.iterations + out.iterations,
@@ -1530,7 +1547,7 @@ def _elastic_round(b: Built, sel: Selection, clock, values: dict, required: np.n
 
 
 def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, required, req_dense,
-              dense_w, warm: Plan | None = None, deadline: float = np.inf,
+              dense_w, warm: Plan | None = None, until: int | None = None,
               screened: Attempt | None = None) -> Attempt:
     """The adaptive transcription (vsplan.transcription.exchange) from path guess x0: each
     round's NLP holds the selected (w, row) pairs and is re-solved from the previous solution
@@ -1539,7 +1556,8 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
     adaptive plan of a nearby problem, whose pairs, separators and multipliers start round 0.
     screened: a converged solve on the screening grid (every row at its points), which is
     round 0 instead of a solve on the coarse cover. st: the plan's structure (each round
-    builds its own NLP; the dense checks use the margin model)."""
+    builds its own NLP; the dense checks use the margin model). until: the plan's iteration
+    mark at which the loop stops (``_Clock``; solve stops its solves there itself)."""
     model = margin_model(st)
     n_path, n_sep = st.shape.size, n_separators(st)
     m = None
@@ -1589,12 +1607,12 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
                                    push=EXCHANGE_PUSH))
             if not _converged(tries[-1]):
                 tries.append(solve(b, route, xp, s0))
-            if not _converged(tries[-1]) and time.perf_counter() < deadline:
+            if not _converged(tries[-1]) and not clock.out(until):
                 # The cold re-solve too: IPOPT's restoration phase can end at a local
                 # infeasibility of a feasible round (docs/performance.md, session 8). Not
-                # after the deadline: the elastic NLP's build and derivation are unbounded.
+                # once the budget is spent: the elastic NLP's build and derivation cost.
                 tries.append(_elastic_round(b, sel, clock, values, required, xp, s0, solve,
-                                            route, deadline, tries[-1]))
+                                            route, until, tries[-1]))
             # the round's log counts every try
             a = replace(tries[-1], iterations=sum(t.iterations for t in tries),
                         solve_time_s=sum(t.solve_time_s for t in tries))
@@ -1615,7 +1633,7 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
              else _round_zero(st, values, len(model.rows), lambda: check(
                  Attempt(x0, 0.0, "", True, 0, 0.0, 0.0), np.arange(len(dense_w)))))
     a, sel, rounds = transcription.exchange(start, solve_sel, check, gap, dense_w,
-                                            out_of_time=lambda: time.perf_counter() > deadline)
+                                            out_of_time=lambda: clock.out(until))
 
     def holds(r: Attempt) -> bool:
         return _holds(clock, model, pvec, req_dense, r, dense_w)
@@ -1643,12 +1661,42 @@ def route_pivots(R_end) -> list[Pivot]:
     return [short, geodesic_pivot(R_end, long_way=True)]
 
 
-class _Clock:
-    """Seconds spent building, solving and checking, summed over everything a plan does."""
+# Solver statuses of a solve stopped by the wall clock or IPOPT's CPU-time limit.
+_TIME_STATUSES = ("Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded")
 
-    def __init__(self):
+
+class _Clock:
+    """Seconds spent building, solving and checking, summed over everything a plan does, and
+    the plan's budget: its IPOPT iterations (every solve's, summed), which decide where the plan
+    stops and so its verdict on any machine, and the wall-clock safety net (deadline, a
+    time.perf_counter() value): a plan that reaches it has timed out (``timed_out``).
+
+    A mark is an iteration count of the plan at which a part of it must stop (None: the
+    budget): a solve started before it may spend the iterations left (``left``)."""
+
+    def __init__(self, budget: int | float = np.inf, deadline: float = np.inf):
         self.build = self.solve = self.check = 0.0
+        self.iterations = 0
+        self.budget, self.deadline = budget, deadline
+        self.timed_out = False
         self._last: dict = {}  # a few recent dense evaluations: the same path is checked twice
+
+    def mark(self, share: float, until: int | None = None) -> int:
+        """The mark of a part that may spend `share` of the iterations left before `until`."""
+        end = self.budget if until is None else until
+        return self.iterations + int(share * max(end - self.iterations, 0))
+
+    def left(self, until: int | None = None) -> int | None:
+        """IPOPT iterations a solve may spend before mark `until` (None: unbounded)."""
+        end = self.budget if until is None else until
+        return None if end == np.inf else int(max(end - self.iterations, 0))
+
+    def out(self, until: int | None = None) -> bool:
+        """Whether the plan is at mark `until`, or past its wall-clock deadline (a timeout)."""
+        if time.perf_counter() > self.deadline:
+            self.timed_out = True
+            return True
+        return self.iterations >= (self.budget if until is None else until)
 
     def model(self, st: Structure) -> MarginModel:
         t0 = time.perf_counter()
@@ -1664,6 +1712,8 @@ class _Clock:
 
     def solved(self, attempt: Attempt) -> Attempt:
         self.solve += attempt.solve_time_s
+        self.iterations += max(attempt.iterations, 0)
+        self.timed_out |= attempt.solver_status in _TIME_STATUSES
         return attempt
 
     def margins(self, built: Built | MarginModel, pvec, xpath, w) -> np.ndarray:
@@ -1720,8 +1770,10 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                          "the visibility constraint (its QPs over the separating-plane "
                          "variables fail); use solver: ipopt")
     dense_w = np.linspace(0.0, 1.0, int(dense_samples or cfg.dense_samples))
-    clock = _Clock()
-    deadline = time.perf_counter() + cfg.max_cpu_time  # wall time; build and refinement too
+    # The iteration budget decides where the plan stops; the wall-clock limit (build and
+    # refinement included) is a safety net whose end is a timeout (docs/design.md §7).
+    deadline = time.perf_counter() + cfg.max_cpu_time
+    clock = _Clock(cfg.iteration_budget, deadline)
     # The solver (and the derivatives it needs) is built only when a solve is needed: the end
     # poses and the straight line are checked on the margin functions alone.
     model, built = clock.model(st), None
@@ -1758,28 +1810,33 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     req_dense = ramped_requirement(required, capped[:, 0], capped[:, 1], dense_w)
 
     def spent() -> str:
-        """Why a failing plan stopped searching, when it is the time limit."""
-        return (f"; stopped: planner.max_cpu_time = {cfg.max_cpu_time:g} s spent"
-                if time.perf_counter() > deadline else "")
+        """Why a failing plan stopped searching, when it is its budget or the time limit."""
+        if clock.timed_out:
+            return (f"; stopped: the wall-clock limit planner.max_cpu_time = "
+                    f"{cfg.max_cpu_time:g} s was reached (a timeout)")
+        return (f"; stopped: planner.iteration_budget = {cfg.iteration_budget} IPOPT "
+                f"iterations spent" if clock.iterations >= cfg.iteration_budget else "")
 
-    def solve(b: Built, route: int, x0, s0=None, duals=(), until: float | None = None,
+    def solve(b: Built, route: int, x0, s0=None, duals=(), until: int | None = None,
               push: float | None = None) -> Attempt:
-        until = deadline if until is None else until
-        a = _solve_start(b, pvecs[route], values[route], x0, until) if s0 is None and not duals \
-            else _solve_once(b, pvecs[route], values[route], x0, s0, duals, until, push)
+        """One solve of b from x0, stopped at the iteration mark until (default the budget)."""
+        cap = clock.left(until)
+        a = _solve_start(b, pvecs[route], values[route], x0, deadline, cap) \
+            if s0 is None and not duals else \
+            _solve_once(b, pvecs[route], values[route], x0, s0, duals, deadline, push,
+                        iterations=cap)
         a = replace(a, route=route)
         return clock.solved(a)
 
-    # The polish leaves a share of the time limit to phase 1, which names what blocks.
-    polish_until = deadline - DIAGNOSIS_SHARE * cfg.max_cpu_time
+    # The polish leaves a share of the budget to phase 1, which names what blocks.
+    polish_until = int((1.0 - DIAGNOSIS_SHARE) * cfg.iteration_budget)
 
     def polish(route: int, x0, warm: Plan | None = None, screened: Attempt | None = None,
                share: float = 1.0) -> Attempt:
         """A solve on the full transcription: N uniform points from path guess x0, or the
         exchange loop from x0 or from a converged screening solve (its round 0); share: of
-        the polish time left that it may spend."""
-        now = time.perf_counter()
-        until = min(polish_until, now + share * max(polish_until - now, 0.0))
+        the polish iterations left that it may spend."""
+        until = clock.mark(share, polish_until)
         if cfg.transcription == "uniform":
             return solve(uniform(), route, x0, until=until)
         return _exchange(st, route, x0, lambda *a, **k: solve(*a, until=until, **k), clock,
@@ -1787,6 +1844,11 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                          until, screened)
 
     def make(success, status, message, best: Attempt | None, M, dense, viol, starts, N):
+        if not success:
+            # A verdict reached after the wall clock cut a solve or the search proves nothing
+            # and would differ on another machine: a timeout (the budget decides otherwise).
+            status = "timeout" if clock.timed_out else status
+            message += "" if "; stopped: " in message else spent()
         x = best.x if best is not None else zero
         mins = M.min(axis=1) if M is not None else np.full(len(rows), np.nan)
         by_kind = {}
@@ -1809,6 +1871,8 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                            else {"mode": "uniform", "points": N, "pairs": N * len(rows)}),
             selection=best.selection if best is not None else None,
             q_end=None if problem.robot is None else np.asarray(values[route]["q_end"], float),
+            budget={"iterations": clock.iterations, "iteration_budget": cfg.iteration_budget,
+                    "max_cpu_time_s": cfg.max_cpu_time, "timed_out": clock.timed_out},
         )
 
     length = float(values[0]["length"])
@@ -1830,8 +1894,8 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         i = int(np.argmax(worst))
         a = tried[i]
         e0 = 1.05 * max(0.0, -worst[i]) + 0.1 if np.isfinite(worst[i]) else 1.0
-        ph = replace(_phase_one(st, values[a.route], scales, a.x[: st.shape.size], e0, clock,
-                                deadline), route=a.route)
+        ph = replace(_phase_one(st, values[a.route], scales, a.x[: st.shape.size], e0, clock),
+                     route=a.route)
         xp = ph.x[: st.shape.size]
         M = clock.margins(model, pvecs[a.route], xp, dense_w)
         dense = _dense_check(rows, req_dense, M, dense_w)
@@ -1930,13 +1994,13 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
 
         def polish_all(items: list, share: float = 1.0):
             """Polish (route, guess, screening solve or None) items, best first, each polish
-            spending at most share of the time left: with obstacles
+            spending at most share of the iterations left: with obstacles
             from the route's original guess (from the coarse optimum, §4.1 without the
             visibility constraint polished to 1.817 instead of 1.503: the coarse path cuts a
             corner of the box between its points), without obstacles from the coarse optimum
             (the fly-around took 284-295 iterations from the guesses on the full grid)."""
             for k, x0, sa in items:
-                if attempts and time.perf_counter() > deadline:
+                if attempts and clock.out():
                     break
                 done = [a for a in attempts if _converged(a)]
                 # The coarse grid holds the margins at fewer points, so a coarse optimum is
@@ -1968,11 +2032,11 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
 
             def screen_more(early: bool) -> None:
                 """Screen the starts not screened yet, in order, until settled (early) or out
-                of the time share: the screening may spend half of the time left, so that the
+                of its share: the screening may spend half of the iterations left, so that the
                 polish has its turn."""
-                until = time.perf_counter() + SCREEN_SHARE * max(deadline - time.perf_counter(), 0.0)
+                until = clock.mark(SCREEN_SHARE)
                 for k, x0 in candidates[len(screen):]:
-                    if screen and (time.perf_counter() > until or early and _settled(screen, n_path)):
+                    if screen and (clock.out(until) or early and _settled(screen, n_path)):
                         break
                     screen.append(solve(coarse, k, x0, until=until))
 
@@ -2008,7 +2072,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                     candidates += _interleaved([initial_guesses(st, values[k], cfg.starts, orbit)
                                                 [len(g):] for k, g in enumerate(guesses)])
                 if n_first < len(candidates) and not any(map(_converged, attempts)) \
-                        and time.perf_counter() < deadline:
+                        and not clock.out():
                     # The screening settled early and its routes failed to polish: the starts
                     # it left, with their optima that were not tried.
                     screen_more(early=False)
@@ -2029,7 +2093,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
               "warm_start": None if warm is None else _converged(warm),
               "turns_deg": [pv.turn_deg for pv in pivots]}
     held = any(map(_converged, screen))  # a path holds every margin at the screening's points
-    if not feasible and time.perf_counter() < deadline:
+    if not feasible and not clock.out():
         # Every polish failed: phase 1 names what blocks, or finds a path to polish once more.
         verdict, start = diagnose(attempts + screen, "", starts)
         if verdict is not None:
@@ -2052,7 +2116,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                   if viol else "")
                + ("; a path holding every margin at the coarse grid's points exists (the "
                   "screening or phase 1), the full transcription did not converge" if held else "")
-               + spent())
+)
         # A solver stopped by a limit (iterations, time) proves nothing: plan_failed; nor does
         # a polish that failed where a coarse path holds (IPOPT's Infeasible_Problem_Detected
         # is a local statement: seen in an exchange round of a 180 deg turn whose screening
@@ -2077,8 +2141,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     for refinement in range(cfg.max_refinements + 1 + fallback):
         M = clock.margins(model, pvecs[best.route], best.x[: st.shape.size], dense_w)
         dense = _dense_check(rows, req_dense, M, dense_w)
-        if dense.satisfied or refinement == cfg.max_refinements + fallback \
-                or time.perf_counter() > deadline:
+        if dense.satisfied or refinement == cfg.max_refinements + fallback or clock.out():
             break
         # Dips between collocation points: double the grid and re-solve from the plan found.
         if refinement >= fallback:
@@ -2100,7 +2163,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
     if dense.satisfied:
         return make(True, "success", "plan found and verified densely", best, M, dense, viol, starts, N_best)
     msg = f"plan fails the dense check: {describe_violation(viol[0])}" if viol else "dense check failed"
-    return make(False, "plan_failed", msg + spent(), best, M, dense, viol, starts, N_best)
+    return make(False, "plan_failed", msg, best, M, dense, viol, starts, N_best)
 
 
 def plan_scenario(scenario: Scenario, initial: Pose | None = None, desired: Pose | None = None,

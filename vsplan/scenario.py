@@ -163,8 +163,13 @@ class PlannerConfig:
                                  minimum=0, maximum=L.MAX_REFINEMENTS)
     max_iter: int = param(500, "solver iteration limit per start", minimum=1,
                           maximum=L.MAX_ITERATIONS)
-    max_cpu_time: float = param(30.0, "time limit of the whole plan, build and refinement "
-                                 "included (s of wall time; IPOPT solves stop at it)",
+    iteration_budget: int = param(5000, "IPOPT iterations the whole plan may spend, summed "
+                                  "over every solve (screening, exchange rounds, phase 1, "
+                                  "refinement): where it ends decides the verdict, the same "
+                                  "on any machine", minimum=1, maximum=L.MAX_ITERATIONS)
+    max_cpu_time: float = param(30.0, "safety net: wall-time limit of the whole plan, build "
+                                 "and refinement included (s; IPOPT solves stop at it); a plan "
+                                 "that fails after reaching it has status timeout",
                                  exclusive_minimum=0, maximum=L.MAX_TIME_S)
 
 
