@@ -406,6 +406,13 @@ def test_real_pipeline_campaign(tmp_path):
         for key, (i, j) in (("fx", (0, 0)), ("fy", (1, 1)), ("cx", (0, 2)), ("cy", (1, 2))):
             assert r[f"est_{key}"] == pytest.approx(est.K[i, j], rel=1e-9)
             assert r[f"est_{key}_error"] == pytest.approx(est.K[i, j] - K[i, j], abs=1e-9)
+        # the plan of the believed scene, made here and not in the campaign's sandbox, spends
+        # the same solver iterations (planner.iteration_budget decides, not the wall clock)
+        from vsplan.pipeline import believed_scenario
+        from vsplan.planner import plan_scenario
+
+        plan = plan_scenario(believed_scenario(s, est), est.initial, est.desired)
+        assert (plan.status, plan.budget["iterations"]) == (r["plan_status"], r["plan_iterations"])
     v = res.summary["overall"]["violations"]
     assert v["baseline"]["n"] == 1
     k = res.summary["overall"]["estimation"]["intrinsics_abs_error_px"]["fx"]

@@ -527,7 +527,8 @@ def pipeline_run(scenario, seed: int) -> dict:
     plan = r.plan
     if plan is not None:
         row.update(plan_status=plan.status, plan_solve_time_s=float(plan.solve_time_s),
-                   plan_time_s=r.timings.get("plan_s"))  # plan stage wall time
+                   plan_time_s=r.timings.get("plan_s"),  # plan stage wall time
+                   plan_iterations=plan.budget.get("iterations"))  # what decides the verdict
         for kind in MARGIN_KINDS:
             row[f"plan_min_{kind}"] = plan.min_margin.get(kind)
     for prefix, ex in (("track", r.tracking), ("base", r.baseline)):
@@ -569,7 +570,8 @@ def _intrinsics_columns(est, K_true) -> dict:
 pipeline_run.columns = (
     ["stage_errors", "est_converged", "est_rotation_error_deg", "est_translation_error",
      "est_intrinsics"] + [f"est_{n}{e}" for e in ("", "_error") for n in K_ENTRIES]
-    + ["plan_status", "plan_solve_time_s", "plan_time_s"] + [f"plan_min_{k}" for k in MARGIN_KINDS]
+    + ["plan_status", "plan_solve_time_s", "plan_time_s", "plan_iterations"]
+    + [f"plan_min_{k}" for k in MARGIN_KINDS]
     + [f"{p}_{c}" for p in ("track", "base") for c in
        ("success", "final_translation_error", "final_translation_error_relative",
         "final_rotation_error_deg", "final_feature_error_px", "violations", "violation_kinds",
