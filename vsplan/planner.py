@@ -467,10 +467,10 @@ class Built:
         ipopt = {**self.options["ipopt"], **(_IPOPT_WARM if warm else {})}
         if warm:  # a warm start that needs more than a cold solve would is abandoned early
             ipopt["max_iter"] = min(int(ipopt["max_iter"]), WARM_MAX_ITER)
-        if max_iter is not None:
-            ipopt["max_iter"] = min(int(ipopt["max_iter"]), max_iter)
             if push is not None:
                 ipopt.update(warm_start_bound_push=push, warm_start_mult_bound_push=push)
+        if max_iter is not None:
+            ipopt["max_iter"] = min(int(ipopt["max_iter"]), max_iter)
         if wall_s is not None:
             ipopt["max_wall_time"] = max(float(wall_s), 0.01)
         return ca.nlpsol("planner", self.plugin, self.nlp, {**self.options, "ipopt": ipopt})
