@@ -22,6 +22,13 @@ import numpy as np
 from .camera import check_intrinsics
 from .target import Target
 
+try:  # numpy.linalg.solve's own kernel (LAPACK gesv), without its ~6 us of checks per call
+    from numpy.linalg import _umath_linalg
+
+    _SOLVE1 = _umath_linalg.solve1
+except (ImportError, AttributeError):  # pragma: no cover - another numpy layout
+    _SOLVE1 = None
+
 
 # --- features and interaction matrices (docs/math.md §1, §7) ----------------------------------------
 
@@ -72,10 +79,12 @@ def se3_step(R: np.ndarray, t: np.ndarray, twist: np.ndarray, dt: float) -> tupl
         s, co = math.sin(theta), math.cos(theta)
         a, b = s / theta, (1.0 - co) / th2
         c, d = b, (theta - s) / (th2 * theta)
-    dR = a * W + b * W2
-    dR[0, 0] += 1.0
-    dR[1, 1] += 1.0
-    dR[2, 2] += 1.0
+    # I + a W + b W^2 element by element in floats (the same operations as numpy's a * W + b * W2
+    # then + I; the products W W, W v stay numpy's: BLAS rounds them its own way)
+    (q00, q01, q02), (q10, q11, q12), (q20, q21, q22) = W2.tolist()
+    dR = np.array([[b * q00 + 1.0, a * -w2 + b * q01, a * w1 + b * q02],
+                   [a * w2 + b * q10, b * q11 + 1.0, a * -w0 + b * q12],
+                   [a * -w1 + b * q20, a * w0 + b * q21, b * q22 + 1.0]])
     v = np.array([v0, v1, v2])
     Vv = v + c * (W @ v) + d * (W2 @ v)
     return R @ dR, t + R @ Vv
@@ -96,6 +105,12 @@ def weighted_twist(e: np.ndarray, L: np.ndarray, G: np.ndarray, gain: float,
     b = G @ rhs
     At = A.T
     M = At @ A
+    if _SOLVE1 is not None:
+        x = _SOLVE1(M, At @ b, signature="dd->d")
+        x = x + _SOLVE1(M, At @ (b - A @ x), signature="dd->d")
+        if np.isfinite(x).all():
+            return x
+        # a singular M (gesv then gives nan): np.linalg.solve says so (LinAlgError)
     x = np.linalg.solve(M, At @ b)
     return x + np.linalg.solve(M, At @ (b - A @ x))
 
@@ -224,7 +239,7 @@ class AnalyticMeasurer:
             lay = _layout(tuple(max(16, math.ceil(2.0 * math.pi * math.sqrt(2.0 * (e[2] + e[4]))
                                                   / spacing)) for e in ell), len(rows) - ns)
             z = rng.normal(0.0, self.std_px, lay.total)
-            np.clip(z, -self.clip_px, self.clip_px, out=z)
+            np.minimum(np.maximum(z, -self.clip_px, out=z), self.clip_px, out=z)  # np.clip
             if ns:
                 # Boundary points relative to the centre (central moments do not depend on
                 # it): (cos, sin) L^T with L L^T = 4 N (Cholesky), plus the edge noise.

@@ -273,7 +273,7 @@ def solve(scenario, out_dir=None, seed: int | None = None,
             if report:
                 from .report import REPORT_NAME, write_report
 
-                stage("report", lambda: write_report(staged, tables=tables),
+                stage("report", lambda: write_report(staged, tables=tables, scenario=sc),
                       lambda path: f"{Path(out_dir) / REPORT_NAME} "
                       f"({path.stat().st_size / 1e6:.1f} MB)")
             commit_stage(staged, out_dir)

@@ -259,11 +259,13 @@ def _pose(d: dict | None) -> Pose | None:
     return Pose(np.array(d["R"], float), np.array(d["t"], float))
 
 
-def load_outputs(out_dir, tables: dict | None = None) -> Outputs:
+def load_outputs(out_dir, tables: dict | None = None, scenario=None) -> Outputs:
     """Load OUT/result.json and the CSV files it lists; OutputsError (one line) if unusable.
 
     tables: name -> results.Table of CSV files just written from them (results.csv_tables;
-    `vsplan solve` passes them on to the report): their numbers instead of parsing the files."""
+    `vsplan solve` passes them on to the report): their numbers instead of parsing the files.
+    scenario: the validated Scenario that result.json's scenario.data was written from (`vsplan
+    solve` again), instead of validating that data a second time."""
     out = Path(out_dir)
     if not out.is_dir():
         raise OutputsError(f"{out}: no such directory")
@@ -287,7 +289,7 @@ def load_outputs(out_dir, tables: dict | None = None) -> Outputs:
     if not isinstance(data, dict):
         raise OutputsError(f"{rj}: no scenario data (written by an older vsplan; solve again)")
     try:
-        scenario = scenario_from_dict(data, source=str(rj))
+        scenario = scenario if scenario is not None else scenario_from_dict(data, source=str(rj))
     except ScenarioError as exc:
         raise OutputsError(f"{rj}: scenario.data: {exc}") from None
     files = list(js.get("files") or [])

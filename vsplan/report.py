@@ -883,13 +883,15 @@ def report_bytes(o: Outputs) -> bytes:
     return b"".join([head.encode("utf-8"), js, tail.encode("utf-8")])
 
 
-def write_report(out_dir, outputs: Outputs | None = None, tables: dict | None = None) -> Path:
+def write_report(out_dir, outputs: Outputs | None = None, tables: dict | None = None,
+                 scenario=None) -> Path:
     """Write OUT/report.html from the saved outputs, atomically; returns its path. tables:
-    the CSV files' results.Table as just written (plots.load_outputs), skips parsing them.
+    the CSV files' results.Table as just written, and scenario the validated Scenario of
+    result.json (plots.load_outputs): they skip parsing the files and validating it again.
 
     OutputsError (one line) when OUT is unusable, ReportError when plotly is missing.
     """
-    o = outputs if outputs is not None else load_outputs(out_dir, tables)
+    o = outputs if outputs is not None else load_outputs(out_dir, tables, scenario)
     if not o.scenario.has_truth and o.est_initial is not None and o.est_desired is not None:
         # a job from images without true poses: the estimated poses stand in for them
         o = replace(o, scenario=replace(o.scenario, initial=o.est_initial, desired=o.est_desired))

@@ -487,10 +487,8 @@ class _FastStep(_FormulaStep):
                                    if e.feature_size == 3], dtype=int)
         Ke = check_intrinsics(cam.K_estimated)
         self.f = float(np.sqrt(Ke[0, 0] * Ke[1, 1]))
-        self.x_rows = np.array([sl.start for sl in tgt.feature_slices()], dtype=int)
-        self.y_rows = self.x_rows + 1
-        self.is_sphere = self.radii > 0
-        self.radii2 = self.radii**2
+        self.x_rows = [sl.start for sl in tgt.feature_slices()]
+        self.radii2 = (self.radii**2).tolist()
         self._G = (None, None)  # (s_ref, G) of the last call: s_ref is often constant
 
     def observe(self, R, t, rng):
@@ -503,13 +501,13 @@ class _FastStep(_FormulaStep):
         return None, self.measurer.measure(C, rng)
 
     def centers_from_depths(self, s, depths):
-        z = np.asarray(depths, dtype=float)
-        scale = np.where(self.is_sphere, (z * z - self.radii2) / z, z)
-        C = np.empty((z.size, 3))
-        np.multiply(s[self.x_rows], scale, out=C[:, 0])
-        np.multiply(s[self.y_rows], scale, out=C[:, 1])
-        C[:, 2] = z
-        return C
+        # in floats: a few entities, and the same operations as the array form
+        s = s.tolist()
+        out = []
+        for i, r2, z in zip(self.x_rows, self.radii2, np.asarray(depths, dtype=float).tolist()):
+            scale = (z * z - r2) / z if r2 > 0 else z
+            out.append((s[i] * scale, s[i + 1] * scale, z))
+        return np.array(out, dtype=float).reshape(-1, 3)
 
     def twist(self, s, s_ref, C, gain, ds_dt, row_weight=None):
         last, G = self._G
