@@ -137,6 +137,18 @@ def test_weighted_twist_and_pixel_weights_equal_the_formula_path(record_error):
     assert worst < 1e-11
 
 
+def test_weighted_twist_of_a_singular_interaction_matrix_raises_as_numpy_does():
+    """A rank-deficient L (two points seen along one ray: the same rows twice, a twist about
+    that ray moves neither): LinAlgError, as np.linalg.solve raises it (the simulator then
+    ends the run 'control failed'), not a nan twist."""
+    L = np.array([[-1.0, 0, 0, 0, -1, 0], [0, -1, 0, 1, 0, 0]] * 2)
+    G = np.eye(4)
+    with pytest.raises(np.linalg.LinAlgError):
+        np.linalg.solve(L.T @ L, L.T @ np.ones(4))
+    with pytest.raises(np.linalg.LinAlgError):
+        fastpath.weighted_twist(np.ones(4), L, G, 1.0)
+
+
 # --- whole closed-loop runs: fast path against the formula path -------------------------------
 
 SHORT = ControlConfig(duration=4.0, regulation_time=2.0, desired_frames=1)

@@ -425,3 +425,37 @@ def test_write_failure_leaves_no_partial_file(monkeypatch, tmp_path, obstacle):
 def test_json_never_has_nan():
     text = results.json_text({"a": float("nan"), "b": [float("inf"), np.float64(1.5)], "c": np.int64(3)})
     assert json.loads(text) == {"a": None, "b": [None, 1.5], "c": 3}
+
+
+CLOCK_KEYS = {"timings", "build_time_s", "solve_time_s", "dense_check_time_s", "screen_time_s",
+              "out_dir"}  # what the machine's clock (or OUT's name) decides, not the seed
+
+
+def _without_clock(x):
+    if isinstance(x, dict):
+        return {k: _without_clock(v) for k, v in x.items() if k not in CLOCK_KEYS}
+    return [_without_clock(v) for v in x] if isinstance(x, list) else x
+
+
+def test_same_seed_same_numbers_in_another_process(three, tmp_path):
+    """Deterministic: the same scenario and seed solved again in a fresh interpreter (another
+    hash seed) writes the same plan.csv, tracking.csv and baseline.csv byte for byte, and the
+    same result.json but for the clock's numbers; another seed gives other measurements."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg",
+           "PYTHONHASHSEED": "12345"}
+    seed = str(three["json"]["seed"])
+    for name, s in (("again", seed), ("other", str(int(seed) + 1))):
+        proc = subprocess.run([sys.executable, "-m", "vsplan", "solve", str(THREE), "-o",
+                               str(tmp_path / name), "--seed", s, "--no-figures", "--no-report"],
+                              capture_output=True, text=True, env=env, timeout=300)
+        assert proc.returncode == 0, proc.stderr
+    for f in ("plan.csv", "tracking.csv", "baseline.csv"):
+        assert (tmp_path / "again" / f).read_bytes() == (three["out"] / f).read_bytes(), f
+    again = _strict_json(tmp_path / "again" / "result.json")
+    assert _without_clock(again) == _without_clock(three["json"])
+    other = tmp_path / "other" / "tracking.csv"
+    assert other.read_bytes() != (three["out"] / "tracking.csv").read_bytes()

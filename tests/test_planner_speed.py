@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -22,6 +23,9 @@ from vsplan import planner, transcription
 from vsplan.scenario import load_scenario
 
 SCENES = Path(__file__).resolve().parent.parent / "scenarios"
+
+
+OVERRUN_SLACK_S = 0.25  # a plan's time past planner.max_cpu_time beyond its builds and checks
 
 
 def _problem(name: str, **planner_cfg):
@@ -131,9 +135,15 @@ def test_a_time_limit_spent_in_the_screening_is_plan_failed_naming_it():
     screening's first solve stops at the limit, phase 1 too): plan_failed naming the limit and
     the most violated rows of the screened path (it raised ValueError: max() of no polish)."""
     _, problem = _problem("paper_sphere_points_obstacle.yaml", max_cpu_time=0.001)
+    t0 = time.perf_counter()
     plan = planner.plan_path(problem)
+    elapsed = time.perf_counter() - t0
     assert plan.status == "plan_failed" and not plan.success and plan.violations
     assert "planner.max_cpu_time = 0.001 s spent" in plan.message and "most violated" in plan.message
+    # Past the limit only what cannot be cut runs: builds (derivations) and the dense checks
+    # of the verdict, both reported; solves stop at the limit. The rest was 0.02-0.04 s on
+    # §4.1, the obstacle course and the ring with limits 0.001-0.5 s (load 6).
+    assert elapsed <= 0.001 + plan.build_time_s + plan.dense_check_time_s + OVERRUN_SLACK_S
 
 
 def test_a_failed_polish_where_a_coarse_path_holds_is_not_called_infeasible(monkeypatch):

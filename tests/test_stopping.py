@@ -97,6 +97,9 @@ def test_signal_leaves_out_intact(tmp_path, during, signum):
     assert state == ("intact" if rc == code else "complete")
 
 
+TIME_LIMIT_SLACK_S = 0.25  # --time-limit T: the job ends by T + this
+
+
 def test_time_limit_ends_with_status_timeout(tmp_path):
     out = _earlier_out(tmp_path)
     t0 = time.perf_counter()
@@ -110,6 +113,10 @@ def test_time_limit_ends_with_status_timeout(tmp_path):
     assert sorted(js["files"]) == ["result.json"]
     assert _assert_intact_or_complete(out, {}) == "complete"
     assert not (out / "figures" / "scene.png").exists() and not (out / "plan.csv").exists()
+    # The job (estimation onwards: total_s) stops within a re-raise tick and an IPOPT
+    # iteration of the limit: 0.01-0.06 s past it measured (load 6); the process's own start,
+    # validation and writing come on top, bounded loosely.
+    assert js["timings"]["total_s"] <= 0.5 + TIME_LIMIT_SLACK_S, js["timings"]
     assert elapsed < 30.0
 
 

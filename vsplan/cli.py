@@ -75,6 +75,14 @@ def _int_arg(minimum: int, maximum: int):
     return parse
 
 
+def _path_arg(text: str) -> str:
+    """argparse type of a file or directory name: not empty ('' would mean the current
+    directory, or ./out/<name> for -o, without saying so)."""
+    if not text:
+        raise argparse.ArgumentTypeError("must be a file or directory name, got ''")
+    return text
+
+
 def _scenario_files(paths: list[str]) -> list[str]:
     """Files named on the command line; a directory stands for its *.yaml and *.yml files."""
     out = []
@@ -385,6 +393,7 @@ _IMAGES_EXIT = (" With images: 1 also when an entity is not found, two blobs cla
 
 def _add_images_option(p) -> None:
     p.add_argument("--images", nargs=2, metavar=("INITIAL", "DESIRED"), default=None,
+                   type=_path_arg,
                    help="camera images (PNG) at F° and F*: the features are detected in them "
                    "(instead of the scenario's images or simulation); poses become optional")
 
@@ -503,7 +512,7 @@ def build_parser() -> argparse.ArgumentParser:
         "'OK name: ...' on stdout or 'FAIL file: field.path: problem' on stderr.",
         epilog="Exit codes: 0 all files valid, 2 at least one invalid.",
     )
-    p.add_argument("files", nargs="+", metavar="FILE",
+    p.add_argument("files", nargs="+", metavar="FILE", type=_path_arg,
                    help="scenario YAML file, or a directory of them")
     p.add_argument("-q", "--quiet", action="store_true", help="print failures only")
     p.add_argument("-v", "--verbose", action="store_true",
@@ -518,7 +527,8 @@ def build_parser() -> argparse.ArgumentParser:
         "It covers the structure; geometry is checked by 'vsplan validate'.",
         epilog="Exit codes: 0 written, 2 cannot write FILE.",
     )
-    p.add_argument("-o", "--output", metavar="FILE", help="write to FILE instead of stdout")
+    p.add_argument("-o", "--output", metavar="FILE", type=_path_arg,
+                   help="write to FILE instead of stdout")
     p.add_argument("--markdown", action="store_true",
                    help="print the reference table of every key (Markdown) instead")
     p.set_defaults(run=_cmd_schema)
@@ -532,7 +542,7 @@ def build_parser() -> argparse.ArgumentParser:
         "cannot be written.",
     )
     p.add_argument("name", metavar="NAME", help="scenario name")
-    p.add_argument("-o", "--output", metavar="FILE",
+    p.add_argument("-o", "--output", metavar="FILE", type=_path_arg,
                    help="output file ('-' for stdout; default NAME.yaml)")
     p.add_argument("-f", "--force", action="store_true", help="overwrite an existing file")
     p.set_defaults(run=_cmd_init)
@@ -546,7 +556,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Exit codes: 0 converged, 1 not converged (local minimum, ambiguous, "
         "iteration limit), 2 invalid input." + _IMAGES_EXIT,
     )
-    p.add_argument("file", metavar="FILE", help="scenario YAML file")
+    p.add_argument("file", metavar="FILE", type=_path_arg, help="scenario YAML file")
     _add_job_options(p)
     p.add_argument("--method", choices=("se3", "rotvec", "rotvec_printed"), default=None,
                    help="pose update (default: the scenario's estimation.method)")
@@ -577,8 +587,8 @@ def build_parser() -> argparse.ArgumentParser:
         "or tracking failure; the reason is printed and recorded in result.json), 2 invalid "
         "input." + _IMAGES_EXIT,
     )
-    p.add_argument("file", metavar="FILE", help="scenario YAML file")
-    p.add_argument("-o", "--output", metavar="OUT",
+    p.add_argument("file", metavar="FILE", type=_path_arg, help="scenario YAML file")
+    p.add_argument("-o", "--output", metavar="OUT", type=_path_arg,
                    help="output directory (default: ./out/<scenario name>)")
     _add_job_options(p)
     _add_figure_options(p, solve=True)
@@ -598,8 +608,9 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Exit codes: 0 written, 1 the images extra is missing, 2 invalid input or "
         "cannot write DIR.",
     )
-    p.add_argument("file", metavar="FILE", help="scenario YAML file (with poses)")
-    p.add_argument("-o", "--output", metavar="DIR", required=True, help="output directory")
+    p.add_argument("file", metavar="FILE", type=_path_arg, help="scenario YAML file (with poses)")
+    p.add_argument("-o", "--output", metavar="DIR", required=True, type=_path_arg,
+                   help="output directory")
     p.add_argument("--seed", type=_seed_arg, default=None, help="seed (default: the scenario's)")
     p.add_argument("--supersample", type=_int_arg(1, MAX_SUPERSAMPLE), default=4, metavar="S",
                    help=f"S x S rays per pixel, 1 <= S <= {MAX_SUPERSAMPLE} (default 4)")
@@ -621,7 +632,7 @@ def build_parser() -> argparse.ArgumentParser:
         "and t, feature errors and velocities.",
         epilog="Exit codes: 0 written, 1 cannot write, 2 OUT lacks the saved outputs.",
     )
-    p.add_argument("out", metavar="OUT", help="output directory of 'vsplan solve'")
+    p.add_argument("out", metavar="OUT", type=_path_arg, help="output directory of 'vsplan solve'")
     _add_figure_options(p, solve=False)
     p.set_defaults(run=_cmd_plot)
 
@@ -636,7 +647,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Exit codes: 0 written, 1 cannot write (or plotly missing), 2 OUT lacks the "
         "saved outputs.",
     )
-    p.add_argument("out", metavar="OUT", help="output directory of 'vsplan solve'")
+    p.add_argument("out", metavar="OUT", type=_path_arg, help="output directory of 'vsplan solve'")
     p.set_defaults(run=_cmd_report)
 
     # vsplan plan
@@ -648,8 +659,8 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Exit codes: 0 a plan was found and verified, 1 estimation or planning "
         "failed, 2 invalid input." + _IMAGES_EXIT,
     )
-    p.add_argument("file", metavar="FILE", help="scenario YAML file")
-    p.add_argument("-o", "--output", metavar="OUT",
+    p.add_argument("file", metavar="FILE", type=_path_arg, help="scenario YAML file")
+    p.add_argument("-o", "--output", metavar="OUT", type=_path_arg,
                    help="output directory (default: ./out/<scenario name>)")
     _add_job_options(p)
     _add_images_option(p)
@@ -678,7 +689,7 @@ def build_parser() -> argparse.ArgumentParser:
                    default=[20.0, 70.0],
                    metavar=("LO", "HI"), help="range of the initial pose's rotation from the "
                    "desired one, 0 <= LO <= HI <= 180 (default 20 70)")
-    p.add_argument("-o", "--output", metavar="FILE", required=True,
+    p.add_argument("-o", "--output", metavar="FILE", required=True, type=_path_arg,
                    help="output scenario file ('-' for stdout)")
     p.add_argument("--no-comments", action="store_true", help="omit the per-key comments")
     p.set_defaults(run=_cmd_generate)
@@ -695,8 +706,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume), 2 invalid spec, "
         "options or output directory, or a --dask scheduler that cannot be reached.",
     )
-    p.add_argument("spec", metavar="SPEC", help="campaign YAML file")
-    p.add_argument("-o", "--output", metavar="OUT",
+    p.add_argument("spec", metavar="SPEC", type=_path_arg, help="campaign YAML file")
+    p.add_argument("-o", "--output", metavar="OUT", type=_path_arg,
                    help="output directory (default: ./out/campaigns/<campaign name>)")
     p.add_argument("--workers", type=_int_arg(1, max_workers()), default=None, metavar="N",
                    help=f"local worker processes, <= {max_workers()} ({WORKERS_PER_CORE} per core; "

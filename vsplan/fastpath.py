@@ -106,11 +106,12 @@ def weighted_twist(e: np.ndarray, L: np.ndarray, G: np.ndarray, gain: float,
     At = A.T
     M = At @ A
     if _SOLVE1 is not None:
-        x = _SOLVE1(M, At @ b, signature="dd->d")
-        x = x + _SOLVE1(M, At @ (b - A @ x), signature="dd->d")
+        with np.errstate(invalid="ignore"):  # a singular M gives nan here, and then:
+            x = _SOLVE1(M, At @ b, signature="dd->d")
+            x = x + _SOLVE1(M, At @ (b - A @ x), signature="dd->d")
         if np.isfinite(x).all():
             return x
-        # a singular M (gesv then gives nan): np.linalg.solve says so (LinAlgError)
+        # np.linalg.solve says why (LinAlgError: Singular matrix)
     x = np.linalg.solve(M, At @ b)
     return x + np.linalg.solve(M, At @ (b - A @ x))
 
