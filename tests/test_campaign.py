@@ -16,6 +16,7 @@ import contextlib
 import io
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -294,6 +295,41 @@ def test_cli_campaign(local_run, tmp_path, capsys):
     assert main(["campaign", str(huge), "-o", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "huge.yaml: the file is larger than 524288 bytes" in err
+
+
+# A recorded runs.csv edited by hand or damaged: --resume refuses it, exit 2 naming the row,
+# before any run (a duplicated run was counted twice in summary.json; a field over csv's
+# 128 KiB limit was an internal error, a directory named runs.csv 'cannot write the results').
+DAMAGED_RUNS = {
+    "duplicate": (lambda head, rows: head + rows + rows[:1], "run 0 is recorded twice"),
+    "index_out_of_range": (lambda head, rows: head + ["99" + rows[0][1:]] + rows[1:],
+                           "index 99 is not a run of this campaign (0 to 9)"),
+    "index_not_a_number": (lambda head, rows: head + ["nan" + rows[0][1:]] + rows[1:],
+                           "index nan is not a run of this campaign"),
+    "huge_field": (lambda head, rows: head + [rows[0].rstrip("\n") + "x" * 200000 + "\n"],
+                   "line 2: not a runs.csv row (field larger than field limit"),
+    "a_directory": (None, "runs.csv: cannot read the runs: Is a directory"),
+}
+
+
+@pytest.mark.parametrize("damage", DAMAGED_RUNS)
+def test_resume_refuses_a_damaged_runs_csv(local_run, damage, tmp_path, capsys):
+    out = tmp_path / "out"
+    shutil.copytree(local_run["tmp"] / "out", out)
+    edit, message = DAMAGED_RUNS[damage]
+    runs = out / "runs.csv"
+    lines = runs.read_text().splitlines(keepends=True)
+    rows = sorted(lines[1:], key=lambda line: int(line.split(",")[0]))
+    if edit is None:
+        runs.unlink()
+        runs.mkdir()
+    else:
+        runs.write_text("".join(edit(lines[:1], rows)))
+    before = sorted(p.name for p in out.iterdir())
+    code = main(["campaign", str(local_run["spec"]), "-o", str(out), "--resume", "--run", FAKE])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and message in err, err
+    assert sorted(p.name for p in out.iterdir()) == before  # nothing run, nothing written
 
 
 # --- the spec ----------------------------------------------------------------------------------

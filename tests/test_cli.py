@@ -453,24 +453,29 @@ def test_usage_errors_exit_2(capsys):
 
 SCENE = str(ROOT / "scenarios" / "paper_three_spheres.yaml")
 CAMPAIGN_SPEC = str(ROOT / "scenarios" / "campaigns" / "robustness.yaml")
-# Every file or directory argument of every command, given as ''. It used to mean the current
-# directory ('plot', 'report', 'render -o' wrote ./initial.png) or ./out/<name> for 'solve -o'.
-EMPTY_PATHS = [
-    (["validate", ""], "FILE"), (["schema", "-o", ""], "--output"),
-    (["init", "x", "-o", ""], "--output"), (["estimate", ""], "FILE"),
-    (["solve", ""], "FILE"), (["solve", SCENE, "-o", ""], "--output"),
-    (["solve", SCENE, "--images", "", "b.png"], "--images"),
-    (["plan", SCENE, "-o", ""], "--output"), (["render", SCENE, "-o", ""], "--output"),
-    (["plot", ""], "OUT"), (["report", ""], "OUT"), (["generate", "-o", ""], "--output"),
-    (["campaign", ""], "SPEC"), (["campaign", CAMPAIGN_SPEC, "-o", ""], "--output"),
+# Every file or directory argument of every command, given as '' or as a name longer than
+# the file system's 255 bytes. '' used to mean the current directory ('plot', 'report',
+# 'render -o' wrote ./initial.png) or ./out/<name> for 'solve -o'; the long name ended
+# 'validate', 'plot' and 'init -o' as an internal error (OSError from Path.is_dir / exists).
+PATH_ARGS = [
+    (["validate", "{}"], "FILE"), (["schema", "-o", "{}"], "--output"),
+    (["init", "x", "-o", "{}"], "--output"), (["estimate", "{}"], "FILE"),
+    (["solve", "{}"], "FILE"), (["solve", SCENE, "-o", "{}"], "--output"),
+    (["solve", SCENE, "--images", "{}", "b.png"], "--images"),
+    (["plan", SCENE, "-o", "{}"], "--output"), (["render", SCENE, "-o", "{}"], "--output"),
+    (["plot", "{}"], "OUT"), (["report", "{}"], "OUT"), (["generate", "-o", "{}"], "--output"),
+    (["campaign", "{}"], "SPEC"), (["campaign", CAMPAIGN_SPEC, "-o", "{}"], "--output"),
 ]
 
 
-@pytest.mark.parametrize("argv, name", EMPTY_PATHS,
-                         ids=[" ".join(a[:1] + a[2:]) for a, _ in EMPTY_PATHS])
-def test_an_empty_path_exits_2_naming_the_argument(argv, name, tmp_path, monkeypatch, capsys):
+@pytest.mark.parametrize("value", ["", "x" * 300], ids=["empty", "too_long"])
+@pytest.mark.parametrize("argv, name", PATH_ARGS,
+                         ids=[" ".join(a[:1] + a[2:]) for a, _ in PATH_ARGS])
+def test_an_empty_or_too_long_path_exits_2_naming_the_argument(argv, name, value, tmp_path,
+                                                                monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
-    code, _, err = run(capsys, *argv)
+    code, _, err = run(capsys, *(a.replace("{}", value) for a in argv))
     assert code == 2 and len(err.splitlines()) == 1, err
     assert f"argument {name}" in err or f"/{name}" in err, err
+    assert "internal error" not in err
     assert list(tmp_path.iterdir()) == []  # nothing written where '' would have pointed

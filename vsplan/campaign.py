@@ -947,19 +947,43 @@ def read_runs(path) -> tuple[list[str], list[dict]]:
 
     A torn last line (no newline: the campaign died while writing it) is ignored.
     """
-    text = Path(path).read_text(encoding="utf-8")
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CampaignError(f"{path}: cannot read the runs: "
+                            f"{getattr(exc, 'strerror', None) or exc}") from None
     if text and not text.endswith("\n"):
         text = text[: text.rfind("\n") + 1]
     reader = csv.reader(io.StringIO(text))
-    header = next(reader, None)
-    if header is None:
-        return [], []
-    rows = []
-    for line in reader:
-        if len(line) != len(header):
-            raise CampaignError(f"{path}: a row has {len(line)} fields, the header {len(header)}")
-        rows.append({k: _value(v) for k, v in zip(header, line)})
+    try:
+        header = next(reader, None)
+        if header is None:
+            return [], []
+        rows = []
+        for line in reader:
+            if len(line) != len(header):
+                raise CampaignError(f"{path}: line {reader.line_num}: a row has {len(line)} "
+                                    f"fields, the header {len(header)}")
+            rows.append({k: _value(v) for k, v in zip(header, line)})
+    except csv.Error as exc:  # e.g. a field over csv's limit of 128 KiB
+        raise CampaignError(f"{path}: line {reader.line_num}: not a runs.csv row ({exc})") from None
     return header, rows
+
+
+def _recorded(path, rows: list, total: int) -> set:
+    """The run indices of a runs.csv's rows, each a run of this campaign (0 <= index <
+    total) recorded once; CampaignError otherwise (a duplicate would count twice in the
+    summary)."""
+    done: set = set()
+    for k, r in enumerate(rows):
+        i = r.get("index")
+        if not (isinstance(i, int) and not isinstance(i, bool) and 0 <= i < total):
+            raise CampaignError(f"{path}: row {k + 1}: index {i!r} is not a run of this "
+                                f"campaign (0 to {total - 1})")
+        if i in done:
+            raise CampaignError(f"{path}: row {k + 1}: run {i} is recorded twice")
+        done.add(i)
+    return done
 
 
 def _has_runs(path) -> bool:
@@ -1142,7 +1166,7 @@ def run_campaign(c: Campaign, out_dir, *, workers: int | None = None, dask: str 
         header, rows = read_runs(runs_csv)
         if header != columns:
             raise CampaignError(f"{runs_csv}: header differs from this campaign's columns")
-        done = {r["index"] for r in rows}
+        done = _recorded(runs_csv, rows, c.total)
     write_text_atomic(man_path, json_text(manifest))
     tasks = [t for t in make_tasks(c, run_fn) if t["index"] not in done]
     if limit is not None:

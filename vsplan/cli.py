@@ -9,6 +9,7 @@ shows the traceback for debugging).
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import math
 import os
@@ -77,9 +78,15 @@ def _int_arg(minimum: int, maximum: int):
 
 def _path_arg(text: str) -> str:
     """argparse type of a file or directory name: not empty ('' would mean the current
-    directory, or ./out/<name> for -o, without saying so)."""
+    directory, or ./out/<name> for -o, without saying so) and not too long for the system."""
     if not text:
         raise argparse.ArgumentTypeError("must be a file or directory name, got ''")
+    try:
+        os.stat(text)
+    except OSError as exc:  # a missing file is for the command to report
+        if exc.errno == errno.ENAMETOOLONG:
+            raise argparse.ArgumentTypeError(
+                f"the name is too long for the file system ({len(text)} characters)") from None
     return text
 
 
