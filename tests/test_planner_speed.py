@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -22,6 +23,9 @@ from vsplan import planner, transcription
 from vsplan.scenario import load_scenario
 
 SCENES = Path(__file__).resolve().parent.parent / "scenarios"
+
+
+OVERRUN_SLACK_S = 0.25  # a plan's time past planner.max_cpu_time beyond its builds and checks
 
 
 def _problem(name: str, **planner_cfg):
@@ -132,11 +136,17 @@ def test_a_time_limit_reached_in_the_screening_is_a_timeout_naming_it():
     status timeout, not plan_failed, naming the limit and the most violated rows of the
     screened path (it raised ValueError: max() of no polish)."""
     _, problem = _problem("paper_sphere_points_obstacle.yaml", max_cpu_time=0.001)
+    t0 = time.perf_counter()
     plan = planner.plan_path(problem)
+    elapsed = time.perf_counter() - t0
     assert plan.status == "timeout" and not plan.success and plan.violations
     assert plan.budget["timed_out"]
     assert "planner.max_cpu_time = 0.001 s was reached" in plan.message
     assert "most violated" in plan.message
+    # Past the limit only what cannot be cut runs: builds (derivations) and the dense checks
+    # of the verdict, both reported; solves stop at the limit. The rest was 0.02-0.04 s on
+    # §4.1, the obstacle course and the ring with limits 0.001-0.5 s (load 6).
+    assert elapsed <= 0.001 + plan.build_time_s + plan.dense_check_time_s + OVERRUN_SLACK_S
 
 
 def test_the_iteration_budget_decides_the_verdict_whatever_the_wall_clock(monkeypatch):
