@@ -163,7 +163,7 @@ class PlannerConfig:
                                  minimum=0, maximum=L.MAX_REFINEMENTS)
     max_iter: int = param(500, "solver iteration limit per start", minimum=1,
                           maximum=L.MAX_ITERATIONS)
-    iteration_budget: int = param(5000, "IPOPT iterations the whole plan may spend, summed "
+    iteration_budget: int = param(5000, "solver iterations the whole plan may spend, summed "
                                   "over every solve (screening, exchange rounds, phase 1, "
                                   "refinement): where it ends decides the verdict, the same "
                                   "on any machine", minimum=1, maximum=L.MAX_ITERATIONS)
