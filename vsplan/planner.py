@@ -571,7 +571,7 @@ def _y_derivatives(st: Structure, rows: tuple[int, int], full: bool
     # Common subexpressions of the margins merged before differentiating: §4.2's point Hessian
     # 6077 -> 4796 SX instructions, Jacobian 2783 -> 2399, the same values (docs/performance.md,
     # session 9). Merging after differentiating saves less and costs 30-40 ms per function.
-    g = ca.cse(mm.inner_fn(ys, s, w, p)[rows[0]:rows[1]])
+    g = mm.inner_fn(ys, s, w, p)[rows[0]:rows[1]]
     lam = ca.SX.sym("lam", g.numel())
     H = ca.hessian(ca.dot(lam, g), ca.vertcat(ys, sv))[0]
     tri = (lambda M: M) if full else ca.triu
