@@ -464,8 +464,7 @@ class Built:
                 {**self.options, "max_iter": min(int(self.options["max_iter"]), max_iter)}
             with _c_stdout_silenced():  # qpOASES prints its licence banner from C
                 return ca.nlpsol("planner", self.plugin, self.nlp, opts)
-        ipopt = {**self.options["ipopt"], **(_IPOPT_WARM if warm else
-                                             _IPOPT_COLD_ROUND if self.selection is not None else {})}
+        ipopt = {**self.options["ipopt"], **(_IPOPT_WARM if warm else {})}
         if warm:  # a warm start that needs more than a cold solve would is abandoned early
             ipopt["max_iter"] = min(int(ipopt["max_iter"]), WARM_MAX_ITER)
             if push is not None:
@@ -484,12 +483,12 @@ class Built:
 # (to 1e-6) on the scenes of docs/performance.md, session 8 (exch).
 _IPOPT_LINEAR = {"mumps_permuting_scaling": 0, "mumps_scaling": 0, "min_refinement_steps": 0}
 
-# A cold solve of an exchange round (round 0 from the path guess, a failed round's cold
-# re-solve): the barrier parameter from the quality-function oracle alone, with its affine
-# predictor as a corrector. §4.2's round 0 from the straight line took 17 iterations, the first
-# five wandering to objective 2.85 and back (the globalisation's monotone phase at mu 0.06);
-# with these 11 (docs/performance.md, session 9: wide set -4.2 %, the same statuses and
-# objectives). Not in warm rounds or the screening: there they cost iterations on §4.1.
+# The exchange's round 0 from the path guess: the barrier parameter from the quality-function
+# oracle alone, with its affine predictor as a corrector. §4.2's round 0 from the straight line
+# took 17 iterations, the first five wandering to objective 2.85 and back (the globalisation's
+# monotone phase at mu 0.06); with these 11 (docs/performance.md, session 9: the same statuses
+# and objectives on the wide set). Not in warm rounds or the screening (more iterations on
+# §4.1), nor in a failed round's cold re-solve (on a 134 deg scene it then ended elsewhere).
 _IPOPT_COLD_ROUND = {"adaptive_mu_globalization": "never-monotone-mode", "corrector_type": "affine"}
 
 # Re-solving from a previous primal-dual solution (scripts/bench.py, §4.2 with the goal moved
@@ -568,9 +567,6 @@ def _y_derivatives(st: Structure, rows: tuple[int, int], full: bool
     w, s, p = ca.SX.sym("w"), ca.SX.sym("s", 4, n_sep), ca.SX.sym("p", mm.params.size)
     ny = mm.pose_fn.size1_out(0)
     ys, sv = ca.SX.sym("y", ny), ca.vec(s)
-    # Common subexpressions of the margins merged before differentiating: §4.2's point Hessian
-    # 6077 -> 4796 SX instructions, Jacobian 2783 -> 2399, the same values (docs/performance.md,
-    # session 9). Merging after differentiating saves less and costs 30-40 ms per function.
     g = mm.inner_fn(ys, s, w, p)[rows[0]:rows[1]]
     lam = ca.SX.sym("lam", g.numel())
     H = ca.hessian(ca.dot(lam, g), ca.vertcat(ys, sv))[0]
@@ -1591,7 +1587,9 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
         if previous is None and warm is not None:
             a = solve(b, route, x0, warm.x[n_path:], warm.duals)
         elif previous is None:
-            a = solve(b, route, x0)
+            a = solve(replace(b, options={**b.options, "ipopt": {
+                **b.options["ipopt"], **_IPOPT_COLD_ROUND}}) if st.solver == "ipopt" else b,
+                route, x0)
         else:
             pa, psel = previous
             pb = current["built"]
