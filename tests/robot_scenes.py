@@ -66,3 +66,26 @@ def paper_three_spheres_panda_data() -> dict:
                   "base": {"rotvec": rotvec_from_matrix(base.R).tolist(), "t": base.t.tolist()},
                   "hand_eye": {"rotvec": [0, 0, 0], "t": hand_eye.t.tolist()}}
     return d
+
+
+def paper_sphere_points_ur5_data() -> dict:
+    """The paper's §4.1 scene (a sphere, three points, a box) with a UR5 mounted so that F° is
+    the arm at a nominal pose, the camera 50 mm along the flange's z: base = F°·(DH(q°)·
+    hand_eye)⁻¹ (the published DH table). The joint plan has separating planes (the box) and
+    one start, the followed free-camera plan (scripts/bench_joints.py's paper-4.1+ur5)."""
+    import numpy as np
+
+    from robot_oracle import ur5_dh
+    from vsplan.geometry import Pose, compose, invert, rotvec_from_matrix
+
+    d = load_yaml((UR5_FILE.parent / "paper_sphere_points_obstacle.yaml").read_text())
+    q = [0.3, -1.7, 1.7, -1.57, -1.57, 0.0]
+    H = ur5_dh(np.array(q))
+    hand_eye = Pose(np.eye(3), np.array([0.0, 0.0, 50.0]))  # mm
+    p = d["poses"].pop("initial")  # derived from q_initial
+    base = compose(Pose.from_rotvec(p["rotvec"], p["t"]),
+                   invert(compose(Pose(H[:3, :3], H[:3, 3] * 1000.0), hand_eye)))
+    d["robot"] = {"model": "ur5", "q_initial": q,
+                  "base": {"rotvec": rotvec_from_matrix(base.R).tolist(), "t": base.t.tolist()},
+                  "hand_eye": {"rotvec": [0, 0, 0], "t": hand_eye.t.tolist()}}
+    return d

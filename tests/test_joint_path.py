@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from plan_oracle import compose, in_frame, pose_is_clear
-from robot_scenes import paper_three_spheres_panda_data, ur5_short_way_only_data
+from plan_oracle import compose, dense_shortfall, in_frame, pose_is_clear
+from robot_scenes import (paper_sphere_points_ur5_data, paper_three_spheres_panda_data,
+                          ur5_short_way_only_data)
 from robot_oracle import dh_jacobian, panda_dh, ur5_dh, urdf_limits
 from vsplan import arm
 from vsplan.planner import plan_scenario, problem_from_scenario
@@ -196,6 +197,33 @@ def test_a_joint_plan_started_from_the_free_plan_holds_its_bottleneck_rows_from_
     assert r["limit"] >= -1e-9 and r["speed"] >= -1e-9
     assert r["manipulability"] >= scene.robot.min_manipulability - 1e-6
     assert r["pose"] < 1e-9 and r["end"] < 1e-6
+
+
+def test_a_joint_plan_past_a_box_starts_its_exchange_from_the_screening_solve():
+    """§4.1 (a box, separating planes) with a UR5: the one start, the followed free-camera
+    plan, is solved on the screening grid and that solve is the exchange's round 0, as a
+    screened route's is; the plan holds every margin by the exact obstacle/pixel oracle on the
+    DH model's camera poses, and the URDF limits (plain XML)."""
+    from vsplan import planner
+
+    scene = scenario_from_dict(paper_sphere_points_ur5_data())
+    problem = problem_from_scenario(scene, scene.initial, scene.desired)
+    joint = arm.plan_joint_path(scene, problem, plan_scenario(scene))
+    assert joint.success, joint.message
+    log = joint.transcription["round_log"]
+    assert log[0]["points"] == planner.EXCHANGE_SCREEN_COLLOCATION and len(log) <= 6
+    w = np.linspace(0, 1, 1001)
+    Q = np.array([p(w) for p in joint_polynomials(joint, scene)]).T
+    F0R, F0t = scene.initial.R, scene.initial.t
+    poses = [camera_world(scene, ur5_dh, q) for q in Q]
+    R = np.array([F0R.T @ Rw for Rw, _ in poses])
+    t = np.array([F0R.T @ (tw - F0t) for _, tw in poses])
+    worst = dense_shortfall(scene, R, t, w, planner.END_RAMP, len(scene.target.spheres))
+    assert set(worst) >= {"fov", "occlusion", "collision", "visibility"}
+    assert min(worst.values()) >= -1e-6, worst
+    lower, upper, _ = limit_arrays("ur5")
+    margin = scene.robot.joint_margin
+    assert (Q - (lower + margin)).min() >= -1e-9 and (upper - margin - Q).min() >= -1e-9
 
 
 def test_solve_writes_the_joint_plan_and_both_verdicts(tmp_path):

@@ -1957,14 +1957,25 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                 if not _converged(attempts[-1]) and second is not None:
                     attempts[-1] = polish(k, second, share=share)
 
-        if len(candidates) > 1:
-            # Route search, coarse to fine: the starts are solved on a coarse grid (cheap), and
-            # only the best coarse routes are polished on the full grid (docs/design.md §7,
-            # issue #10). The screening stops early once it has settled (``_settled``).
+        if len(candidates) > 1 or seeds_exchange:
             coarse = clock.built(replace(st, collocation=_screen_points(st, seeds_exchange),
                                          max_iter=min(SCREEN_MAX_ITER, st.max_iter)))
             # A screening solve holds every row at the coarse grid's points (its selection).
             cover = transcription.cover(len(rows), len(coarse.grid))
+        if len(candidates) == 1 and seeds_exchange:
+            # One start with obstacles (a joint path: the followed free-camera plan): its
+            # screening solve is the exchange's round 0 as a screened route's is, when it
+            # converges; else the exchange starts from the guess on its cover (§4.1 + UR5, 6
+            # mounts: 249-434 iterations and a uniform fallback -> 71-94, docs/performance.md).
+            k, x0 = candidates[0]
+            screen.append(solve(coarse, k, x0, until=time.perf_counter() + SCREEN_SHARE * max(
+                deadline - time.perf_counter(), 0.0)))
+            polish_all([(k, x0, replace(screen[0], selection=cover)
+                         if _converged(screen[0]) else None)])
+        elif len(candidates) > 1:
+            # Route search, coarse to fine: the starts are solved on a coarse grid (cheap), and
+            # only the best coarse routes are polished on the full grid (docs/design.md §7,
+            # issue #10). The screening stops early once it has settled (``_settled``).
 
             def screen_more(early: bool) -> None:
                 """Screen the starts not screened yet, in order, until settled (early) or out
