@@ -2032,8 +2032,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             # converges; else the exchange starts from the guess on its cover (§4.1 + UR5, 6
             # mounts: 249-434 iterations and a uniform fallback -> 71-94, docs/performance.md).
             k, x0 = candidates[0]
-            screen.append(solve(coarse, k, x0, until=time.perf_counter() + SCREEN_SHARE * max(
-                deadline - time.perf_counter(), 0.0)))
+            screen.append(solve(coarse, k, x0, until=clock.mark(SCREEN_SHARE)))
             polish_all([(k, x0, replace(screen[0], selection=cover)
                          if _converged(screen[0]) else None)])
         elif len(candidates) > 1:
