@@ -509,6 +509,16 @@ EXCHANGE_PUSH = 1e-6
 # ran 65-100 where the cold re-solve needed 24-39 (1053 -> 822 iterations for the plan, same
 # objective). Same statuses and objectives on all 30 scenes of scripts/adaptive_vs_uniform.py.
 WARM_MAX_ITER = 40
+# A warm exchange round moves the optimum a little (§4.2's last: the objective by 1.6e-4), and
+# IPOPT needs 5-13 iterations for it: its multipliers of rows that leave the active set decay
+# only geometrically from a warm start. SQP (CasADi's sqpmethod, qpOASES; the unlifted NLP,
+# exact Hessian) from the same primal-dual point converges in 1-5 iterations on the wide set
+# (docs/performance.md, session 9: §4.2's rounds 5 + 11 -> 4 + 3 iterations, the same statuses
+# and objectives to 1e-7). Without separating planes only (its QPs over them fail, see
+# plan_path) and not for joint paths; a round SQP does not converge in SQP_ROUND's cap is
+# solved by IPOPT as before. Its tolerances are tighter than IPOPT's tol: the same optimum.
+SQP_WARM_ROUNDS = True
+SQP_ROUND = {"max_iter": 10, "tol_pr": 1e-9, "tol_du": 1e-9}
 
 # The solver returns x, f, g and the multipliers itself; CasADi's post-processing (lam_p, a
 # recomputed lam_x, f, g) needs the Lagrangian's gradient, which every nlpsol derived anew by
@@ -536,8 +546,9 @@ def _point_derivatives(mm: "MarginModel", n_path: int, full: bool, rows: tuple[i
     lam^T g, the diagonal blocks upper-triangular unless `full` (sqpmethod's QPs take the
     whole Hessian). Derived on the small per-point SX graph, so building costs do not grow
     with N (docs/design.md §7)."""
-    jac_y, hess_y, _ = _y_derivatives(mm.structure, rows, full)
-    if lifted:
+    # Upper triangles for every solver (one SX derivation; sqpmethod's whole blocks follow)
+    jac_y, hess_y, _ = _y_derivatives(mm.structure, rows, False)
+    if lifted:  # IPOPT only: its Hessian is the upper triangle
         return jac_y, hess_y
     n_sep = n_separators(mm.structure)
     W, X, S = ca.MX.sym("w"), ca.MX.sym("x", n_path), ca.MX.sym("s", 4, n_sep)
@@ -545,8 +556,9 @@ def _point_derivatives(mm: "MarginModel", n_path: int, full: bool, rows: tuple[i
     Y, Am = mm.pose_fn(W, X, Pm), mm.pose_jac_fn(W, Pm)
     G, Jy, Js = jac_y(W, Y, S, Pm)
     Hyy, Hys, Hss = hess_y(W, Y, S, Pm, Lam)
-    if not full:  # hess_y holds H_yy's upper triangle: the whole, exactly
-        Hyy = Hyy + ca.tril(Hyy.T, False)
+    Hyy = Hyy + ca.tril(Hyy.T, False)  # hess_y holds H_yy's upper triangle: the whole, exactly
+    if full:
+        Hss = Hss + ca.tril(Hss.T, False)
     tri = (lambda M: M) if full else ca.triu
     jac = ca.Function("point_jac", [W, X, S, Pm], [G, ca.mtimes(Jy, Am), Js])
     hess = ca.Function("point_hess", [W, X, S, Pm, Lam],
@@ -1568,6 +1580,8 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
     mark at which the loop stops (``_Clock``; solve stops its solves there itself)."""
     model = margin_model(st)
     n_path, n_sep = st.shape.size, n_separators(st)
+    sqp_rounds = (SQP_WARM_ROUNDS and st.solver == "ipopt" and n_sep == 0
+                  and not isinstance(st.shape, JointShape))
     m = None
     current = {}
     solved: list[tuple[Attempt, Selection, int]] = []  # the converged rounds, and their index
@@ -1607,14 +1621,20 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
             old = {(psel.w[k // m], k % m): lam for k, lam in zip(pb.rows_index, pa.duals[0])}
             lam_g = np.array([old.get((sel.w[k // m], k % m), 0.0) for k in b.rows_index])
             s0 = S.reshape(-1) if n_sep else np.zeros(0)
-            tries = [solve(b, route, xp, s0, (lam_g, lam_x), push=EXCHANGE_PUSH)]
-            t = tries[-1]
-            if t.solver_status == "Maximum_Iterations_Exceeded" and np.all(np.isfinite(t.x)):
-                # Stopped at WARM_MAX_ITER, not failed: go on once from its own iterate. A cold
-                # re-solve from xp often left the route for another optimum, and the rounds
-                # after it hopped between routes (docs/design.md §7).
-                tries.append(solve(b, route, t.x[:n_path], t.x[n_path:], t.duals,
-                                   push=EXCHANGE_PUSH))
+            tries = []
+            if sqp_rounds:  # SQP first (SQP_WARM_ROUNDS), IPOPT where it does not converge
+                q = clock.built(replace(st, solver="sqpmethod", collocation=len(sel.w)), sel)
+                tries.append(solve(replace(q, options={**q.options, **SQP_ROUND}), route, xp,
+                                   s0, (lam_g, lam_x)))
+            if not tries or not _converged(tries[-1]):
+                tries.append(solve(b, route, xp, s0, (lam_g, lam_x), push=EXCHANGE_PUSH))
+                t = tries[-1]
+                if t.solver_status == "Maximum_Iterations_Exceeded" and np.all(np.isfinite(t.x)):
+                    # Stopped at WARM_MAX_ITER, not failed: go on once from its own iterate. A
+                    # cold re-solve from xp often left the route for another optimum, and the
+                    # rounds after it hopped between routes (docs/design.md §7).
+                    tries.append(solve(b, route, t.x[:n_path], t.x[n_path:], t.duals,
+                                       push=EXCHANGE_PUSH))
             if not _converged(tries[-1]):
                 tries.append(solve(b, route, xp, s0))
             if not _converged(tries[-1]) and not clock.out(until):
