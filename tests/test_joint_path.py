@@ -280,6 +280,37 @@ def test_the_joint_plan_unwinds_the_wrist_the_only_camera_path_crosses():
     assert (Qj - (lower + margin)).min() >= -1e-9 and (upper - margin - Qj).min() >= -1e-9
 
 
+@pytest.mark.parametrize("spent", ["all", 10])
+def test_the_end_candidates_share_one_iteration_budget(monkeypatch, spent):
+    """The shipped Panda scene has 3 distinct end candidates q*: when each plan fails, the
+    next one is tried with the iterations left of planner.iteration_budget, and none once it
+    is spent (the candidates tried do not depend on the machine's speed)."""
+    from types import SimpleNamespace
+
+    from vsplan import planner
+
+    scene, _, free, _ = planned("panda")
+    problem = problem_from_scenario(scene, scene.initial, scene.desired)
+    budget, calls = problem.config.iteration_budget, []
+
+    def fake(pr, **options):  # a failed plan that spent `spent` of what it was given
+        n = pr.config.iteration_budget if spent == "all" else spent
+        calls.append((pr.config.iteration_budget, pr.robot.q_ends[0]))
+        return SimpleNamespace(success=False, budget={"iterations": n})
+
+    monkeypatch.setattr(planner, "plan_path", fake)
+    first = arm.plan_joint_path(scene, problem, free)
+    ends = arm.joint_problem(scene, problem, free).robot.q_ends
+    assert len(ends) == 3 and first.budget["iterations"] == (budget if spent == "all" else 10)
+    if spent == "all":
+        assert [c[0] for c in calls] == [budget]
+    else:
+        assert [c[0] for c in calls] == [budget, budget - 10, budget - 20]
+        # each of the three candidates once (the first found first, then nearest q° first)
+        gaps = np.array([[np.abs(c[1] - q).max() for q in ends] for c in calls])
+        assert sorted(gaps.argmin(axis=1)) == [0, 1, 2] and gaps.min(axis=1).max() < 1e-9
+
+
 def test_a_joint_infeasible_plan_names_the_joint_itself():
     """The UR5 scene at 2 % of its joint speeds: no joint path under the servo's timing keeps
     them. The joint plan's own verdict (phase 1, joint rows relaxed in rad/s) is infeasible and

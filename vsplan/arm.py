@@ -224,26 +224,29 @@ def check_plan(scenario, plan, samples: int = 501) -> dict:
 def plan_joint_path(scenario, problem, free=None, **options):
     """The joint plan (planner.plan_path of ``joint_problem``) from the first end candidate q*
     (the free plan's own branch), then, if that fails, from the others one at a time within
-    one time budget (planner.max_cpu_time); the first plan that succeeds, else the first
-    failure (docs/design.md §17)."""
+    one iteration budget (planner.iteration_budget, so that the candidates tried do not depend
+    on the machine's load; planner.max_cpu_time stays the wall-clock safety net); the first
+    plan that succeeds, else the first failure (docs/design.md §17)."""
     import time
     from dataclasses import replace
 
     from .joint_path import MAX_ENDS, SAME_END
     from .planner import plan_path
 
-    t0, first, tried = time.perf_counter(), None, []
+    t0, first, tried, used = time.perf_counter(), None, [], 0
     for count in (1, MAX_ENDS):  # the other candidates' IK only when needed
         full = joint_problem(scenario, problem, free, ends=count)
-        arm, budget = full.robot, full.config.max_cpu_time
+        arm, cfg = full.robot, full.config
         for k, q_end in enumerate(arm.q_ends):
-            left = budget - (time.perf_counter() - t0)
-            if any(np.max(np.abs(q_end - q)) <= SAME_END for q in tried) or left <= 0:
+            left = cfg.max_cpu_time - (time.perf_counter() - t0)
+            if any(np.max(np.abs(q_end - q)) <= SAME_END for q in tried) \
+                    or used >= cfg.iteration_budget or left <= 0:
                 continue
             tried.append(q_end)
-            plan = plan_path(replace(full, robot=arm.only(k),
-                                     config=replace(full.config, max_cpu_time=max(left, 1.0))),
-                             **options)
+            plan = plan_path(replace(full, robot=arm.only(k), config=replace(
+                cfg, max_cpu_time=max(left, 1.0), iteration_budget=cfg.iteration_budget - used)),
+                **options)
+            used += plan.budget["iterations"]
             if plan.success:
                 return plan
             first = first or plan
