@@ -532,7 +532,7 @@ def _clear_planner_caches() -> None:
 
     for fn in (pl.build, pl._derived, pl._objective, pl._y_derivatives, pl._row_derivatives,
                pl._margin_model, pl._as_function, pl._report_rows, pl._pose_margins_function,
-               pl._pose_margins_vectorized):
+               pl._pose_margin_graph, pl._pose_margins_vectorized):
         fn.cache_clear()
 
 

@@ -325,13 +325,13 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None
         # iff a plane separates them). Report: the exact distance by sight_clearance.
         # The report's clearance is one SX function per obstacle kind, inlined per pair (the
         # golden-section graph took ~20 ms of Python per pair to build).
-        box_sight = _as_function(box_sight_clearance, (3, 3, 1, 15))
-        ball_sight = _as_function(ball_sight_clearance, (3, 3, 1, 4))
-        obstacles = [(f"obstacle box[{k}]", box_sight, frame, V, 0.0)
-                     for k, (frame, V, _) in enumerate(boxes)]
+        # Each built only if the scene has that kind (~20 ms of graph building each).
+        obstacles = [(f"obstacle box[{k}]", _as_function(box_sight_clearance, (3, 3, 1, 15)),
+                      frame, V, 0.0) for k, (frame, V, _) in enumerate(boxes)]
         for k in range(st.balls):
-            obstacles.append((f"obstacle ball[{k}]", ball_sight, P["balls"][:, k],
-                              P["balls"][:3, k], P["balls"][3, k]))
+            obstacles.append((f"obstacle ball[{k}]",
+                              _as_function(ball_sight_clearance, (3, 3, 1, 4)),
+                              P["balls"][:, k], P["balls"][:3, k], P["balls"][3, k]))
         col = st.boxes
         for i, lab in enumerate(labels):
             ci = P["centers"][:, i]
@@ -692,9 +692,8 @@ def _objective(st: Structure) -> ca.Function:
         raise ValueError(f"planner.objective: unknown objective {st.objective!r} (length | none)")
     if st.elastic:  # the worst scaled violation, and a little length to keep the path tame
         obj = x[shape.size] + ELASTIC_LENGTH_WEIGHT * obj
-    H_obj = ca.hessian(obj, x)[0]
-    return ca.Function("objective", [x, p], [obj, ca.gradient(obj, x),
-                                             H_obj if full else ca.triu(H_obj)])
+    H_obj, grad = ca.hessian(obj, x)  # the gradient comes with it (derived once)
+    return ca.Function("objective", [x, p], [obj, grad, H_obj if full else ca.triu(H_obj)])
 
 
 @lru_cache(maxsize=32)
@@ -1541,30 +1540,28 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
     round 0 instead of a solve on the coarse cover. st: the plan's structure (each round
     builds its own NLP; the dense checks use the margin model)."""
     model = margin_model(st)
-    n_path, n_sep = st.shape.size, n_separators(st)
-    m = None
-    current = {}
+    n_path, n_sep, m = st.shape.size, n_separators(st), model.m
+    current = {}  # "rows": the NLP rows the previous round held (Built.rows_index)
     solved: list[tuple[Attempt, Selection, int]] = []  # the converged rounds, and their index
     calls = 0  # solve_sel calls: a converged round's index
 
     def solve_sel(sel: Selection, previous):
-        nonlocal m, calls
+        nonlocal calls
+        if previous is None and screened is not None:
+            # the screening's solve is round 0: no NLP of its own, only the rows it held
+            current["rows"] = _selected(sel, model.layout, m, st.n_path, n_sep)[0]
+            calls += 1
+            solved.append((screened, sel, 0))
+            return screened, True, 0.0
         t0 = time.perf_counter()
         b = clock.built(replace(st, collocation=len(sel.w)), sel)
         build_s = time.perf_counter() - t0
-        m = m or _point_functions(st)[-1]
-        if previous is None and screened is not None:
-            current["built"] = b
-            calls += 1
-            solved.append((screened, sel, 0))
-            return screened, True, build_s
         if previous is None and warm is not None:
             a = solve(b, route, x0, warm.x[n_path:], warm.duals)
         elif previous is None:
             a = solve(b, route, x0)
         else:
             pa, psel = previous
-            pb = current["built"]
             xp = pa.x[:n_path]
             S = _initial_separators(b, values, xp).reshape(len(sel.w), 4 * n_sep) if n_sep else None
             lam_x = np.zeros(b.n_x)
@@ -1576,7 +1573,7 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
                     S[j] = pa.x[n_path + 4 * n_sep * i:n_path + 4 * n_sep * (i + 1)]
                     lam_x[n_path + 4 * n_sep * j:n_path + 4 * n_sep * (j + 1)] = \
                         pa.duals[1][n_path + 4 * n_sep * i:n_path + 4 * n_sep * (i + 1)]
-            old = {(psel.w[k // m], k % m): lam for k, lam in zip(pb.rows_index, pa.duals[0])}
+            old = {(psel.w[k // m], k % m): lam for k, lam in zip(current["rows"], pa.duals[0])}
             lam_g = np.array([old.get((sel.w[k // m], k % m), 0.0) for k in b.rows_index])
             s0 = S.reshape(-1) if n_sep else np.zeros(0)
             tries = [solve(b, route, xp, s0, (lam_g, lam_x), push=EXCHANGE_PUSH)]
@@ -1598,7 +1595,7 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
             # the round's log counts every try
             a = replace(tries[-1], iterations=sum(t.iterations for t in tries),
                         solve_time_s=sum(t.solve_time_s for t in tries))
-        current["built"] = b
+        current["rows"] = b.rows_index
         calls += 1
         if _converged(a):
             solved.append((a, sel, calls - 1))
@@ -2129,13 +2126,26 @@ def _margin_structure(st: Structure) -> Structure:
 
 
 @lru_cache(maxsize=32)
+def _pose_margin_graph(st: Structure) -> tuple:
+    """(R (9,), t, p symbols, report margins with each visibility row 0, rows, params, the
+    visibility rows' (row, clearance function, arguments)): the graph that
+    ``_pose_margins_function`` and ``_pose_margins_vectorized`` share (built once)."""
+    params = _Params(st)
+    R, t, p = ca.SX.sym("R", 9), ca.SX.sym("t", 3), ca.SX.sym("p", params.size)
+    sights: list = []
+    _, rep, rows = _margins(st, ca.reshape(R, 3, 3), t, params.unpack(p), sights=sights)
+    return R, t, p, rep, tuple(rows), params, tuple(sights)
+
+
+@lru_cache(maxsize=32)
 def _pose_margins_function(st: Structure) -> tuple[ca.Function, tuple, _Params]:
     """(vec R (9,), t, p) -> report margins, without building a solver (checks of executed
     paths, end poses, a camera path's dense checks)."""
-    params = _Params(st)
-    R, t, p = ca.SX.sym("R", 9), ca.SX.sym("t", 3), ca.SX.sym("p", params.size)
-    _, rep, rows = _margins(st, ca.reshape(R, 3, 3), t, params.unpack(p))
-    return ca.Function("pose_margins", [R, t, p], [rep]), tuple(rows), params
+    R, t, p, rep, rows, params, sights = _pose_margin_graph(st)
+    rep = ca.SX(rep)
+    for k, sight, args in sights:  # each visibility row's clearance, inlined
+        rep[k] = sight(*args)
+    return ca.Function("pose_margins", [R, t, p], [rep]), rows, params
 
 
 @dataclass(frozen=True)
@@ -2164,10 +2174,7 @@ def _pose_margins_vectorized(st: Structure) -> Vectorized | _BatchedSights | Non
     which validation's few end poses do not need)."""
     if not st.visibility:
         return vectorize(_pose_margins_function(st)[0])
-    params = _Params(st)
-    R, t, p = ca.SX.sym("R", 9), ca.SX.sym("t", 3), ca.SX.sym("p", params.size)
-    sights: list = []
-    _, rep, _ = _margins(st, ca.reshape(R, 3, 3), t, params.unpack(p), sights=sights)
+    R, t, p, rep, _, _, sights = _pose_margin_graph(st)
     fns = list(dict.fromkeys(fn for _, fn, _ in sights))  # each clearance function once
     groups = [[(k, args) for k, f, args in sights if f is fn] for fn in fns]
     main = vectorize(ca.Function("pose_margins_main", [R, t, p], [rep] + [
