@@ -175,32 +175,14 @@ def box_sight_clearance(apex, center, radius, box_center, half, R, iterations: i
 def _convex_minimum(phi, iterations: int):
     """min of a convex phi on [0, 1] by golden-section search (its ends evaluated exactly)."""
     g = (5**0.5 - 1) / 2
-
-    def step(a, b, f1, f2):
+    a, b = 0.0, 1.0
+    f1, f2 = phi(b - g * (b - a)), phi(a + g * (b - a))  # at x1 < x2, golden points of [a, b]
+    for _ in range(iterations):
         left = f1 < f2  # the minimum lies in [a, x2]: x2 becomes b, x1 becomes x2
         x1, x2 = b - g * (b - a), a + g * (b - a)
         a, b = ca.if_else(left, a, x1), ca.if_else(left, x2, b)
         fn = phi(ca.if_else(left, b - g * (b - a), a + g * (b - a)))  # the new golden point
-        return a, b, ca.if_else(left, fn, f2), ca.if_else(left, f1, fn)
-
-    a, b = 0.0, 1.0
-    f1, f2 = phi(b - g * (b - a)), phi(a + g * (b - a))  # at x1 < x2, golden points of [a, b]
-    for k in range(iterations):
-        if k == 1 and isinstance(f1, ca.SX):
-            # The remaining steps as calls of one SX function of (a, b, f1, f2, the symbols phi
-            # depends on): each call inlines the same operations, in a tenth of the Python-side
-            # graph building (~20 ms a clearance function).
-            s = ca.SX.sym("s")
-            context = ca.vertcat(*(v for v in ca.symvar(phi(s)) if not ca.is_equal(v, s)))
-            z = ca.SX.sym("z", 4)
-            stepped = ca.Function("golden_step", [z, context],
-                                  [ca.vertcat(*step(z[0], z[1], z[2], z[3]))])
-            y = ca.vertcat(a, b, f1, f2)
-            for _ in range(iterations - 1):
-                y = stepped(y, context)
-            a, b, f1, f2 = y[0], y[1], y[2], y[3]
-            break
-        a, b, f1, f2 = step(a, b, f1, f2)
+        f1, f2 = ca.if_else(left, fn, f2), ca.if_else(left, f1, fn)
     return ca.fmin(ca.fmin(f1, f2), ca.fmin(phi(0.0), phi(1.0)))
 
 
