@@ -16,6 +16,7 @@ import contextlib
 import io
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -296,6 +297,41 @@ def test_cli_campaign(local_run, tmp_path, capsys):
     assert err.count("\n") == 1 and "huge.yaml: the file is larger than 524288 bytes" in err
 
 
+# A recorded runs.csv edited by hand or damaged: --resume refuses it, exit 2 naming the row,
+# before any run (a duplicated run was counted twice in summary.json; a field over csv's
+# 128 KiB limit was an internal error, a directory named runs.csv 'cannot write the results').
+DAMAGED_RUNS = {
+    "duplicate": (lambda head, rows: head + rows + rows[:1], "run 0 is recorded twice"),
+    "index_out_of_range": (lambda head, rows: head + ["99" + rows[0][1:]] + rows[1:],
+                           "index 99 is not a run of this campaign (0 to 9)"),
+    "index_not_a_number": (lambda head, rows: head + ["nan" + rows[0][1:]] + rows[1:],
+                           "index nan is not a run of this campaign"),
+    "huge_field": (lambda head, rows: head + [rows[0].rstrip("\n") + "x" * 200000 + "\n"],
+                   "line 2: not a runs.csv row (field larger than field limit"),
+    "a_directory": (None, "runs.csv: cannot read the runs: Is a directory"),
+}
+
+
+@pytest.mark.parametrize("damage", DAMAGED_RUNS)
+def test_resume_refuses_a_damaged_runs_csv(local_run, damage, tmp_path, capsys):
+    out = tmp_path / "out"
+    shutil.copytree(local_run["tmp"] / "out", out)
+    edit, message = DAMAGED_RUNS[damage]
+    runs = out / "runs.csv"
+    lines = runs.read_text().splitlines(keepends=True)
+    rows = sorted(lines[1:], key=lambda line: int(line.split(",")[0]))
+    if edit is None:
+        runs.unlink()
+        runs.mkdir()
+    else:
+        runs.write_text("".join(edit(lines[:1], rows)))
+    before = sorted(p.name for p in out.iterdir())
+    code = main(["campaign", str(local_run["spec"]), "-o", str(out), "--resume", "--run", FAKE])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and message in err, err
+    assert sorted(p.name for p in out.iterdir()) == before  # nothing run, nothing written
+
+
 # --- the spec ----------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("text, message", [
@@ -406,6 +442,13 @@ def test_real_pipeline_campaign(tmp_path):
         for key, (i, j) in (("fx", (0, 0)), ("fy", (1, 1)), ("cx", (0, 2)), ("cy", (1, 2))):
             assert r[f"est_{key}"] == pytest.approx(est.K[i, j], rel=1e-9)
             assert r[f"est_{key}_error"] == pytest.approx(est.K[i, j] - K[i, j], abs=1e-9)
+        # the plan of the believed scene, made here and not in the campaign's sandbox, spends
+        # the same solver iterations (planner.iteration_budget decides, not the wall clock)
+        from vsplan.pipeline import believed_scenario
+        from vsplan.planner import plan_scenario
+
+        plan = plan_scenario(believed_scenario(s, est), est.initial, est.desired)
+        assert (plan.status, plan.budget["iterations"]) == (r["plan_status"], r["plan_iterations"])
     v = res.summary["overall"]["violations"]
     assert v["baseline"]["n"] == 1
     k = res.summary["overall"]["estimation"]["intrinsics_abs_error_px"]["fx"]
