@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager, nullcontext
 import ctypes
 from dataclasses import dataclass, field, replace
@@ -325,13 +326,13 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None
         # iff a plane separates them). Report: the exact distance by sight_clearance.
         # The report's clearance is one SX function per obstacle kind, inlined per pair (the
         # golden-section graph took ~20 ms of Python per pair to build).
-        box_sight = _as_function(box_sight_clearance, (3, 3, 1, 15))
-        ball_sight = _as_function(ball_sight_clearance, (3, 3, 1, 4))
-        obstacles = [(f"obstacle box[{k}]", box_sight, frame, V, 0.0)
-                     for k, (frame, V, _) in enumerate(boxes)]
+        # Each built only if the scene has that kind (~20 ms of graph building each).
+        obstacles = [(f"obstacle box[{k}]", _as_function(box_sight_clearance, (3, 3, 1, 15)),
+                      frame, V, 0.0) for k, (frame, V, _) in enumerate(boxes)]
         for k in range(st.balls):
-            obstacles.append((f"obstacle ball[{k}]", ball_sight, P["balls"][:, k],
-                              P["balls"][:3, k], P["balls"][3, k]))
+            obstacles.append((f"obstacle ball[{k}]",
+                              _as_function(ball_sight_clearance, (3, 3, 1, 4)),
+                              P["balls"][:, k], P["balls"][:3, k], P["balls"][3, k]))
         col = st.boxes
         for i, lab in enumerate(labels):
             ci = P["centers"][:, i]
@@ -717,9 +718,8 @@ def _objective(st: Structure) -> ca.Function:
         raise ValueError(f"planner.objective: unknown objective {st.objective!r} (length | none)")
     if st.elastic:  # the worst scaled violation, and a little length to keep the path tame
         obj = x[shape.size] + ELASTIC_LENGTH_WEIGHT * obj
-    H_obj = ca.hessian(obj, x)[0]
-    return ca.Function("objective", [x, p], [obj, ca.gradient(obj, x),
-                                             H_obj if full else ca.triu(H_obj)])
+    H_obj, grad = ca.hessian(obj, x)  # the gradient comes with it (derived once)
+    return ca.Function("objective", [x, p], [obj, grad, H_obj if full else ca.triu(H_obj)])
 
 
 @lru_cache(maxsize=32)
@@ -1148,6 +1148,7 @@ SCREEN_SHARE = 0.5  # of the plan's iterations left that the screening may spend
 DETOUR_POLISH_SHARE = 0.3  # of the polish iterations left that a route's polish may spend (detours)
 DIAGNOSIS_SHARE = 0.15  # of the iteration budget that the polish leaves to phase 1
 POLISHED_ROUTES = 2  # best screened routes re-solved on the full grid
+SCREEN_THREADS = 2  # screening solves (IPOPT) side by side in this many threads
 # The screening whose solves start the exchange stops once its best coarse optimum has been
 # reached from this many starts (``_settled``); the starts it left are screened only if every
 # polish fails.
@@ -1579,25 +1580,24 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
     builds its own NLP; the dense checks use the margin model). until: the plan's iteration
     mark at which the loop stops (``_Clock``; solve stops its solves there itself)."""
     model = margin_model(st)
-    n_path, n_sep = st.shape.size, n_separators(st)
+    n_path, n_sep, m = st.shape.size, n_separators(st), model.m
     sqp_rounds = (SQP_WARM_ROUNDS and st.solver == "ipopt" and n_sep == 0
                   and not isinstance(st.shape, JointShape))
-    m = None
-    current = {}
+    current = {}  # "rows": the NLP rows the previous round held (Built.rows_index)
     solved: list[tuple[Attempt, Selection, int]] = []  # the converged rounds, and their index
     calls = 0  # solve_sel calls: a converged round's index
 
     def solve_sel(sel: Selection, previous):
-        nonlocal m, calls
+        nonlocal calls
+        if previous is None and screened is not None:
+            # the screening's solve is round 0: no NLP of its own, only the rows it held
+            current["rows"] = _selected(sel, model.layout, m, st.n_path, n_sep)[0]
+            calls += 1
+            solved.append((screened, sel, 0))
+            return screened, True, 0.0
         t0 = time.perf_counter()
         b = clock.built(replace(st, collocation=len(sel.w)), sel)
         build_s = time.perf_counter() - t0
-        m = m or _point_functions(st)[-1]
-        if previous is None and screened is not None:
-            current["built"] = b
-            calls += 1
-            solved.append((screened, sel, 0))
-            return screened, True, build_s
         if previous is None and warm is not None:
             a = solve(b, route, x0, warm.x[n_path:], warm.duals)
         elif previous is None:
@@ -1606,7 +1606,6 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
                 route, x0)
         else:
             pa, psel = previous
-            pb = current["built"]
             xp = pa.x[:n_path]
             S = _initial_separators(b, values, xp).reshape(len(sel.w), 4 * n_sep) if n_sep else None
             lam_x = np.zeros(b.n_x)
@@ -1618,8 +1617,13 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
                     S[j] = pa.x[n_path + 4 * n_sep * i:n_path + 4 * n_sep * (i + 1)]
                     lam_x[n_path + 4 * n_sep * j:n_path + 4 * n_sep * (j + 1)] = \
                         pa.duals[1][n_path + 4 * n_sep * i:n_path + 4 * n_sep * (i + 1)]
-            old = {(psel.w[k // m], k % m): lam for k, lam in zip(pb.rows_index, pa.duals[0])}
-            lam_g = np.array([old.get((sel.w[k // m], k % m), 0.0) for k in b.rows_index])
+            # each held (point, NLP row) keeps its multiplier of the previous round, new ones 0
+            prev, rows_k = np.asarray(current["rows"]), np.asarray(b.rows_index)
+            order = np.argsort(prev)
+            j_prev = np.array([where.get(w, -1) for w in sel.w])[rows_k // m]
+            key = j_prev * m + rows_k % m  # the row's index in the previous round's point-major G
+            pos = order[np.minimum(np.searchsorted(prev[order], key), len(prev) - 1)]
+            lam_g = np.where((j_prev >= 0) & (prev[pos] == key), pa.duals[0][pos], 0.0)
             s0 = S.reshape(-1) if n_sep else np.zeros(0)
             tries = []
             if sqp_rounds:  # SQP first (SQP_WARM_ROUNDS), IPOPT where it does not converge
@@ -1646,7 +1650,7 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
             # the round's log counts every try
             a = replace(tries[-1], iterations=sum(t.iterations for t in tries),
                         solve_time_s=sum(t.solve_time_s for t in tries))
-        current["built"] = b
+        current["rows"] = b.rows_index
         calls += 1
         if _converged(a):
             solved.append((a, sel, calls - 1))
@@ -1848,15 +1852,16 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                 f"iterations spent" if clock.iterations >= cfg.iteration_budget else "")
 
     def solve(b: Built, route: int, x0, s0=None, duals=(), until: int | None = None,
-              push: float | None = None) -> Attempt:
-        """One solve of b from x0, stopped at the iteration mark until (default the budget)."""
+              push: float | None = None, count: bool = True) -> Attempt:
+        """One solve of b from x0, stopped at the iteration mark until (default the budget);
+        count=False leaves it out of the clock (the caller counts it)."""
         cap = clock.left(until)
         a = _solve_start(b, pvecs[route], values[route], x0, deadline, cap) \
             if s0 is None and not duals else \
             _solve_once(b, pvecs[route], values[route], x0, s0, duals, deadline, push,
                         iterations=cap)
         a = replace(a, route=route)
-        return clock.solved(a)
+        return clock.solved(a) if count else a
 
     # The polish leaves a share of the budget to phase 1, which names what blocks.
     polish_until = int((1.0 - DIAGNOSIS_SHARE) * cfg.iteration_budget)
@@ -2075,10 +2080,38 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                 of its share: the screening may spend half of the iterations left, so that the
                 polish has its turn."""
                 until = clock.mark(SCREEN_SHARE)
-                for k, x0 in candidates[len(screen):]:
-                    if screen and (clock.out(until) or early and _settled(screen, n_path)):
-                        break
-                    screen.append(solve(coarse, k, x0, until=until))
+                todo = candidates[len(screen):]
+                # IPOPT releases the GIL: while the iterations left cover SCREEN_THREADS capped
+                # solves (so each gets the cap it would get one at a time), that many starts
+                # are solved side by side and kept in order up to where one at a time would
+                # have stopped; a start solved past that point is dropped (its time counts,
+                # its iterations do not: the budget's verdicts stay the same).
+                cap = coarse.structure.max_iter
+                pool = ThreadPoolExecutor(SCREEN_THREADS) \
+                    if SCREEN_THREADS > 1 and st.solver == "ipopt" else None
+                try:
+                    i = 0
+                    while i < len(todo):
+                        if screen and (clock.out(until) or early and _settled(screen, n_path)):
+                            break
+                        left = clock.left(until)
+                        width = SCREEN_THREADS if pool and (
+                            left is None or left >= SCREEN_THREADS * cap) else 1
+                        batch = todo[i:i + width]
+                        i += len(batch)
+                        if width == 1:
+                            screen.append(solve(coarse, *batch[0], until=until))
+                            continue
+                        for a in [f.result() for f in [
+                                pool.submit(solve, coarse, k, x0, until=until, count=False)
+                                for k, x0 in batch]]:
+                            if screen and early and _settled(screen, n_path):
+                                clock.solve += a.solve_time_s
+                            else:
+                                screen.append(clock.solved(a))
+                finally:
+                    if pool:  # a stop (signal, time limit) does not wait for the other start
+                        pool.shutdown(wait=False, cancel_futures=True)
 
             def from_screen(indices) -> list:
                 return [(*candidates[i], replace(screen[i], selection=cover)
@@ -2232,13 +2265,26 @@ def _margin_structure(st: Structure) -> Structure:
 
 
 @lru_cache(maxsize=32)
+def _pose_margin_graph(st: Structure) -> tuple:
+    """(R (9,), t, p symbols, report margins with each visibility row 0, rows, params, the
+    visibility rows' (row, clearance function, arguments)): the graph that
+    ``_pose_margins_function`` and ``_pose_margins_vectorized`` share (built once)."""
+    params = _Params(st)
+    R, t, p = ca.SX.sym("R", 9), ca.SX.sym("t", 3), ca.SX.sym("p", params.size)
+    sights: list = []
+    _, rep, rows = _margins(st, ca.reshape(R, 3, 3), t, params.unpack(p), sights=sights)
+    return R, t, p, rep, tuple(rows), params, tuple(sights)
+
+
+@lru_cache(maxsize=32)
 def _pose_margins_function(st: Structure) -> tuple[ca.Function, tuple, _Params]:
     """(vec R (9,), t, p) -> report margins, without building a solver (checks of executed
     paths, end poses, a camera path's dense checks)."""
-    params = _Params(st)
-    R, t, p = ca.SX.sym("R", 9), ca.SX.sym("t", 3), ca.SX.sym("p", params.size)
-    _, rep, rows = _margins(st, ca.reshape(R, 3, 3), t, params.unpack(p))
-    return ca.Function("pose_margins", [R, t, p], [rep]), tuple(rows), params
+    R, t, p, rep, rows, params, sights = _pose_margin_graph(st)
+    rep = ca.SX(rep)
+    for k, sight, args in sights:  # each visibility row's clearance, inlined
+        rep[k] = sight(*args)
+    return ca.Function("pose_margins", [R, t, p], [rep]), rows, params
 
 
 @dataclass(frozen=True)
@@ -2267,10 +2313,7 @@ def _pose_margins_vectorized(st: Structure) -> Vectorized | _BatchedSights | Non
     which validation's few end poses do not need)."""
     if not st.visibility:
         return vectorize(_pose_margins_function(st)[0])
-    params = _Params(st)
-    R, t, p = ca.SX.sym("R", 9), ca.SX.sym("t", 3), ca.SX.sym("p", params.size)
-    sights: list = []
-    _, rep, _ = _margins(st, ca.reshape(R, 3, 3), t, params.unpack(p), sights=sights)
+    R, t, p, rep, _, _, sights = _pose_margin_graph(st)
     fns = list(dict.fromkeys(fn for _, fn, _ in sights))  # each clearance function once
     groups = [[(k, args) for k, f, args in sights if f is fn] for fn in fns]
     main = vectorize(ca.Function("pose_margins_main", [R, t, p], [rep] + [
