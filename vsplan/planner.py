@@ -326,7 +326,7 @@ def _margins(st: Structure, R, t, P: dict, S=None, req=None, layout: list | None
         # iff a plane separates them). Report: the exact distance by sight_clearance.
         # The report's clearance is one SX function per obstacle kind, inlined per pair (the
         # golden-section graph took ~20 ms of Python per pair to build).
-        # Each built only if the scene has that kind (~20 ms of graph building each).
+        # Each clearance function is built only if the scene has that obstacle kind.
         obstacles = [(f"obstacle box[{k}]", _as_function(box_sight_clearance, (3, 3, 1, 15)),
                       frame, V, 0.0) for k, (frame, V, _) in enumerate(boxes)]
         for k in range(st.balls):
