@@ -121,7 +121,7 @@ def test_a_warm_round_stopped_at_its_cap_continues_warm(monkeypatch):
     uniform = planner.plan_scenario(replace(sc, planner=replace(sc.planner, transcription="uniform")),
                                     n_starts=1)
     monkeypatch.setattr(planner, "WARM_MAX_ITER", 8)
-    monkeypatch.setattr(planner, "SQP_WARM_ROUNDS", False)  # IPOPT's warm rounds are pinned
+    monkeypatch.setattr(planner, "SQP_ROUNDS", False)  # IPOPT's warm rounds are pinned
     cold, solve_once = [], planner._solve_once
 
     def spy(built, pvec, values, x0, s0=None, duals=(), *args, **kwargs):
@@ -138,9 +138,9 @@ def test_a_warm_round_stopped_at_its_cap_continues_warm(monkeypatch):
 
 
 @pytest.mark.parametrize("name", ["paper_three_spheres", "two_spheres_three_points"])
-def test_sqp_warm_rounds_reach_the_ipopt_rounds_optimum(name, record_error, monkeypatch):
-    """Warm exchange rounds solved by sqpmethod (planner.SQP_WARM_ROUNDS) end at the optimum
-    that IPOPT's warm rounds reach (objective rel 1e-6, the same pairs held), with fewer
+def test_sqp_rounds_reach_the_ipopt_rounds_optimum(name, record_error, monkeypatch):
+    """Exchange rounds solved by sqpmethod (planner.SQP_ROUNDS) end at the optimum that IPOPT's
+    rounds reach (objective rel 1e-6, the same pairs held), with fewer
     iterations, and the plan passes the 10,001-sample oracle of tests/plan_oracle."""
     from pathlib import Path
 
@@ -157,7 +157,7 @@ def test_sqp_warm_rounds_reach_the_ipopt_rounds_optimum(name, record_error, monk
     monkeypatch.setattr(planner, "_solve_once", spy)
     sqp = planner.plan_scenario(sc, n_starts=1)
     assert ("sqpmethod", True) in plugins and all(ok for p, ok in plugins if p == "sqpmethod")
-    monkeypatch.setattr(planner, "SQP_WARM_ROUNDS", False)
+    monkeypatch.setattr(planner, "SQP_ROUNDS", False)
     plugins.clear()
     ipopt = planner.plan_scenario(sc, n_starts=1)
     assert all(p == "ipopt" for p, _ in plugins)
@@ -169,7 +169,7 @@ def test_sqp_warm_rounds_reach_the_ipopt_rounds_optimum(name, record_error, monk
         sum(r["iterations"] for r in ipopt.transcription["round_log"])
     got = plan_shortfall(sc, sqp, planner.END_RAMP, cases.SAMPLES)
     assert not cases.violated(got), got
-    record_error(f"{name}: SQP warm rounds vs IPOPT's, objective (rel)", rel)
+    record_error(f"{name}: SQP rounds vs IPOPT's, objective (rel)", rel)
 
 
 def test_a_scene_whose_round_fails_cold_plans(record_error, monkeypatch):

@@ -515,11 +515,13 @@ WARM_MAX_ITER = 40
 # only geometrically from a warm start. SQP (CasADi's sqpmethod, qpOASES; the unlifted NLP,
 # exact Hessian) from the same primal-dual point converges in 1-5 iterations on the wide set
 # (docs/performance.md, session 9: §4.2's rounds 5 + 11 -> 4 + 3 iterations, the same statuses
-# and objectives to 1e-7). Without separating planes only (its QPs over them fail, see
-# plan_path) and not for joint paths; a round SQP does not converge in SQP_ROUND's cap is
-# solved by IPOPT as before. Its tolerances are tighter than IPOPT's tol: the same optimum.
-SQP_WARM_ROUNDS = True
+# and objectives to 1e-7), and round 0 from the guess on the coarse cover in 6 where IPOPT
+# took 11. Without separating planes only (its QPs over them fail, see plan_path) and not for
+# joint paths; a round SQP does not converge within its cap is solved by IPOPT as before. Its
+# tolerances are tighter than IPOPT's tol: the same optimum.
+SQP_ROUNDS = True
 SQP_ROUND = {"max_iter": 10, "tol_pr": 1e-9, "tol_du": 1e-9}
+SQP_ROUND_ZERO_MAX_ITER = 15
 
 # The solver returns x, f, g and the multipliers itself; CasADi's post-processing (lam_p, a
 # recomputed lam_x, f, g) needs the Lagrangian's gradient, which every nlpsol derived anew by
@@ -1581,7 +1583,7 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
     mark at which the loop stops (``_Clock``; solve stops its solves there itself)."""
     model = margin_model(st)
     n_path, n_sep, m = st.shape.size, n_separators(st), model.m
-    sqp_rounds = (SQP_WARM_ROUNDS and st.solver == "ipopt" and n_sep == 0
+    sqp_rounds = (SQP_ROUNDS and st.solver == "ipopt" and n_sep == 0
                   and not isinstance(st.shape, JointShape))
     current = {}  # "rows": the NLP rows the previous round held (Built.rows_index)
     solved: list[tuple[Attempt, Selection, int]] = []  # the converged rounds, and their index
@@ -1601,9 +1603,18 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
         if previous is None and warm is not None:
             a = solve(b, route, x0, warm.x[n_path:], warm.duals)
         elif previous is None:
-            a = solve(replace(b, options={**b.options, "ipopt": {
-                **b.options["ipopt"], **_IPOPT_COLD_ROUND}}) if st.solver == "ipopt" else b,
-                route, x0)
+            tries = []
+            if sqp_rounds:  # SQP from the guess first (SQP_ROUNDS), IPOPT where it fails
+                q = clock.built(replace(st, solver="sqpmethod", collocation=len(sel.w)), sel)
+                tries.append(solve(replace(q, options={**q.options, **SQP_ROUND,
+                                                       "max_iter": SQP_ROUND_ZERO_MAX_ITER}),
+                                   route, x0, np.zeros(0)))
+            if not tries or not _converged(tries[-1]):
+                tries.append(solve(replace(b, options={**b.options, "ipopt": {
+                    **b.options["ipopt"], **_IPOPT_COLD_ROUND}}) if st.solver == "ipopt" else b,
+                    route, x0))
+            a = replace(tries[-1], iterations=sum(t.iterations for t in tries),
+                        solve_time_s=sum(t.solve_time_s for t in tries))
         else:
             pa, psel = previous
             xp = pa.x[:n_path]
@@ -1626,7 +1637,7 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
             lam_g = np.where((j_prev >= 0) & (prev[pos] == key), pa.duals[0][pos], 0.0)
             s0 = S.reshape(-1) if n_sep else np.zeros(0)
             tries = []
-            if sqp_rounds:  # SQP first (SQP_WARM_ROUNDS), IPOPT where it does not converge
+            if sqp_rounds:  # SQP first (SQP_ROUNDS), IPOPT where it does not converge
                 q = clock.built(replace(st, solver="sqpmethod", collocation=len(sel.w)), sel)
                 tries.append(solve(replace(q, options={**q.options, **SQP_ROUND}), route, xp,
                                    s0, (lam_g, lam_x)))
