@@ -1606,9 +1606,8 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
             tries = []
             if sqp_rounds:  # SQP from the guess first (SQP_ROUNDS), IPOPT where it fails
                 q = clock.built(replace(st, solver="sqpmethod", collocation=len(sel.w)), sel)
-                tries.append(solve(replace(q, options={**q.options, **SQP_ROUND,
-                                                       "max_iter": SQP_ROUND_ZERO_MAX_ITER}),
-                                   route, x0, np.zeros(0)))
+                tries.append(solve(replace(q, options={**q.options, **SQP_ROUND, "max_iter": min(
+                    SQP_ROUND_ZERO_MAX_ITER, q.options["max_iter"])}), route, x0, np.zeros(0)))
             if not tries or not _converged(tries[-1]):
                 tries.append(solve(replace(b, options={**b.options, "ipopt": {
                     **b.options["ipopt"], **_IPOPT_COLD_ROUND}}) if st.solver == "ipopt" else b,
@@ -1639,8 +1638,8 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
             tries = []
             if sqp_rounds:  # SQP first (SQP_ROUNDS), IPOPT where it does not converge
                 q = clock.built(replace(st, solver="sqpmethod", collocation=len(sel.w)), sel)
-                tries.append(solve(replace(q, options={**q.options, **SQP_ROUND}), route, xp,
-                                   s0, (lam_g, lam_x)))
+                tries.append(solve(replace(q, options={**q.options, **SQP_ROUND, "max_iter": min(
+                    SQP_ROUND["max_iter"], q.options["max_iter"])}), route, xp, s0, (lam_g, lam_x)))
             if not tries or not _converged(tries[-1]):
                 tries.append(solve(b, route, xp, s0, (lam_g, lam_x), push=EXCHANGE_PUSH))
                 t = tries[-1]
