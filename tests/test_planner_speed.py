@@ -7,7 +7,6 @@
 * A phase-1 verdict on an infeasible scene names constraints that the independent formulas
   (plan_oracle.cone_gap_deg, tangent_pixel_extremes) find violated on the returned path.
 * A solve stopped by a limit is plan_failed, never infeasible.
-* The screening's solves side by side (threads) keep the attempts of one at a time.
 """
 
 from __future__ import annotations
@@ -237,24 +236,3 @@ def test_warm_start_equality_multipliers_are_ipopts_own():
                                         np.concatenate([lam[:n_g], np.zeros(n_lift)]))).ravel()
     assert np.abs(lam[n_g:]).max() > 1e-3  # some equality row carries a multiplier
     assert np.abs(ours - lam[n_g:]).max() < 1e-7 * max(1.0, np.abs(lam[n_g:]).max())
-
-
-def test_screening_in_threads_keeps_the_attempts_of_one_at_a_time(monkeypatch):
-    """The screening's solves side by side (planner.SCREEN_THREADS) keep what one at a time
-    screens: obstacle_course settles after an odd number of its starts, so the start solved
-    beside the last one kept must be dropped; the plan is the same bit for bit."""
-    _, problem = _problem("obstacle_course.yaml")
-    plans = {}
-    for n in (1, 2):
-        monkeypatch.setattr(planner, "SCREEN_THREADS", n)
-        plans[n] = planner.plan_path(problem)
-    one, two = plans[1], plans[2]
-    assert one.success and two.success
-    assert one.starts["tried"] % 2 == 1 and one.starts["tried"] < one.starts["candidates"]
-    drop = ("screen_time_s",)  # wall time
-    assert {k: v for k, v in one.starts.items() if k not in drop} == \
-        {k: v for k, v in two.starts.items() if k not in drop}
-    assert np.array_equal(one.x, two.x) and one.objective == two.objective
-    assert all(np.array_equal(a, b) for a, b in zip(one.duals, two.duals))
-    # the dropped start's iterations are not the budget's: the same count decides the verdict
-    assert one.budget["iterations"] == two.budget["iterations"]

@@ -13,7 +13,6 @@ from __future__ import annotations
 import os
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager, nullcontext
 import ctypes
 from dataclasses import dataclass, field, replace
@@ -1128,7 +1127,6 @@ SCREEN_SHARE = 0.5  # of the plan's iterations left that the screening may spend
 DETOUR_POLISH_SHARE = 0.3  # of the polish iterations left that a route's polish may spend (detours)
 DIAGNOSIS_SHARE = 0.15  # of the iteration budget that the polish leaves to phase 1
 POLISHED_ROUTES = 2  # best screened routes re-solved on the full grid
-SCREEN_THREADS = 2  # screening solves (IPOPT) side by side in this many threads
 # The screening whose solves start the exchange stops once its best coarse optimum has been
 # reached from this many starts (``_settled``); the starts it left are screened only if every
 # polish fails.
@@ -1822,16 +1820,15 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                 f"iterations spent" if clock.iterations >= cfg.iteration_budget else "")
 
     def solve(b: Built, route: int, x0, s0=None, duals=(), until: int | None = None,
-              push: float | None = None, count: bool = True) -> Attempt:
-        """One solve of b from x0, stopped at the iteration mark until (default the budget);
-        count=False leaves it out of the clock (the caller counts it)."""
+              push: float | None = None) -> Attempt:
+        """One solve of b from x0, stopped at the iteration mark until (default the budget)."""
         cap = clock.left(until)
         a = _solve_start(b, pvecs[route], values[route], x0, deadline, cap) \
             if s0 is None and not duals else \
             _solve_once(b, pvecs[route], values[route], x0, s0, duals, deadline, push,
                         iterations=cap)
         a = replace(a, route=route)
-        return clock.solved(a) if count else a
+        return clock.solved(a)
 
     # The polish leaves a share of the budget to phase 1, which names what blocks.
     polish_until = int((1.0 - DIAGNOSIS_SHARE) * cfg.iteration_budget)
@@ -2050,38 +2047,10 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
                 of its share: the screening may spend half of the iterations left, so that the
                 polish has its turn."""
                 until = clock.mark(SCREEN_SHARE)
-                todo = candidates[len(screen):]
-                # IPOPT releases the GIL: while the iterations left cover SCREEN_THREADS capped
-                # solves (so each gets the cap it would get one at a time), that many starts
-                # are solved side by side and kept in order up to where one at a time would
-                # have stopped; a start solved past that point is dropped (its time counts,
-                # its iterations do not: the budget's verdicts stay the same).
-                cap = coarse.structure.max_iter
-                pool = ThreadPoolExecutor(SCREEN_THREADS) \
-                    if SCREEN_THREADS > 1 and st.solver == "ipopt" else None
-                try:
-                    i = 0
-                    while i < len(todo):
-                        if screen and (clock.out(until) or early and _settled(screen, n_path)):
-                            break
-                        left = clock.left(until)
-                        width = SCREEN_THREADS if pool and (
-                            left is None or left >= SCREEN_THREADS * cap) else 1
-                        batch = todo[i:i + width]
-                        i += len(batch)
-                        if width == 1:
-                            screen.append(solve(coarse, *batch[0], until=until))
-                            continue
-                        for a in [f.result() for f in [
-                                pool.submit(solve, coarse, k, x0, until=until, count=False)
-                                for k, x0 in batch]]:
-                            if screen and early and _settled(screen, n_path):
-                                clock.solve += a.solve_time_s
-                            else:
-                                screen.append(clock.solved(a))
-                finally:
-                    if pool:  # a stop (signal, time limit) does not wait for the other start
-                        pool.shutdown(wait=False, cancel_futures=True)
+                for k, x0 in candidates[len(screen):]:
+                    if screen and (clock.out(until) or early and _settled(screen, n_path)):
+                        break
+                    screen.append(solve(coarse, k, x0, until=until))
 
             def from_screen(indices) -> list:
                 return [(*candidates[i], replace(screen[i], selection=cover)
