@@ -621,7 +621,7 @@ def print_goals(out: dict) -> None:
         print(f"| error: {s['error'][:100]} | | | | | | | |")
     else:
         sp = s["scipy"]
-        for mode in ("uniform", "adaptive"):
+        for mode in ("uniform", "adaptive", "adaptive + sqp_rounds"):
             r = s[mode]
             ratio = (sp["time_s"]["median"] / r["solve_s"]["median"]) if not sp.get("timed_out") and r["solve_s"]["median"] else None
             print(f"| {mode} | {r['status']} | {ms(r['solve_s']['median'])} | {ms(med(r, 'plan_cpu_s'))} | "
@@ -693,13 +693,16 @@ def _with_mode(scene, mode: str, **planner):
 
 def case_goal_solve(spec: dict) -> dict:
     """Issue #16: the solves of plan_path(n_starts=1) (cached structures, cold IPOPT: no warm
-    start) with each transcription, and SciPy SLSQP-FD on the uniform NLP, in one process."""
+    start) with each transcription (adaptive also with planner.sqp_rounds), and SciPy SLSQP-FD
+    on the uniform NLP, in one process."""
     from vsplan import planner as pl
 
     scene = load_scene(spec["scene"])
     out = {"scene": scene.name}
-    for mode in ("uniform", "adaptive"):
-        problem = pl.problem_from_scenario(_with_mode(scene, mode), scene.initial, scene.desired)
+    for label, mode, sqp in (("uniform", "uniform", False), ("adaptive", "adaptive", False),
+                             ("adaptive + sqp_rounds", "adaptive", True)):
+        problem = pl.problem_from_scenario(_with_mode(scene, mode, sqp_rounds=sqp),
+                                           scene.initial, scene.desired)
         with _Silenced():
             pl.plan_path(problem, n_starts=1)  # caches: structures and derivatives
         plans, cpus = [], []
@@ -708,7 +711,7 @@ def case_goal_solve(spec: dict) -> dict:
                 plans.append(pl.plan_path(problem, n_starts=1))
             cpus.append(t.cpu)
         p = plans[-1]
-        out[mode] = {"solve_s": stats([q.solve_time_s for q in plans]), "status": p.status,
+        out[label] = {"solve_s": stats([q.solve_time_s for q in plans]), "status": p.status,
                      "plan_cpu_s": stats(cpus),
                      "objective": p.objective, "iterations": p.iterations,
                      "pairs": p.transcription.get("pairs"), "rounds": p.transcription.get("rounds")}

@@ -120,8 +120,7 @@ def test_a_warm_round_stopped_at_its_cap_continues_warm(monkeypatch):
     sc = load_scenario(Path(__file__).parents[1] / "scenarios" / "paper_three_spheres.yaml")
     uniform = planner.plan_scenario(replace(sc, planner=replace(sc.planner, transcription="uniform")),
                                     n_starts=1)
-    monkeypatch.setattr(planner, "WARM_MAX_ITER", 8)
-    monkeypatch.setattr(planner, "SQP_ROUNDS", False)  # IPOPT's warm rounds are pinned
+    monkeypatch.setattr(planner, "WARM_MAX_ITER", 8)  # IPOPT's warm rounds (sqp_rounds off)
     cold, solve_once = [], planner._solve_once
 
     def spy(built, pvec, values, x0, s0=None, duals=(), *args, **kwargs):
@@ -139,9 +138,10 @@ def test_a_warm_round_stopped_at_its_cap_continues_warm(monkeypatch):
 
 @pytest.mark.parametrize("name", ["paper_three_spheres", "two_spheres_three_points"])
 def test_sqp_rounds_reach_the_ipopt_rounds_optimum(name, record_error, monkeypatch):
-    """Exchange rounds solved by sqpmethod (planner.SQP_ROUNDS) end at the optimum that IPOPT's
+    """Exchange rounds solved by sqpmethod (planner.sqp_rounds) end at the optimum that IPOPT's
     rounds reach (objective rel 1e-6, the same pairs held), with fewer
     iterations, and the plan passes the 10,001-sample oracle of tests/plan_oracle."""
+    from dataclasses import replace
     from pathlib import Path
 
     from vsplan.scenario import load_scenario
@@ -155,9 +155,9 @@ def test_sqp_rounds_reach_the_ipopt_rounds_optimum(name, record_error, monkeypat
         return out
 
     monkeypatch.setattr(planner, "_solve_once", spy)
-    sqp = planner.plan_scenario(sc, n_starts=1)
+    sqp = planner.plan_scenario(replace(sc, planner=replace(sc.planner, sqp_rounds=True)),
+                                n_starts=1)
     assert ("sqpmethod", True) in plugins and all(ok for p, ok in plugins if p == "sqpmethod")
-    monkeypatch.setattr(planner, "SQP_ROUNDS", False)
     plugins.clear()
     ipopt = planner.plan_scenario(sc, n_starts=1)
     assert all(p == "ipopt" for p, _ in plugins)

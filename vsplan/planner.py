@@ -517,8 +517,8 @@ WARM_MAX_ITER = 40
 # and objectives to 1e-7), and round 0 from the guess on the coarse cover in 6 where IPOPT
 # took 11. Without separating planes only (its QPs over them fail, see plan_path) and not for
 # joint paths; a round SQP does not converge within its cap is solved by IPOPT as before. Its
-# tolerances are tighter than IPOPT's tol: the same optimum.
-SQP_ROUNDS = True
+# tolerances are tighter than IPOPT's tol: the same optimum. Opt-in (planner.sqp_rounds): the
+# design solves the NLP with IPOPT, and by default every solve is IPOPT's.
 SQP_ROUND = {"max_iter": 10, "tol_pr": 1e-9, "tol_du": 1e-9}
 SQP_ROUND_ZERO_MAX_ITER = 15
 
@@ -1569,7 +1569,7 @@ def _elastic_round(b: Built, sel: Selection, clock, values: dict, required: np.n
 
 def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, required, req_dense,
               dense_w, warm: Plan | None = None, until: int | None = None,
-              screened: Attempt | None = None) -> Attempt:
+              screened: Attempt | None = None, sqp: bool = False) -> Attempt:
     """The adaptive transcription (vsplan.transcription.exchange) from path guess x0: each
     round's NLP holds the selected (w, row) pairs and is re-solved from the previous solution
     (primal, separators and multipliers; cold from the same point if that fails, then
@@ -1578,10 +1578,11 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
     screened: a converged solve on the screening grid (every row at its points), which is
     round 0 instead of a solve on the coarse cover. st: the plan's structure (each round
     builds its own NLP; the dense checks use the margin model). until: the plan's iteration
-    mark at which the loop stops (``_Clock``; solve stops its solves there itself)."""
+    mark at which the loop stops (``_Clock``; solve stops its solves there itself). sqp:
+    rounds without separating planes tried by sqpmethod first (planner.sqp_rounds)."""
     model = margin_model(st)
     n_path, n_sep, m = st.shape.size, n_separators(st), model.m
-    sqp_rounds = (SQP_ROUNDS and st.solver == "ipopt" and n_sep == 0
+    sqp_rounds = (sqp and st.solver == "ipopt" and n_sep == 0
                   and not isinstance(st.shape, JointShape))
     current = {}  # "rows": the NLP rows the previous round held (Built.rows_index)
     solved: list[tuple[Attempt, Selection, int]] = []  # the converged rounds, and their index
@@ -1602,7 +1603,7 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
             a = solve(b, route, x0, warm.x[n_path:], warm.duals)
         elif previous is None:
             tries = []
-            if sqp_rounds:  # SQP from the guess first (SQP_ROUNDS), IPOPT where it fails
+            if sqp_rounds:  # SQP from the guess first (planner.sqp_rounds), IPOPT where it fails
                 q = clock.built(replace(st, solver="sqpmethod", collocation=len(sel.w)), sel)
                 tries.append(solve(replace(q, options={**q.options, **SQP_ROUND, "max_iter": min(
                     SQP_ROUND_ZERO_MAX_ITER, q.options["max_iter"])}), route, x0, np.zeros(0)))
@@ -1634,7 +1635,7 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
             lam_g = np.where((j_prev >= 0) & (prev[pos] == key), pa.duals[0][pos], 0.0)
             s0 = S.reshape(-1) if n_sep else np.zeros(0)
             tries = []
-            if sqp_rounds:  # SQP first (SQP_ROUNDS), IPOPT where it does not converge
+            if sqp_rounds:  # SQP first (planner.sqp_rounds), IPOPT where it does not converge
                 q = clock.built(replace(st, solver="sqpmethod", collocation=len(sel.w)), sel)
                 tries.append(solve(replace(q, options={**q.options, **SQP_ROUND, "max_iter": min(
                     SQP_ROUND["max_iter"], q.options["max_iter"])}), route, xp, s0, (lam_g, lam_x)))
@@ -1883,7 +1884,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
             return solve(uniform(), route, x0, until=until)
         return _exchange(st, route, x0, lambda *a, **k: solve(*a, until=until, **k), clock,
                          pvecs[route], values[route], required, req_dense, dense_w, warm,
-                         until, screened)
+                         until, screened, cfg.sqp_rounds)
 
     def make(success, status, message, best: Attempt | None, M, dense, viol, starts, N):
         if not success:

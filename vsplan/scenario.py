@@ -139,6 +139,11 @@ class PlannerConfig:
     objective: str = param("length", "length: minimise the path length; none: feasibility only",
                            choices=("length", "none"))
     solver: str = param("ipopt", "NLP solver (CasADi)", choices=("ipopt", "sqpmethod"))
+    sqp_rounds: bool = param(False, "with solver ipopt: the adaptive transcription's rounds "
+                             "of a camera path without separating planes are solved first "
+                             "by CasADi's sqpmethod (qpOASES) from the previous round, IPOPT "
+                             "where it does not converge (same optima, ~3x less solve time on "
+                             "§4.2; off: every solve is IPOPT's)")
     point_occlusion: str = param("cone", "point/sphere occlusion test: cone (exact, docs/math.md §3 "
                                  "g_p), paper (eq 19, not a visibility test), off",
                                  choices=("cone", "paper", "off"))
