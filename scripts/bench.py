@@ -572,7 +572,7 @@ def case_transcription(spec: dict) -> dict:
             "rows_per_point": len(p.margins), "dense_satisfied": bool(p.dense_check and p.dense_check.satisfied)}
 
 
-def goals_section(quick: bool, reps: int, limit: float) -> dict:
+def goals_section(quick: bool, reps: int, limit: float, cli_n: int) -> dict:
     """Issue #16's speed goals, uniform and adaptive side by side, and the scaling of both."""
     import os as _os
 
@@ -590,7 +590,7 @@ def goals_section(quick: bool, reps: int, limit: float) -> dict:
     out["cli"] = []
     for f in PAPER.values():
         print(f"... goals: cli {f}", file=sys.stderr, flush=True)
-        out["cli"].append(cli_wall(f, 1 if quick else 3, limit))
+        out["cli"].append(cli_wall(f, cli_n, limit))
     out["scale"] = []
     ns = [3, 6, 12, 24]
     data = {n: sphere_scene_data(n) for n in ns}
@@ -1048,6 +1048,8 @@ def main(argv=None) -> int:
     ap.add_argument("--sections", default=",".join(SECTIONS),
                     help=f"comma-separated subset of {','.join(SECTIONS)}")
     ap.add_argument("--repeats", type=int, default=None, help="solve repeats per case (default 7, quick 5)")
+    ap.add_argument("--cli-repeats", type=int, default=None,
+                    help="timed `vsplan solve` runs per paper scene (default 3, quick 1)")
     ap.add_argument("--mem-cap-gb", type=float, default=MEM_CAP_GB,
                     help=f"address-space limit of each case's process (default {MEM_CAP_GB:g} GB)")
     ap.add_argument("--child", nargs=2, metavar=("KIND", "SPEC"), help=argparse.SUPPRESS)
@@ -1062,6 +1064,7 @@ def main(argv=None) -> int:
         ap.error(f"unknown sections {sorted(unknown)}; choose from {SECTIONS}")
     quick = args.quick
     reps = args.repeats or (5 if quick else 7)
+    cli_n = args.cli_repeats or (1 if quick else 3)
     limit = 240.0 if quick else 600.0
     results = {"machine": machine(), "quick": quick, "repeats": reps, "started": time.strftime("%Y-%m-%d %H:%M:%S")}
     print(f"# vsplan benchmark ({'quick' if quick else 'full'}), {results['started']}")
@@ -1082,7 +1085,7 @@ def main(argv=None) -> int:
         print_transcription(rows)
 
     if "goals" in sections:
-        results["goals"] = goals_section(quick, reps, limit)
+        results["goals"] = goals_section(quick, reps, limit, cli_n)
 
     if "assembly" in sections:
         print(f"load average at start {os.getloadavg()[0]:.2f}", flush=True)
@@ -1167,7 +1170,7 @@ def main(argv=None) -> int:
         rows = []
         for name, f in PAPER.items():
             print(f"... cli {f}", file=sys.stderr, flush=True)
-            rows.append(cli_wall(f, 1 if quick else 3, limit))
+            rows.append(cli_wall(f, cli_n, limit))
         results["cli"] = rows
         print_cli(rows)
 

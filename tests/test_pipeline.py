@@ -381,6 +381,21 @@ def test_invalid_input_exits_2(tmp_path, capsys):
     assert not (tmp_path / "o" / "result.json").exists()
 
 
+@pytest.mark.parametrize("name", ["result.json", "tracking.csv", "report.html"])
+def test_a_directory_in_place_of_an_output_file_exits_2_before_any_work(name, tmp_path, capsys,
+                                                                        monkeypatch):
+    """OUT/<output file> a directory: refused before any stage runs (the commit failed there
+    after the whole job, exit 1, and the earlier result.json was gone)."""
+    (tmp_path / "o" / name).mkdir(parents=True)
+    (tmp_path / "o" / "plan.csv").write_text("earlier\n")
+    monkeypatch.setattr(pipeline, "estimate", lambda *a, **k: pytest.fail("a stage ran"))
+    assert main(["solve", str(THREE), "-o", str(tmp_path / "o"), "--no-figures"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"o/{name}" in err and "a directory holds the place" in err
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == sorted([name, "plan.csv"])
+    assert (tmp_path / "o" / "plan.csv").read_text() == "earlier\n"
+
+
 def test_injected_stage_failure_is_recorded(monkeypatch, tmp_path):
     """A crash inside a stage becomes that stage's failure status, recorded in result.json."""
     def boom(*args, **kwargs):

@@ -172,10 +172,13 @@ def box_sight_clearance(apex, center, radius, box_center, half, R, iterations: i
                            iterations)
 
 
+GOLDEN = (5**0.5 - 1) / 2  # the golden section's ratio
+
+
 def _golden_step(phi, a, b, f1, f2):
     """One golden-section step on the bracket [a, b] with f1, f2 = phi at its golden points
     x1 < x2: the new (a, b, f1, f2)."""
-    g = (5**0.5 - 1) / 2
+    g = GOLDEN
     left = f1 < f2  # the minimum lies in [a, x2]: x2 becomes b, x1 becomes x2
     x1, x2 = b - g * (b - a), a + g * (b - a)
     a, b = ca.if_else(left, a, x1), ca.if_else(left, x2, b)
@@ -193,15 +196,14 @@ def _symbolic_step(phi, f1):
     bracket = [ca.SX.sym(f"golden_{k}") for k in ("a", "b", "f1", "f2")]
     out = _golden_step(phi, *bracket)
     own = {v.name() for v in bracket}
-    free = [v for v in ca.symvar(ca.vertcat(*out)) if v.name() not in own]
-    fn = ca.Function("golden_step", [*bracket, ca.vertcat(*free)], list(out))
-    rest = ca.vertcat(*free)
+    rest = ca.vertcat(*(v for v in ca.symvar(ca.vertcat(*out)) if v.name() not in own))
+    fn = ca.Function("golden_step", [*bracket, rest], list(out))
     return lambda a, b, f1, f2: fn(a, b, f1, f2, rest)
 
 
 def _convex_minimum(phi, iterations: int):
     """min of a convex phi on [0, 1] by golden-section search (its ends evaluated exactly)."""
-    g = (5**0.5 - 1) / 2
+    g = GOLDEN
     a, b = 0.0, 1.0
     f1, f2 = phi(b - g * (b - a)), phi(a + g * (b - a))  # at x1 < x2, golden points of [a, b]
     step = _symbolic_step(phi, f1) or (lambda a, b, f1, f2: _golden_step(phi, a, b, f1, f2))

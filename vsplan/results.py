@@ -16,6 +16,7 @@ and ``plan_joints.csv`` (w, q); columns and units in docs/design.md §5.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import math
@@ -254,11 +255,18 @@ def open_stage(out_dir) -> Path:
     """Make OUT (and parents) and a fresh staging directory in it: OUT/.vsplan-*.tmp/ (those
     a killed run left are removed: a run owns its OUT).
 
-    Called before any work, so an unwritable OUT is found at once (OSError)."""
+    Called before any work, so an unwritable OUT, or a directory where an output file goes,
+    is found at once (OSError)."""
     from .stopping import register_scratch
+
+    from .report import REPORT_NAME
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    for name in (*OUTPUT_FILES, REPORT_NAME):  # the commit would fail there, after the work
+        if (out / name).is_dir():
+            raise IsADirectoryError(errno.EISDIR, "a directory holds the place of an output "
+                                    "file", str(out / name))
     for stale in (*out.glob(".vsplan-*.tmp"), *out.glob(".figures-*.tmp")):
         shutil.rmtree(stale, ignore_errors=True)  # left by a killed run (SIGKILL, power loss)
     stage = Path(tempfile.mkdtemp(prefix=".vsplan-", suffix=".tmp", dir=out))
