@@ -46,8 +46,7 @@ def scene(cell: str, seed: int, index: int):
     for _ in range(20):  # a draw that does not validate is redrawn (as the campaign does)
         sc = perturb(base, draw_perturbation(rng, ROBUSTNESS), noise_clip_px=1.0)
         try:
-            validate_scenario(sc)
-            return sc, run_seed
+            return validate_scenario(sc), run_seed
         except Exception:
             continue
     raise RuntimeError(f"{cell} run {index}: no valid perturbation in 20 draws")

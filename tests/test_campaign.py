@@ -332,6 +332,36 @@ def test_resume_refuses_a_damaged_runs_csv(local_run, damage, tmp_path, capsys):
     assert sorted(p.name for p in out.iterdir()) == before  # nothing run, nothing written
 
 
+def test_resume_reads_a_line_torn_inside_a_utf8_character(local_run, tmp_path, capsys):
+    """A kill mid-write may cut a row inside a multi-byte character ('°'): the torn line is
+    dropped on bytes, the recorded runs are kept and the resume goes on (it was exit 2)."""
+    out = tmp_path / "out"
+    shutil.copytree(local_run["tmp"] / "out", out)
+    runs = out / "runs.csv"
+    with open(runs, "ab") as f:
+        f.write("9,F° ".encode()[:-2])  # ends inside the two bytes of '°'
+    code = main(["campaign", str(local_run["spec"]), "-o", str(out), "--resume", "--run", FAKE])
+    assert code == 0, capsys.readouterr().err
+    assert len(cp.read_runs(runs)[1]) == N_RUNS
+
+
+def test_resume_names_columns_of_another_vsplan_version(local_run, tmp_path, capsys):
+    """A campaign recorded by a vsplan with other runs.csv columns: exit 2 naming the column,
+    not 'another campaign' (it is the same spec), and nothing run or written."""
+    out = tmp_path / "out"
+    shutil.copytree(local_run["tmp"] / "out", out)
+    man = out / "campaign.json"
+    old = json.loads(man.read_text())
+    dropped = old["columns"].pop()
+    man.write_text(json.dumps(old))
+    before = sorted((p.name, p.stat().st_mtime_ns) for p in out.iterdir())
+    code = main(["campaign", str(local_run["spec"]), "-o", str(out), "--resume", "--run", FAKE])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1, err
+    assert "written by a vsplan version with other columns" in err and dropped in err, err
+    assert sorted((p.name, p.stat().st_mtime_ns) for p in out.iterdir()) == before
+
+
 # --- the spec ----------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("text, message", [

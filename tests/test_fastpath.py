@@ -112,7 +112,11 @@ def test_se3_step_equals_integrate_twist(record_error):
     assert worst < 1e-13
 
 
-def test_weighted_twist_and_pixel_weights_equal_the_formula_path(record_error):
+@pytest.mark.parametrize("kernel", ["lapack", "numpy"])
+def test_weighted_twist_and_pixel_weights_equal_the_formula_path(record_error, kernel,
+                                                                 monkeypatch):
+    if kernel == "numpy":  # numpy's private gesv kernel absent: np.linalg.solve instead
+        monkeypatch.setattr(fastpath, "_SOLVE1", None)
     rng = np.random.default_rng(8)
     tgt = random_target(rng, 3, 2)
     m = tgt.feature_size
@@ -133,7 +137,7 @@ def test_weighted_twist_and_pixel_weights_equal_the_formula_path(record_error):
             ref = servo.control_twist(s, s_ref, L, 5.0, ds, G)
             got = fastpath.weighted_twist(s - s_ref, L, G, 5.0, ds)
             worst = max(worst, np.abs(got - ref).max() / np.abs(ref).max())
-    record_error("fastpath: weighted least-squares twist vs pinv (relative)", worst)
+    record_error(f"fastpath: weighted least-squares twist vs pinv ({kernel}, relative)", worst)
     assert worst < 1e-11
 
 

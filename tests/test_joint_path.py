@@ -280,14 +280,23 @@ def test_the_joint_plan_unwinds_the_wrist_the_only_camera_path_crosses():
     assert (Qj - (lower + margin)).min() >= -1e-9 and (upper - margin - Qj).min() >= -1e-9
 
 
-@pytest.mark.parametrize("spent", ["all", 10])
-def test_the_end_candidates_share_one_iteration_budget(monkeypatch, spent):
+@pytest.mark.parametrize("spent, timed_out", [("all", False), (10, False), (10, True)])
+def test_the_end_candidates_share_one_iteration_budget(monkeypatch, spent, timed_out):
     """The shipped Panda scene has 3 distinct end candidates q*: when each plan fails, the
     next one is tried with the iterations left of planner.iteration_budget, and none once it
-    is spent (the candidates tried do not depend on the machine's speed)."""
-    from types import SimpleNamespace
+    is spent (the candidates tried do not depend on the machine's speed). The failure returned
+    counts every candidate's iterations, and is a timeout when one candidate reached the
+    wall-clock safety net."""
+    from dataclasses import dataclass
 
     from vsplan import planner
+
+    @dataclass(frozen=True)
+    class Failed:  # the fields of a Plan that plan_joint_path reads
+        budget: dict
+        success: bool = False
+        status: str = "plan_failed"
+        message: str = "no path"
 
     scene, _, free, _ = planned("panda")
     problem = problem_from_scenario(scene, scene.initial, scene.desired)
@@ -296,12 +305,15 @@ def test_the_end_candidates_share_one_iteration_budget(monkeypatch, spent):
     def fake(pr, **options):  # a failed plan that spent `spent` of what it was given
         n = pr.config.iteration_budget if spent == "all" else spent
         calls.append((pr.config.iteration_budget, pr.robot.q_ends[0]))
-        return SimpleNamespace(success=False, budget={"iterations": n})
+        return Failed({"iterations": n, "timed_out": timed_out and len(calls) == 2})
 
     monkeypatch.setattr(planner, "plan_path", fake)
     first = arm.plan_joint_path(scene, problem, free)
     ends = arm.joint_problem(scene, problem, free).robot.q_ends
-    assert len(ends) == 3 and first.budget["iterations"] == (budget if spent == "all" else 10)
+    assert len(ends) == 3 and first.budget["iterations"] == (budget if spent == "all" else 30)
+    assert first.status == ("timeout" if timed_out else "plan_failed")
+    assert first.budget["timed_out"] == timed_out
+    assert ("planner.max_cpu_time" in first.message) == timed_out
     if spent == "all":
         assert [c[0] for c in calls] == [budget]
     else:

@@ -171,7 +171,7 @@ def test_the_iteration_budget_decides_the_verdict_whatever_the_wall_clock(monkey
         assert plans[-1].budget["iterations"] == sum(seen) <= 60
     a, b = plans
     assert a.status == "plan_failed" and not a.budget["timed_out"]
-    assert "planner.iteration_budget = 60 IPOPT iterations spent" in a.message
+    assert "planner.iteration_budget = 60 solver iterations spent" in a.message
     assert (a.status, a.message, a.budget["iterations"]) == (b.status, b.message,
                                                                b.budget["iterations"])
     assert np.array_equal(a.x, b.x)

@@ -226,31 +226,45 @@ def plan_joint_path(scenario, problem, free=None, **options):
     (the free plan's own branch), then, if that fails, from the others one at a time within
     one iteration budget (planner.iteration_budget, so that the candidates tried do not depend
     on the machine's load; planner.max_cpu_time stays the wall-clock safety net); the first
-    plan that succeeds, else the first failure (docs/design.md §17)."""
+    plan that succeeds, else the first failure with every candidate's iterations, status
+    timeout if the wall clock cut a candidate or left one untried (docs/design.md §17)."""
     import time
     from dataclasses import replace
 
     from .joint_path import MAX_ENDS, SAME_END
     from .planner import plan_path
 
-    t0, first, tried, used = time.perf_counter(), None, [], 0
+    t0, first, tried, used, timed_out = time.perf_counter(), None, [], 0, False
     for count in (1, MAX_ENDS):  # the other candidates' IK only when needed
         full = joint_problem(scenario, problem, free, ends=count)
         arm, cfg = full.robot, full.config
         for k, q_end in enumerate(arm.q_ends):
             left = cfg.max_cpu_time - (time.perf_counter() - t0)
             if any(np.max(np.abs(q_end - q)) <= SAME_END for q in tried) \
-                    or used >= cfg.iteration_budget or left <= 0:
+                    or used >= cfg.iteration_budget:
+                continue
+            if left <= 0:  # a candidate the wall clock leaves untried: the verdict is the clock's
+                timed_out = True
                 continue
             tried.append(q_end)
             plan = plan_path(replace(full, robot=arm.only(k), config=replace(
                 cfg, max_cpu_time=max(left, 1.0), iteration_budget=cfg.iteration_budget - used)),
                 **options)
             used += plan.budget["iterations"]
+            timed_out |= plan.budget["timed_out"]
             if plan.success:
                 return plan
             first = first or plan
-    return first
+    if first is None:
+        return first
+    budget = {**first.budget, "iterations": used, "timed_out": timed_out}
+    if not timed_out:
+        return replace(first, budget=budget)
+    # the same rule as plan_path's (docs/design.md §7): a failure after the safety net is a timeout
+    message = first.message if "; stopped: " in first.message else (
+        f"{first.message}; stopped: the wall-clock limit planner.max_cpu_time = "
+        f"{cfg.max_cpu_time:g} s was reached (a timeout)")
+    return replace(first, status="timeout", message=message, budget=budget)
 
 
 def joint_problem(scenario, problem, free=None, samples: int = 41, ends: int | None = None):

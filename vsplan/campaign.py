@@ -950,12 +950,14 @@ def read_runs(path) -> tuple[list[str], list[dict]]:
     A torn last line (no newline: the campaign died while writing it) is ignored.
     """
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        data = Path(path).read_bytes()
+        if data and not data.endswith(b"\n"):
+            # cut on bytes before decoding: a torn line may end inside a UTF-8 character
+            data = data[: data.rfind(b"\n") + 1]
+        text = data.decode("utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise CampaignError(f"{path}: cannot read the runs: "
                             f"{getattr(exc, 'strerror', None) or exc}") from None
-    if text and not text.endswith("\n"):
-        text = text[: text.rfind("\n") + 1]
     reader = csv.reader(io.StringIO(text))
     try:
         header = next(reader, None)
@@ -1161,6 +1163,13 @@ def run_campaign(c: Campaign, out_dir, *, workers: int | None = None, dask: str 
         runs_msg = _runs_differ(old.get("identity") or {}, json.loads(json.dumps(manifest["identity"])))
         if runs_msg:
             raise CampaignError(f"{out} {runs_msg}")
+        if old.get("columns") != columns and old.get("identity") == json.loads(
+                json.dumps(manifest["identity"])):
+            # the same campaign, recorded by a vsplan with other runs.csv columns
+            changed = sorted(set(columns) ^ set(old.get("columns") or []))
+            raise CampaignError(f"{runs_csv} was written by a vsplan version with other "
+                                f"columns ({', '.join(changed) or 'their order'}): resume it "
+                                "with that version, or use another output directory")
         for key in ("identity", "run_function", "columns"):
             if old.get(key) != json.loads(json.dumps(manifest[key])):
                 raise CampaignError(f"{out} holds another campaign ({key} differs from this "

@@ -26,7 +26,7 @@ try:  # numpy.linalg.solve's own kernel (LAPACK gesv), without its ~6 us of chec
     from numpy.linalg import _umath_linalg
 
     _SOLVE1 = _umath_linalg.solve1
-except (ImportError, AttributeError):  # pragma: no cover - another numpy layout
+except (ImportError, AttributeError):  # another numpy layout (tests set it None too)
     _SOLVE1 = None
 
 
@@ -106,9 +106,12 @@ def weighted_twist(e: np.ndarray, L: np.ndarray, G: np.ndarray, gain: float,
     At = A.T
     M = At @ A
     if _SOLVE1 is not None:
-        with np.errstate(invalid="ignore"):  # a singular M gives nan here, and then:
-            x = _SOLVE1(M, At @ b, signature="dd->d")
-            x = x + _SOLVE1(M, At @ (b - A @ x), signature="dd->d")
+        try:
+            with np.errstate(invalid="ignore"):  # a singular M gives nan here, and then:
+                x = _SOLVE1(M, At @ b, signature="dd->d")
+                x = x + _SOLVE1(M, At @ (b - A @ x), signature="dd->d")
+        except (TypeError, ValueError):  # a private kernel whose call changed: numpy's own
+            x = np.full(M.shape[0], np.nan)
         if np.isfinite(x).all():
             return x
         # np.linalg.solve says why (LinAlgError: Singular matrix)

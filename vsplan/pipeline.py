@@ -42,7 +42,7 @@ def validate(scenario, images=None) -> tuple[Scenario, dict]:
     return it with {file, sha256, time_s}; ScenarioError. solve() also takes this pair."""
     t0 = time.perf_counter()
     if isinstance(scenario, Scenario):
-        validate_scenario(scenario)
+        scenario = validate_scenario(scenario)  # it carries what validation found (q_desired)
         src = scenario.source or None
         info = {"file": src, "sha256": file_sha256(src) if src else None}
     else:

@@ -1370,7 +1370,7 @@ class Plan:
     transcription: dict = field(default_factory=dict)  # mode; adaptive: rounds, pairs held
     selection: Selection | None = field(default=None, repr=False)  # adaptive: (w, row) pairs of x
     q_end: np.ndarray | None = field(default=None, repr=False)  # joint path: its end q* (rad)
-    # IPOPT iterations of every solve, planner.iteration_budget, the wall-clock limit, and
+    # solver iterations of every solve, planner.iteration_budget, the wall-clock limit, and
     # whether it was reached (status timeout unless the plan succeeded)
     budget: dict = field(default_factory=dict)
 
@@ -1730,7 +1730,7 @@ class _Clock:
         return self.iterations + int(share * max(end - self.iterations, 0))
 
     def left(self, until: int | None = None) -> int | None:
-        """IPOPT iterations a solve may spend before mark `until` (None: unbounded)."""
+        """Solver iterations a solve may spend before mark `until` (None: unbounded)."""
         end = self.budget if until is None else until
         return None if end == np.inf else int(max(end - self.iterations, 0))
 
@@ -1857,7 +1857,7 @@ def plan_path(problem: Problem, solver: str | None = None, n_starts: int | None 
         if clock.timed_out:
             return (f"; stopped: the wall-clock limit planner.max_cpu_time = "
                     f"{cfg.max_cpu_time:g} s was reached (a timeout)")
-        return (f"; stopped: planner.iteration_budget = {cfg.iteration_budget} IPOPT "
+        return (f"; stopped: planner.iteration_budget = {cfg.iteration_budget} solver "
                 f"iterations spent" if clock.iterations >= cfg.iteration_budget else "")
 
     def solve(b: Built, route: int, x0, s0=None, duals=(), until: int | None = None,
@@ -2308,16 +2308,21 @@ def _pose_margins_vectorized(st: Structure) -> Vectorized | _BatchedSights | Non
 
 def _pose_report(st: Structure, R: np.ndarray, t: np.ndarray, pvec: np.ndarray) -> np.ndarray:
     """Report margins (n_rows, n) of n poses: R (9, n) column-major rotations, t (3, n)."""
-    fn, n = _pose_margins_function(st)[0], t.shape[1]
-    return _evaluated(fn, _pose_margins_vectorized(st) if n >= VECTORIZE_FROM else None,
-                      (R, t, pvec), n)
+    n = t.shape[1]
+    # With visibility rows the inlined function holds a golden section per (entity, obstacle)
+    # pair: ~10 s and 1.3 GB to build at 100 entities x 50 boxes, so even validation's two
+    # end poses take the batched evaluator, whose size grows with the pairs' arguments only.
+    vec = _pose_margins_vectorized(st) if st.visibility or n >= VECTORIZE_FROM else None
+    if vec is not None:
+        return vec(R, t, pvec)[0]
+    return _evaluated(_pose_margins_function(st)[0], None, (R, t, pvec), n)
 
 
 def pose_margins(problem: Problem, poses) -> tuple[tuple, np.ndarray, np.ndarray]:
     """(rows, required (n_rows,), margins (n_rows, len(poses))) of camera poses in the
     problem's frame, e.g. an executed trajectory checked against the true scene."""
     st = _margin_structure(_structure(problem))
-    _, rows, params = _pose_margins_function(st)
+    rows, params = _pose_margin_graph(st)[4:6]
     # its rows: a margin_model of the structure just for them would build the margins twice
     pvec = params.pack(_param_values(problem, st, rows=rows))
     n = len(poses)
