@@ -1608,8 +1608,11 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
                 tries.append(solve(replace(q, options={**q.options, **SQP_ROUND, "max_iter": min(
                     SQP_ROUND_ZERO_MAX_ITER, q.options["max_iter"])}), route, x0, np.zeros(0)))
             if not tries or not _converged(tries[-1]):
+                # not for joint paths: on §4.2 + Panda (scripts/bench_joints.py, mount 1) round 0
+                # took 1125 iterations and the 30 s safety net with them, 130 without
                 tries.append(solve(replace(b, options={**b.options, "ipopt": {
-                    **b.options["ipopt"], **_IPOPT_COLD_ROUND}}) if st.solver == "ipopt" else b,
+                    **b.options["ipopt"], **_IPOPT_COLD_ROUND}})
+                    if st.solver == "ipopt" and not isinstance(st.shape, JointShape) else b,
                     route, x0))
             a = replace(tries[-1], iterations=sum(t.iterations for t in tries),
                         solve_time_s=sum(t.solve_time_s for t in tries))
