@@ -1588,6 +1588,12 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
     solved: list[tuple[Attempt, Selection, int]] = []  # the converged rounds, and their index
     calls = 0  # solve_sel calls: a converged round's index
 
+    def sqp_built(sel: Selection, cap: int) -> Built:
+        """The round's NLP for sqpmethod, with SQP_ROUND's tolerances and at most cap iterations."""
+        q = clock.built(replace(st, solver="sqpmethod", collocation=len(sel.w)), sel)
+        return replace(q, options={**q.options, **SQP_ROUND,
+                                   "max_iter": min(cap, q.options["max_iter"])})
+
     def solve_sel(sel: Selection, previous):
         nonlocal calls
         if previous is None and screened is not None:
@@ -1604,9 +1610,8 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
         elif previous is None:
             tries = []
             if sqp_rounds:  # SQP from the guess first (planner.sqp_rounds), IPOPT where it fails
-                q = clock.built(replace(st, solver="sqpmethod", collocation=len(sel.w)), sel)
-                tries.append(solve(replace(q, options={**q.options, **SQP_ROUND, "max_iter": min(
-                    SQP_ROUND_ZERO_MAX_ITER, q.options["max_iter"])}), route, x0, np.zeros(0)))
+                tries.append(solve(sqp_built(sel, SQP_ROUND_ZERO_MAX_ITER), route, x0,
+                                   np.zeros(0)))
             if not tries or not _converged(tries[-1]):
                 # not for joint paths: on §4.2 + Panda (scripts/bench_joints.py, mount 1) round 0
                 # took 1125 iterations and the 30 s safety net with them, 130 without
@@ -1639,9 +1644,8 @@ def _exchange(st: Structure, route: int, x0, solve, clock, pvec, values, require
             s0 = S.reshape(-1) if n_sep else np.zeros(0)
             tries = []
             if sqp_rounds:  # SQP first (planner.sqp_rounds), IPOPT where it does not converge
-                q = clock.built(replace(st, solver="sqpmethod", collocation=len(sel.w)), sel)
-                tries.append(solve(replace(q, options={**q.options, **SQP_ROUND, "max_iter": min(
-                    SQP_ROUND["max_iter"], q.options["max_iter"])}), route, xp, s0, (lam_g, lam_x)))
+                tries.append(solve(sqp_built(sel, SQP_ROUND["max_iter"]), route, xp, s0,
+                                   (lam_g, lam_x)))
             if not tries or not _converged(tries[-1]):
                 tries.append(solve(b, route, xp, s0, (lam_g, lam_x), push=EXCHANGE_PUSH))
                 t = tries[-1]
@@ -1713,7 +1717,7 @@ _TIME_STATUSES = ("Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded")
 
 class _Clock:
     """Seconds spent building, solving and checking, summed over everything a plan does, and
-    the plan's budget: its IPOPT iterations (every solve's, summed), which decide where the plan
+    the plan's budget: its solver iterations (every solve's, summed), which decide where the plan
     stops and so its verdict on any machine, and the wall-clock safety net (deadline, a
     time.perf_counter() value): a plan that reaches it has timed out (``timed_out``).
 
